@@ -1,0 +1,136 @@
+"""The dataset recipe (`data_manifest.yaml`): loading, overrides and validation into typed settings.
+
+Owns: the recipe's top-level keys and the rule that each stage's section is validated by
+that stage's own `Params` model. A bad key or value becomes one `RecipeError` line that
+names it (`stages.grasps.friction: Input should be a valid number (got 'high')`).
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
+
+DEFAULT_RECIPE = Path(__file__).resolve().parent.parent / "data_manifest.yaml"
+
+
+class RecipeError(ValueError):
+    """A recipe problem, already phrased as one line for the user."""
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Splits(Strict):
+    train: float = Field(0.8, ge=0, le=1)
+    val: float = Field(0.1, ge=0, le=1)
+    test: float = Field(0.1, ge=0, le=1)
+
+    @model_validator(mode="after")
+    def _sums_to_one(self):
+        total = self.train + self.val + self.test
+        if abs(total - 1.0) > 1e-6:
+            raise ValueError(f"train + val + test must be 1, got {total:g}")
+        return self
+
+
+class RunSettings(Strict):
+    chunk_size: int = Field(8, ge=1, description="objects per work unit written at once; at most one chunk per worker is redone after a kill")
+    timeout_s: float = Field(600, gt=0, description="per-object time limit; an object over it becomes an errors row")
+    target_part_mb: float = Field(256, gt=0, description="merged shard size that finalize aims for")
+
+
+def _stages_model():
+    from .stages import REGISTRY
+
+    fields = {s.name: (s.params, Field(default_factory=s.params)) for s in REGISTRY}
+    return create_model("StageParams", __config__=ConfigDict(extra="forbid", frozen=True), **fields)
+
+
+class _RecipeBase(Strict):
+    version: int = 1
+    name: str = "default"
+    seed: int = 0
+    source: str = "bundled"
+    categories: list[str] = Field(default_factory=list)
+    limit: int | None = Field(None, ge=1)
+    splits: Splits = Field(default_factory=Splits)
+    run: RunSettings = Field(default_factory=RunSettings)
+
+
+_MODEL = None
+
+
+def recipe_model():
+    global _MODEL
+    if _MODEL is None:
+        _MODEL = create_model("Recipe", __base__=_RecipeBase, stages=(_stages_model(), Field(default_factory=_stages_model())))
+    return _MODEL
+
+
+def _one_line(err: ValidationError, origin: str) -> str:
+    e = err.errors()[0]
+    loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+    msg = e["msg"]
+    if e["type"] == "extra_forbidden":
+        msg = "unknown key"
+    got = e.get("input")
+    shown = "" if e["type"] in ("extra_forbidden",) or isinstance(got, dict) else f" (got {got!r})"
+    more = f" [and {len(err.errors()) - 1} more]" if len(err.errors()) > 1 else ""
+    return f"{origin}: {loc}: {msg}{shown}{more}"
+
+
+def _set_path(d: dict, dotted: str, value: Any, stage_names: set[str]) -> None:
+    keys = dotted.split(".")
+    if keys[0] in stage_names:
+        keys = ["stages", *keys]
+    cur = d
+    for k in keys[:-1]:
+        nxt = cur.get(k)
+        if nxt is None:
+            nxt = cur[k] = {}
+        if not isinstance(nxt, dict):
+            raise RecipeError(f"--set {dotted}: {k!r} is not a section")
+        cur = nxt
+    cur[keys[-1]] = value
+
+
+def load_recipe(path: str | Path | None = None, overrides: list[str] | None = None, **top: Any):
+    """Read a recipe file, apply `--set key=value` overrides and top-level values, validate.
+
+    A `--set` key that starts with a stage name is that stage's parameter
+    (`grasps.friction=0.4`); any other key is top level (`seed=3`, `splits.train=0.7`).
+    """
+    from .stages import REGISTRY
+
+    p = Path(path) if path else DEFAULT_RECIPE
+    origin = str(path) if path else "data_manifest.yaml"
+    if not p.is_file():
+        raise RecipeError(f"recipe file not found: {p}")
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise RecipeError(f"{origin}: not valid YAML: {str(e).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise RecipeError(f"{origin}: the recipe must be a mapping of keys, got {type(data).__name__}")
+    data = copy.deepcopy(data)
+    names = {s.name for s in REGISTRY}
+    for item in overrides or []:
+        if "=" not in item:
+            raise RecipeError(f"--set {item!r}: expected key=value")
+        k, v = item.split("=", 1)
+        _set_path(data, k.strip(), yaml.safe_load(v) if v.strip() else None, names)
+    for k, v in top.items():
+        if v is not None:
+            data[k] = v
+    try:
+        return recipe_model().model_validate(data)
+    except ValidationError as e:
+        raise RecipeError(_one_line(e, origin if not overrides else f"{origin} (with --set)")) from None
+
+
+def to_dict(recipe) -> dict:
+    return recipe.model_dump(mode="json")

@@ -1,0 +1,80 @@
+"""The description of one output table: its columns, their docs and units, and its version.
+
+Owns: the `TableSchema` record and the checks that a written file matches it.
+Each table module beside this one builds exactly one `TableSchema`; the registry in
+`__init__` lists them. Writers cast to `arrow_schema`, `validate` compares against it,
+and the README's table of columns is printed from the same docs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import pyarrow as pa
+
+from .arrow import shape_of
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    type: pa.DataType
+    doc: str
+    unit: str = ""
+    nullable: bool = False
+
+
+@dataclass(frozen=True)
+class TableSchema:
+    name: str
+    version: int
+    doc: str
+    columns: Sequence[Column]
+    # Columns that identify a row; rows are sorted by them when shards are merged.
+    key: tuple[str, ...] = ("object_id",)
+    # Column docs that matter when reading: frames and conventions, shown by `deformgrasp schema`.
+    notes: str = ""
+    extra_metadata: dict = field(default_factory=dict)
+
+    @property
+    def arrow_schema(self) -> pa.Schema:
+        fields = []
+        for c in self.columns:
+            meta = {"doc": c.doc}
+            if c.unit:
+                meta["unit"] = c.unit
+            shape = shape_of(c.type)
+            if shape:
+                meta["shape"] = "x".join("n" if d is None else str(d) for d in shape)
+            fields.append(pa.field(c.name, c.type, nullable=c.nullable, metadata=meta))
+        return pa.schema(fields, metadata={"deformgrasp.table": self.name,
+                                           "deformgrasp.schema_version": str(self.version)})
+
+    @property
+    def column_names(self) -> list[str]:
+        return [c.name for c in self.columns]
+
+    def problems(self, schema: pa.Schema) -> list[str]:
+        """Ways a file's schema differs from this one (empty when it matches)."""
+        out = []
+        want = self.arrow_schema
+        have_names = schema.names
+        for f in want:
+            if f.name not in have_names:
+                out.append(f"missing column {f.name!r}")
+                continue
+            got = schema.field(f.name).type
+            if not got.equals(f.type):
+                out.append(f"column {f.name!r} has type {got}, expected {f.type}")
+        for n in have_names:
+            if n not in want.names:
+                out.append(f"unexpected column {n!r}")
+        meta = schema.metadata or {}
+        ver = meta.get(b"deformgrasp.schema_version", b"?").decode()
+        if ver != str(self.version):
+            out.append(f"schema version {ver}, expected {self.version}")
+        return out
+
+
+def column(name: str, type: pa.DataType, doc: str, unit: str = "", nullable: bool = False) -> Column:
+    return Column(name, type, doc, unit, nullable)

@@ -1,0 +1,86 @@
+"""Where objects come from: the bundled pybullet objects, ShapeNetCore v1/v2, or a folder of meshes.
+
+Owns: turning a `--source` spec into a root folder and a list of candidates
+(object_id, category, synset, source, source_path, source_scale). Does not open meshes;
+the ingest stage does that per object, so one bad file costs one errors row.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from .. import recipe as _recipe  # noqa: F401  (keeps import order simple for the CLI)
+
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
+
+
+class SourceError(ValueError):
+    """The source spec or folder is unusable; the message names it."""
+
+
+@dataclass(frozen=True)
+class Source:
+    kind: str  # bundled | shapenet | dir
+    root: Path
+
+    @property
+    def spec(self) -> str:
+        return "bundled" if self.kind == "bundled" else f"{self.kind}:{self.root}"
+
+
+def slug(text: str) -> str:
+    """A file-name-safe form of a relative path: '/' becomes '-', anything odd becomes '_'."""
+    s = re.sub(r"[^A-Za-z0-9_.-]+", "_", text.replace("\\", "/").replace("/", "-"))
+    return s.strip("-_.") or "object"
+
+
+def resolve(spec: str) -> Source:
+    """`bundled`, `shapenet:PATH`, `dir:PATH`, or a plain PATH (ShapeNet if it looks like one)."""
+    from . import shapenet
+
+    if spec == "bundled":
+        from .bundled import data_root
+
+        return Source("bundled", data_root())
+    kind, _, rest = spec.partition(":")
+    if kind in ("shapenet", "dir") and rest:
+        path = Path(rest).expanduser()
+    else:
+        kind, path = "", Path(spec).expanduser()
+    if not path.exists():
+        raise SourceError(f"source folder does not exist: {path}")
+    if not path.is_dir():
+        raise SourceError(f"source is not a folder: {path}")
+    if not kind:
+        kind = "shapenet" if shapenet.looks_like_shapenet(path) else "dir"
+    return Source(kind, path.resolve())
+
+
+def candidates(source: Source) -> list[dict]:
+    from . import bundled, directory, shapenet
+
+    lister = {"bundled": bundled.candidates, "shapenet": shapenet.candidates, "dir": directory.candidates}[source.kind]
+    found = lister(source.root)
+    if not found:
+        raise SourceError(f"no meshes found in {source.kind} source {source.root}"
+                          + (" (expected <synset>/<model_id>/model.obj or .../models/model_normalized.obj)"
+                             if source.kind == "shapenet" else f" (looked for {', '.join(MESH_SUFFIXES)})"))
+    ids = [c["object_id"] for c in found]
+    if len(set(ids)) != len(ids):
+        raise SourceError(f"two source files map to the same object id in {source.root}")
+    return sorted(found, key=lambda c: c["object_id"])
+
+
+def select_categories(found: list[dict], wanted: list[str]) -> list[dict]:
+    """Keep candidates whose category name or synset id is in `wanted`; unknown names are an error."""
+    if not wanted:
+        return found
+    known = {c["category"] for c in found} | {c["synset"] for c in found if c["synset"]}
+    unknown = [w for w in wanted if w not in known]
+    if unknown:
+        names = sorted({c["category"] for c in found})
+        shown = ", ".join(names[:30]) + (" …" if len(names) > 30 else "")
+        raise SourceError(f"unknown category {unknown[0]!r}; this source has: {shown}")
+    keep = set(wanted)
+    return [c for c in found if c["category"] in keep or c["synset"] in keep]

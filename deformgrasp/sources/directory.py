@@ -1,0 +1,25 @@
+"""Any folder of mesh files (obj, stl, ply, off, glb/gltf), searched recursively.
+
+The category is the parent folder relative to the root (`uncategorized` at the top).
+The id is a slug of the relative path plus a short hash of it, so two paths that slug
+alike still get different ids.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..pipeline.hashing import digest
+from . import MESH_SUFFIXES, slug
+
+
+def candidates(root: Path) -> list[dict]:
+    out = []
+    for f in sorted(root.rglob("*")):
+        if not f.is_file() or f.suffix.lower() not in MESH_SUFFIXES or any(p.startswith(".") for p in f.relative_to(root).parts):
+            continue
+        rel = f.relative_to(root).as_posix()
+        parent = f.parent.relative_to(root).as_posix()
+        out.append(dict(object_id=f"dir-{slug(rel.rsplit('.', 1)[0])}-{digest(rel, n=6)}",
+                        category="uncategorized" if parent == "." else slug(parent), synset="", source="dir",
+                        source_path=rel, source_scale=1.0))
+    return out

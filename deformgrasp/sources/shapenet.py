@@ -1,0 +1,52 @@
+"""ShapeNetCore v1 (`<synset>/<id>/model.obj`) and v2 (`<synset>/<id>/models/model_normalized.obj`).
+
+`taxonomy.json` (a list of {synsetId, name, ...}) gives category names; its first
+comma-separated name is used (`04074963` -> `remote`), and the synset id is kept too,
+so either filters. Materials and textures are resolved by the stages that use them,
+relative to the model folder and never outside the source root.
+"""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+_SYNSET = re.compile(r"^\d{8}$")
+
+
+def looks_like_shapenet(root: Path) -> bool:
+    if (root / "taxonomy.json").is_file():
+        return True
+    return any(_SYNSET.match(p.name) for p in root.iterdir() if p.is_dir())
+
+
+def taxonomy(root: Path) -> dict[str, str]:
+    f = root / "taxonomy.json"
+    if not f.is_file():
+        return {}
+    try:
+        entries = json.loads(f.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{f}: not valid JSON ({e})") from None
+    names = {}
+    for e in entries if isinstance(entries, list) else []:
+        sid, name = e.get("synsetId"), e.get("name", "")
+        if sid:
+            names[sid] = name.split(",")[0].strip().replace(" ", "_") or sid
+    return names
+
+
+def candidates(root: Path) -> list[dict]:
+    names = taxonomy(root)
+    out = []
+    for syn in sorted(p for p in root.iterdir() if p.is_dir() and _SYNSET.match(p.name)):
+        for model in sorted(p for p in syn.iterdir() if p.is_dir()):
+            v2 = model / "models" / "model_normalized.obj"
+            v1 = model / "model.obj"
+            mesh = v2 if v2.is_file() else v1 if v1.is_file() else None
+            if mesh is None:
+                continue
+            out.append(dict(object_id=f"shapenet-{syn.name}-{model.name}", category=names.get(syn.name, syn.name),
+                            synset=syn.name, source="shapenet", source_path=mesh.relative_to(root).as_posix(),
+                            source_scale=1.0))
+    return out
