@@ -1,5 +1,5 @@
 """`errors`: one row per object a stage could not process; the batch goes on without it."""
-from .arrow import f64, string
+from .arrow import string
 from .table import TableSchema, column
 
 SCHEMA = TableSchema(
@@ -14,6 +14,5 @@ SCHEMA = TableSchema(
         column("error", string, "error kind: the exception class, 'Timeout' or 'Crash'"),
         column("message", string, "one line naming what was wrong"),
         column("param_hash", string, "parameter hash of the stage when it failed"),
-        column("seconds", f64, "time spent before it failed", "s"),
     ],
 )

@@ -44,6 +44,13 @@ def resolve(spec: str) -> Source:
 
         return Source("bundled", data_root())
     kind, _, rest = spec.partition(":")
+    if kind == "parametric":  # generated families with part labels, cached on first use
+        from . import parametric
+
+        try:
+            return Source("parametric", parametric.ensure(rest))
+        except ValueError as e:
+            raise SourceError(str(e)) from None
     if kind in ("shapenet", "dir") and rest:
         path = Path(rest).expanduser()
     else:
@@ -58,9 +65,10 @@ def resolve(spec: str) -> Source:
 
 
 def candidates(source: Source) -> list[dict]:
-    from . import bundled, directory, shapenet
+    from . import bundled, directory, parametric, shapenet
 
-    lister = {"bundled": bundled.candidates, "shapenet": shapenet.candidates, "dir": directory.candidates}[source.kind]
+    lister = {"bundled": bundled.candidates, "shapenet": shapenet.candidates, "dir": directory.candidates,
+              "parametric": parametric.candidates}[source.kind]
     found = lister(source.root)
     if not found:
         raise SourceError(f"no meshes found in {source.kind} source {source.root}"

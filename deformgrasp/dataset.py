@@ -1,0 +1,63 @@
+"""Reading a deformgrasp output folder: `open_dataset(path)`.
+
+The files are plain Parquet: `pyarrow.dataset.dataset(OUT/"grasps")`, `pandas.read_parquet`
+and `datasets.load_dataset(OUT, "grasps")` read them with no deformgrasp code. This
+module only adds the conveniences: tables by name, and array columns back as numpy.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pyarrow.dataset as pads
+import yaml
+
+
+class DeformgraspDataset:
+    """Tables of one output folder, each a `pyarrow.dataset.Dataset`.
+
+    >>> ds = open_dataset("dataset")
+    >>> ds["grasps"].to_table(columns=["object_id", "rfc"], filter=pads.field("rfc") > 0.5)
+    """
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"no dataset folder at {self.root}")
+        mf = self.root / "data_manifest.yaml"
+        self.manifest = yaml.safe_load(mf.read_text()) if mf.is_file() else {}
+        listed = (self.manifest or {}).get("tables", {})
+        self._files = {t: [str(self.root / f["path"]) for f in d["files"]] for t, d in listed.items()}
+        if not self._files:  # not finalized: whatever parts exist
+            for d in sorted(self.root.iterdir()):
+                parts = sorted(d.glob("part-*.parquet")) if d.is_dir() else []
+                if parts:
+                    self._files[d.name] = [str(p) for p in parts]
+
+    @property
+    def tables(self) -> list[str]:
+        return sorted(self._files)
+
+    def __getitem__(self, table: str) -> pads.Dataset:
+        if table not in self._files:
+            raise KeyError(f"{self.root} has no table {table!r}; it has: {', '.join(self.tables) or 'none'}")
+        return pads.dataset(self._files[table], format="parquet")
+
+    def __contains__(self, table: str) -> bool:
+        return table in self._files
+
+    def to_table(self, table: str, columns=None, filter=None):
+        return self[table].to_table(columns=columns, filter=filter)
+
+    def rows(self, table: str, object_id: str, columns=None) -> list[dict]:
+        """One object's rows as dicts, array columns as numpy in their documented shapes."""
+        from .pipeline.rows import table_to_rows
+
+        return table_to_rows(self.to_table(table, columns=columns, filter=pads.field("object_id") == object_id))
+
+    def __repr__(self) -> str:
+        return f"DeformgraspDataset({str(self.root)!r}, tables={self.tables})"
+
+
+def open_dataset(path: str | Path, table: str | None = None):
+    ds = DeformgraspDataset(path)
+    return ds[table] if table else ds

@@ -1,0 +1,182 @@
+"""Batched ray casting on a triangle mesh with Embree, and parallel-jaw contacts from it.
+
+Owns: `RayCaster` (one Embree scene per mesh; every query is one Embree call for all
+rays) and `contacts_along_axis`, the "close the fingers" step every grasp-quality
+sample and the grasp-transfer code use. Does not own: what a good grasp is
+(`grasp_quality`), how axes are sampled (`antipodal`) or the gripper's shape (`gripper`).
+
+Engine: Embree through `embreex`, the library behind trimesh's
+`trimesh.ray.ray_pyembree.RayMeshIntersector`. The scene is built with embreex's own
+public API, with trimesh's scale-to-box trick for float32 precision, because trimesh's
+wrapper converts and re-normalises every batch in float64 and returns triangle ids
+only (measured 1.3 M rays/s through `intersects_first` against 5.6 M rays/s raw on a
+20k-face sphere, one core); asking Embree for `tfar` gives the hit points at no extra
+cost. There is deliberately no fallback to trimesh's pure-Python engine, which is about
+10,000x slower: without embreex this module raises ImportError.
+
+Cost: building the BVH is O(F log F) (about 5 ms for 20k faces); each ray is O(log F).
+
+Units and frames are whatever the vertices use (the object frame, metres, in deformgrasp).
+Normals are the outward face normals of a consistently wound, watertight mesh.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+try:  # Embree is a hard requirement: the pure-Python engine would take hours per object.
+    from embreex import rtcore_scene as _rtcore_scene
+    from embreex.mesh_construction import TriangleMesh as _EmbreeTriangleMesh
+except ImportError as _e:  # pragma: no cover - exercised only on a broken install
+    _rtcore_scene = None
+    _EMBREE_ERROR = _e
+else:
+    _EMBREE_ERROR = None
+
+# Jaws start this far outside the opening, so a surface exactly at an open jaw is still found.
+JAW_MARGIN = 1e-4  # m
+
+
+def _require_embree() -> None:
+    if _rtcore_scene is None:
+        raise ImportError(
+            "deformgrasp ray casting needs Embree: `pip install embreex` (trimesh's pure-Python "
+            f"ray engine is ~10,000x slower and is never used as a fallback); import failed: {_EMBREE_ERROR}")
+
+
+class RayCaster:
+    """First-hit ray queries on one triangle mesh, all rays of a batch in one Embree call.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+      Mesh vertices.
+    faces : (F, 3) int
+      Triangles, wound so that face normals point outward.
+
+    Attributes
+    ----------
+    face_normals : (F, 3) float64
+      Unit outward normals; zero rows for degenerate (zero-area) faces.
+    scale : float
+      Length of the bounding-box diagonal (sets the size of numeric offsets).
+    rays_cast : int
+      Rays cast so far by this instance (for benchmarks and cost accounting).
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        _require_embree()
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+            raise ValueError(f"need (V, 3) vertices and (F, 3) faces, got {v.shape} and {f.shape}")
+        self.vertices, self.faces = v, f
+        tri = v[f]
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(cross, axis=1)
+        self.face_areas = 0.5 * norm
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.face_normals = np.where(norm[:, None] > 0, cross / norm[:, None], 0.0)
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        self.scale = float(np.linalg.norm(hi - lo)) or 1.0
+        # Scale the mesh to a ~100-unit box: Embree is float32 and objects are centimetres.
+        self._origin = lo
+        self._k = 100.0 / self.scale
+        self._scene = _rtcore_scene.EmbreeScene()
+        _EmbreeTriangleMesh(scene=self._scene, vertices=((v - lo) * self._k).astype(np.float32),
+                            indices=f.astype(np.int32))
+        self.rays_cast = 0
+
+    def first_hit(self, origins: np.ndarray, dirs: np.ndarray, max_dist: float | np.ndarray | None = None):
+        """The first surface each ray meets.
+
+        Parameters
+        ----------
+        origins : (n, 3) float
+          Ray origins.
+        dirs : (n, 3) float
+          Unit ray directions (not re-normalised: the caller's are already unit).
+        max_dist : None, float or (n,) float
+          Ignore hits farther than this along the ray (None: unbounded).
+
+        Returns
+        -------
+        hit : (n,) bool
+          Whether the ray hit the mesh within `max_dist`.
+        points : (n, 3) float64
+          Hit points (NaN where no hit).
+        tri : (n,) int64
+          Index of the face hit, -1 where no hit.
+        normals : (n, 3) float64
+          Outward unit normals of the faces hit (zeros where no hit).
+        """
+        o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        n = len(o)
+        if n == 0:
+            return np.zeros(0, bool), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 3))
+        o32 = ((o - self._origin) * self._k).astype(np.float32)
+        kw = {}
+        if max_dist is not None:
+            kw["dists"] = np.broadcast_to(np.asarray(max_dist, dtype=np.float64) * self._k, (n,)).astype(np.float32)
+        res = self._scene.run(o32, d.astype(np.float32), output=1, **kw)
+        self.rays_cast += n
+        tri = res["primID"].astype(np.int64)
+        hit = tri >= 0
+        t = res["tfar"].astype(np.float64) / self._k
+        points = np.where(hit[:, None], o + t[:, None] * d, np.nan)
+        normals = np.where(hit[:, None], self.face_normals[np.where(hit, tri, 0)], 0.0)
+        return hit, points, tri, normals
+
+
+def contacts_along_axis(caster: RayCaster, centers: np.ndarray, axes: np.ndarray, max_width: float,
+                        margin: float = JAW_MARGIN):
+    """Close an open parallel jaw along each axis and report where the fingers touch.
+
+    The jaws start at ``centers -/+ axes * (max_width/2 + margin)`` (jaw a on the -axis
+    side, jaw b on the +axis side) and move toward each other along the closing line;
+    each finger stops at the first surface it meets. A jaw that starts inside the solid
+    (the object is wider than the opening on that line) meets a back face first, and the
+    grasp is not ok. All 2n rays are one Embree call.
+
+    Parameters
+    ----------
+    caster : RayCaster
+    centers : (n, 3) float
+      Points on the closing lines (grasp centres).
+    axes : (n, 3) float
+      Unit closing directions, from jaw a toward jaw b.
+    max_width : float
+      Opening of the gripper.
+    margin : float
+      Extra distance outside the opening the jaws start at.
+
+    Returns
+    -------
+    ok : (n,) bool
+      Both fingers found a front-facing surface on the line within the opening.
+    c_a, c_b : (n, 3) float64
+      Contacts of jaw a and jaw b (NaN where not ok).
+    n_a, n_b : (n, 3) float64
+      Outward surface normals at the contacts.
+    width : (n,) float64
+      |c_b - c_a| (NaN where not ok).
+    """
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    a = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+    n = len(c)
+    half = 0.5 * float(max_width) + margin
+    origins = np.concatenate([c - half * a, c + half * a])
+    dirs = np.concatenate([a, -a])
+    hit, p, _, nrm = caster.first_hit(origins, dirs, max_dist=2.0 * half)
+    # Front-facing: the surface faces the incoming finger; otherwise the jaw began inside.
+    front = hit & (np.einsum("ij,ij->i", nrm, dirs) < 0.0)
+    ok = front[:n] & front[n:]
+    c_a, c_b = p[:n], p[n:]
+    width = np.linalg.norm(c_b - c_a, axis=1)
+    # The fingers must meet the surface in the right order (a before b along the axis).
+    ok &= np.einsum("ij,ij->i", c_b - c_a, a) > 0.0
+    ok &= width <= max_width + 2 * margin
+    nan = np.full((n, 3), np.nan)
+    c_a = np.where(ok[:, None], c_a, nan)
+    c_b = np.where(ok[:, None], c_b, nan)
+    return ok, c_a, c_b, nrm[:n], nrm[n:], np.where(ok, width, np.nan)

@@ -1,0 +1,247 @@
+"""The last step: merge chunk files into Hub-named shards, and write the realized manifest.
+
+It is idempotent and deterministic: rows are sorted by each table's key, shards split
+the sorted objects into contiguous ranges, and running it twice gives the same files.
+The last array task to finish runs it (or `deformgrasp finalize` does); a lock file
+keeps two tasks from merging at once, and a lock left by a dead process is taken over.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import platform
+import socket
+import time
+from importlib import metadata as md
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.dataset as pads
+import yaml
+
+from .. import __version__
+from ..schemas import get as get_schema
+from .hashing import digest, file_sha256
+from .plan import StagePlan
+from .store import Store, atomic_write_parquet, atomic_write_text, part_name
+
+log = logging.getLogger("deformgrasp.finalize")
+
+KEY_PACKAGES = ("numpy", "pyarrow", "trimesh", "embreex", "manifold3d", "coacd", "pybullet", "joblib", "dask",
+                "distributed", "scipy", "pydantic", "torch")
+
+
+class FinalizeBusy(RuntimeError):
+    pass
+
+
+def run_signature(plans: dict[str, StagePlan], selected: list[str], sel) -> str:
+    return digest([plans[s].param_hash for s in selected], sorted(sel.categories), sel.limit, sel.num_shards, n=12)
+
+
+def mark_shard_done(store: Store, plans, selected, sel) -> bool:
+    """Record this task's shard as complete; True when every shard of the run is."""
+    d = store.state / "shards" / run_signature(plans, selected, sel)
+    atomic_write_text(d / f"shard-{sel.shard_index:05d}-of-{sel.num_shards:05d}.json",
+                      json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "time": time.time()}))
+    return len(list(d.glob("shard-*.json"))) >= sel.num_shards
+
+
+# -- lock ------------------------------------------------------------------------------
+def _lock_is_stale(path: Path) -> bool:
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return True
+    if info.get("host") == socket.gethostname():
+        try:
+            os.kill(int(info["pid"]), 0)
+            return False
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+    return time.time() - float(info.get("time", 0)) > 3600
+
+
+def _acquire(path: Path) -> bool:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            if _lock_is_stale(path):
+                path.unlink(missing_ok=True)
+                continue
+            return False
+        with os.fdopen(fd, "w") as f:
+            json.dump({"host": socket.gethostname(), "pid": os.getpid(), "time": time.time()}, f)
+        return True
+    return False
+
+
+# -- merging ---------------------------------------------------------------------------
+def _first_file_owner(store: Store, files: list[Path]) -> dict[str, int]:
+    owner: dict[str, int] = {}
+    for i, ids in enumerate(store.ids_in(files)):
+        for oid in ids:
+            owner.setdefault(oid, i)
+    return owner
+
+
+def merge_table(store: Store, table: str, param_hash: str | None, files: list[Path], target_bytes: float,
+                metadata: dict[str, str]) -> list[Path]:
+    """Rewrite `files` as sorted, contiguous shards `TABLE/part-i-of-n.parquet`; return them."""
+    schema = get_schema(table)
+    owner = _first_file_owner(store, files)
+    ids = sorted(owner)
+    old_parts = store.parts(table)
+    if not ids:
+        for p in old_parts:
+            p.unlink()
+        return []
+    total = sum(f.stat().st_size for f in files)
+    n = max(1, min(len(ids), math.ceil(total / target_bytes)))
+    bounds = [round(i * len(ids) / n) for i in range(n + 1)]
+    new_parts = []
+    ds = pads.dataset([str(f) for f in files], format="parquet")
+    for i in range(n):
+        group = ids[bounds[i]:bounds[i + 1]]
+        pieces = []
+        for fi, f in enumerate(files):
+            mine = [o for o in group if owner[o] == fi]
+            if mine:
+                pieces.append(pads.dataset(str(f), format="parquet").to_table(filter=pads.field("object_id").isin(mine)))
+        t = pa.concat_tables(pieces).cast(schema.arrow_schema) if pieces else schema.arrow_schema.empty_table()
+        t = t.sort_by([(k, "ascending") for k in schema.key])
+        path = store.table_dir(table) / part_name(i, n)
+        atomic_write_parquet(path, t, metadata)
+        new_parts.append(path)
+    del ds
+    keep = set(new_parts)
+    for p in old_parts:
+        if p not in keep:
+            p.unlink(missing_ok=True)
+    return new_parts
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version(), "deformgrasp": __version__}
+    for name in KEY_PACKAGES:
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def finalize(store: Store, recipe, plans: dict[str, StagePlan], source=None, *, wait: bool = False) -> bool:
+    """Merge every stage's rows and errors and write the realized manifest. False if another
+    process holds the lock (it is finalizing the same rows)."""
+    lock = store.state / "finalize.lock"
+    if not _acquire(lock):
+        if not wait:
+            log.info("another task is finalizing %s", store.root)
+            return False
+        while not _acquire(lock):
+            time.sleep(1)
+    try:
+        return _finalize_locked(store, recipe, plans, source)
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _finalize_locked(store: Store, recipe, plans, source) -> bool:
+    target = recipe.run.target_part_mb * 2**20
+    tables: dict[str, dict] = {}
+    stages_state: dict[str, dict] = {}
+    error_files: list[Path] = []
+    for name, p in plans.items():
+        st = store.read_stage_state(name)
+        if not st or st["param_hash"] != p.param_hash:
+            continue
+        stages_state[name] = {"param_hash": p.param_hash, "version": p.version, "table": p.table, "params": p.params}
+        files = store.files(p.table, p.param_hash)
+        meta = {"deformgrasp.param_hash": p.param_hash, "deformgrasp.stage": name, "deformgrasp.version": __version__}
+        chunks = store.chunks(p.table, p.param_hash)
+        parts = merge_table(store, p.table, p.param_hash, files, target, meta) if files else []
+        for c in chunks:
+            c.unlink(missing_ok=True)
+        tables[p.table] = _describe(parts, p.table, p.param_hash)
+        error_files += store.error_chunks(name, p.param_hash)
+
+    # Errors of every stage in one table; rows of stages whose parameters changed are dropped.
+    current = {(n, s["param_hash"]) for n, s in stages_state.items()}
+    err_parts = store.parts("errors")
+    kept_old = []
+    if err_parts:
+        old = pads.dataset([str(p) for p in err_parts], format="parquet").to_table()
+        mask = pc.is_in(pc.binary_join_element_wise(old.column("stage"), old.column("param_hash"), "\x00"),
+                        pa.array([f"{a}\x00{b}" for a, b in current] or [""]))
+        kept_old = [old.filter(mask)]
+    pieces = kept_old + [pads.dataset(str(f), format="parquet").to_table() for f in error_files]
+    errs = pa.concat_tables(pieces) if pieces else None
+    if errs is not None and errs.num_rows:
+        errs = errs.sort_by([("stage", "ascending"), ("object_id", "ascending")])
+        # An object may have been retried: keep one row per (stage, object).
+        seen, keep = set(), []
+        for i, (s, o) in enumerate(zip(errs.column("stage").to_pylist(), errs.column("object_id").to_pylist())):
+            if (s, o) not in seen:
+                seen.add((s, o))
+                keep.append(i)
+        errs = errs.take(pa.array(keep, pa.int64()))
+        path = store.table_dir("errors") / part_name(0, 1)
+        atomic_write_parquet(path, errs, {"deformgrasp.version": __version__})
+        for p in err_parts:
+            if p != path:
+                p.unlink(missing_ok=True)
+        tables["errors"] = _describe([path], "errors", None)
+    else:
+        for p in err_parts:
+            p.unlink(missing_ok=True)
+    for f in error_files:
+        f.unlink(missing_ok=True)
+
+    manifest = {
+        "deformgrasp_version": __version__,
+        "finalized_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "source": {"spec": source.spec if source else recipe.source, "root": str(source.root) if source else None},
+        "seeds": {"recipe_seed": recipe.seed,
+                  "rule": "object seed = int(sha256(json(['seed', recipe_seed, stage, object_id]))[:15], 16)"},
+        "recipe": recipe.model_dump(mode="json"),
+        "stages": stages_state,
+        "tables": tables,
+        "versions": _versions(),
+    }
+    atomic_write_text(store.manifest_path, yaml.safe_dump(manifest, sort_keys=False, width=120))
+    atomic_write_text(store.root / "README.md", dataset_card(tables))
+    log.info("finalized %s: %s", store.root, ", ".join(f"{t}={d['rows']}" for t, d in tables.items()))
+    return True
+
+
+def _describe(parts: list[Path], table: str, param_hash: str | None) -> dict:
+    import pyarrow.parquet as pq
+
+    files = []
+    for p in parts:
+        files.append({"path": p.relative_to(p.parent.parent).as_posix(), "rows": pq.read_metadata(p).num_rows,
+                      "bytes": p.stat().st_size, "sha256": file_sha256(p)})
+    return {"schema_version": get_schema(table).version, "param_hash": param_hash,
+            "rows": sum(f["rows"] for f in files), "files": files}
+
+
+def dataset_card(tables: dict[str, dict]) -> str:
+    """A Hugging Face dataset card whose `configs` name each table, so
+    `datasets.load_dataset(OUT, "grasps")` works with no deformgrasp code."""
+    lines = ["---", "configs:"]
+    for t in tables:
+        lines += [f"- config_name: {t}", "  data_files:", "  - split: train", f"    path: {t}/part-*.parquet"]
+    lines += ["---", "", "# deformgrasp dataset", "",
+              "Made by deformgrasp. Each folder is one table of Parquet shards; `data_manifest.yaml` holds the recipe,",
+              "row counts, checksums and versions. Units are metres; see `deformgrasp schema TABLE` for columns.", ""]
+    for t, d in tables.items():
+        lines.append(f"- `{t}`: {d['rows']} rows in {len(d['files'])} file(s)")
+    return "\n".join(lines) + "\n"

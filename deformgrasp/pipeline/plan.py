@@ -1,0 +1,103 @@
+"""What a run will do: each stage's parameter hash, and the checks against what is stored.
+
+A stage's hash covers everything that shapes its rows: its name, code version and
+parameters, the recipe seed, the recipe keys it names, and the hashes of the stages it
+reads. So a changed upstream parameter changes every dependent hash too, and stored
+rows are never mixed with rows made another way.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .hashing import digest
+from .store import Store, file_param_hash
+
+
+class RunRefused(RuntimeError):
+    """The output folder holds rows made another way; the message says how to proceed."""
+
+
+@dataclass(frozen=True)
+class StagePlan:
+    name: str
+    table: str
+    reads: tuple[str, ...]   # tables it reads, `objects` included for non-root stages
+    param_hash: str
+    params: dict
+    version: int
+    shaping: dict  # everything besides upstream hashes that entered the hash, for messages
+
+
+def make_plan(recipe) -> dict[str, StagePlan]:
+    from ..stages import REGISTRY
+
+    data = recipe.model_dump(mode="json")
+    by_table: dict[str, StagePlan] = {}
+    plans: dict[str, StagePlan] = {}
+    for s in REGISTRY:
+        reads = s.reads if s.enumerate is not None else ("objects", *s.reads)
+        params = data["stages"][s.name]
+        keys = {k: data[k] for k in s.recipe_keys}
+        h = digest(s.name, s.version, params, recipe.seed, keys, [by_table[t].param_hash for t in reads])
+        shaping = {"stages": {s.name: params}, "seed": recipe.seed, "version": s.version, **keys}
+        p = StagePlan(s.name, s.table, tuple(reads), h, params, s.version, shaping)
+        plans[s.name] = p
+        by_table[s.table] = p
+    return plans
+
+
+def dependents(plans: dict[str, StagePlan], name: str) -> list[str]:
+    """`name` and every stage that reads, directly or not, what it writes."""
+    out = [name]
+    tables = {plans[name].table}
+    for p in plans.values():
+        if p.name not in out and tables & set(p.reads):
+            out.append(p.name)
+            tables.add(p.table)
+    return out
+
+
+def stored_hashes(store: Store, plan: StagePlan) -> set[str]:
+    """Parameter hashes of rows already stored for this stage (merged or not)."""
+    found = set(store.chunk_hashes(plan.table))
+    found |= {h for h in (file_param_hash(p) for p in store.parts(plan.table)) if h}
+    st = store.read_stage_state(plan.name)
+    if st:
+        found.add(st["param_hash"])
+    return found
+
+
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k, "<unset>"), new.get(k, "<unset>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {a!r} -> {b!r}")
+    return out
+
+
+def check_conflicts(store: Store, plans: dict[str, StagePlan], selected: list[str], force: set[str]) -> list[str]:
+    """Stages whose stored rows differ from the plan. Returns the stages to purge (forced);
+    raises RunRefused for the others, naming the flag that forces them."""
+    purge: list[str] = []
+    for name in selected:
+        p = plans[name]
+        other = stored_hashes(store, p) - {p.param_hash}
+        if not other:
+            continue
+        if name in force or "all" in force:
+            purge += [d for d in dependents(plans, name) if d not in purge]
+            continue
+        st = store.read_stage_state(name) or {}
+        diff = _differences(st.get("shaping", {}), p.shaping) if st.get("shaping") is not None else []
+        why = ("; ".join(diff[:4]) + (" …" if len(diff) > 4 else "")) if diff else \
+            "an upstream stage, the seed, the source or the stage's code version changed"
+        if name == "ingest":
+            lead = f"{store.root} was made by another recipe (ingest: {why})"
+        else:
+            lead = f"stage {name!r} in {store.root} holds rows made with other parameters ({why})"
+        raise RunRefused(f"{lead}; rerun with --force {name} to recompute it and the stages after it "
+                         f"({', '.join(dependents(plans, name)[1:]) or 'none'}), or use another --out")
+    return purge

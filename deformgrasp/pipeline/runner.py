@@ -1,0 +1,277 @@
+"""Running stages over objects: selection, sharding, chunking, dispatch, resume and crash recovery.
+
+Resume is one rule applied per stage: an object is done when its rows or its errors row
+are stored under the stage's current parameter hash. A rerun of the same command
+therefore does only what is missing, and a finished stage costs one read of its
+`object_id` columns.
+"""
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from .executors import map_unordered
+from .hashing import shard_of
+from .plan import StagePlan, check_conflicts, make_plan
+from .store import Store, atomic_write_text
+from .worker import ChunkResult, ChunkTask, run_chunk
+
+log = logging.getLogger("deformgrasp.runner")
+
+MAX_POOL_RESTARTS = 6
+
+
+class FailFast(RuntimeError):
+    pass
+
+
+@dataclass
+class StageSummary:
+    stage: str
+    target: int = 0
+    done: int = 0          # processed now, with rows
+    failed: int = 0        # processed now, errors row
+    skipped: int = 0       # already done before this run
+    upstream_failed: int = 0
+    upstream_missing: int = 0
+    seconds: float = 0.0
+
+
+@dataclass
+class RunSummary:
+    stages: list[StageSummary] = field(default_factory=list)
+    finalized: bool = False
+
+    @property
+    def failed(self) -> int:
+        return sum(s.failed for s in self.stages)
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Which objects a command covers: categories, a limit, and this task's shard."""
+    categories: tuple[str, ...] = ()
+    limit: int | None = None
+    shard_index: int = 0
+    num_shards: int = 1
+
+    def pick(self, rows: list[dict]) -> list[dict]:
+        if self.categories:
+            keep = set(self.categories)
+            rows = [r for r in rows if r.get("category") in keep or r.get("synset") in keep]
+        rows = sorted(rows, key=lambda r: r["object_id"])
+        if self.limit is not None:
+            rows = rows[: self.limit]
+        if self.num_shards > 1:
+            rows = [r for r in rows if shard_of(r["object_id"], self.num_shards) == self.shard_index]
+        return rows
+
+
+def purge_stage(store: Store, plan: StagePlan) -> None:
+    """Remove every stored row and error of one stage (used by --force)."""
+    import pyarrow.dataset as pads
+
+    from .store import atomic_write_parquet
+
+    for d in (store.table_dir(plan.table), store.state / "chunks" / plan.table, store.state / "errors" / plan.name,
+              store.inflight_dir(plan.name)):
+        if d.exists():
+            shutil.rmtree(d)
+    parts = store.parts("errors")
+    if parts:
+        t = pads.dataset([str(p) for p in parts], format="parquet").to_table()
+        kept = t.filter(pads.field("stage") != plan.name)
+        for p in parts:
+            p.unlink()
+        if kept.num_rows:
+            from .store import part_name
+            atomic_write_parquet(store.table_dir("errors") / part_name(0, 1), kept)
+    f = store.stage_file(plan.name)
+    if f.exists():
+        f.unlink()
+    log.info("purged stage %s", plan.name)
+
+
+def drop_failures(store: Store, plan: StagePlan) -> int:
+    """Forget the errors rows of a stage so its failed objects are tried again (--retry-failed)."""
+    import pyarrow.dataset as pads
+
+    from .store import atomic_write_parquet, part_name
+
+    n = 0
+    d = store.error_dir(plan.name, plan.param_hash)
+    if d.exists():
+        n += len(list(d.glob("chunk-*.parquet")))
+        shutil.rmtree(d)
+    parts = store.parts("errors")
+    if parts:
+        t = pads.dataset([str(p) for p in parts], format="parquet").to_table()
+        mask = (pads.field("stage") != plan.name)
+        kept = t.filter(mask)
+        if kept.num_rows != t.num_rows:
+            n += t.num_rows - kept.num_rows
+            for p in parts:
+                p.unlink()
+            if kept.num_rows:
+                atomic_write_parquet(store.table_dir("errors") / part_name(0, 1), kept)
+    shutil.rmtree(store.inflight_dir(plan.name), ignore_errors=True)
+    return n
+
+
+def _chunks(ids: list[str], size: int) -> list[tuple[str, ...]]:
+    return [tuple(ids[i:i + size]) for i in range(0, len(ids), size)]
+
+
+def run_stage(store: Store, recipe, plans: dict[str, StagePlan], name: str, sel: Selection, *,
+              source_root: Path, workers: int = 1, backend: str = "loky", scheduler: str | None = None,
+              fail_fast: bool = False, on_progress: Callable[[str, int, int], None] | None = None,
+              chunk_size: int | None = None) -> StageSummary:
+    from ..stages import get as get_stage
+
+    stage = get_stage(name)
+    plan = plans[name]
+    summ = StageSummary(stage=name)
+    t0 = time.perf_counter()
+    recipe_json = recipe.model_dump(mode="json")
+    input_hashes = {t: next(p.param_hash for p in plans.values() if p.table == t) for t in plan.reads}
+
+    if stage.enumerate is not None:
+        candidates = {c["object_id"]: c for c in sel.pick(list(stage.enumerate(recipe)))}
+        target = sorted(candidates)
+    else:
+        candidates = {}
+        objects_plan = next(p for p in plans.values() if p.table == "objects")
+        have, _ = store.done_ids("objects", objects_plan.name, objects_plan.param_hash)
+        import pyarrow.dataset as pads
+        files = store.files("objects", objects_plan.param_hash)
+        rows = pads.dataset([str(f) for f in files], format="parquet").to_table(
+            columns=["object_id", "category", "synset"]).to_pylist() if files else []
+        seen, uniq = set(), []
+        for r in rows:
+            if r["object_id"] not in seen:
+                seen.add(r["object_id"])
+                uniq.append(r)
+        target = [r["object_id"] for r in sel.pick(uniq)]
+        # Objects an upstream stage failed on (or has not reached) cannot be processed here.
+        ready = set(target)
+        for t in stage.reads:
+            up = next(p for p in plans.values() if p.table == t)
+            up_have, up_failed = store.done_ids(t, up.name, up.param_hash)
+            summ.upstream_failed += len(ready & up_failed)
+            missing = ready - up_have - up_failed
+            if missing:
+                summ.upstream_missing += len(missing)
+                log.warning("%s: %d objects not yet processed by %s; run that stage first", name, len(missing), up.name)
+            ready &= up_have
+        target = sorted(ready)
+
+    have, failed = store.done_ids(plan.table, name, plan.param_hash)
+    done_before = set(target) & (have | failed)
+    pending = [i for i in target if i not in done_before]
+    summ.target = len(target) + summ.upstream_failed + summ.upstream_missing
+    summ.skipped = len(done_before)
+    if on_progress:
+        on_progress(name, 0, len(pending))
+    if not pending:
+        summ.seconds = time.perf_counter() - t0
+        return summ
+
+    size = chunk_size or recipe.run.chunk_size
+    # Small runs on several workers: shrink chunks so every worker gets work.
+    if workers > 1 and len(pending) < size * workers * 2:
+        size = max(1, len(pending) // (workers * 2) or 1)
+
+    def tasks_for(ids: list[str], per: int) -> list[ChunkTask]:
+        return [ChunkTask(out=str(store.root), stage=name, param_hash=plan.param_hash, ids=c, recipe=recipe_json,
+                          source_root=str(source_root), input_hashes=input_hashes,
+                          candidates=tuple(candidates[i] for i in c) if candidates else (),
+                          timeout_s=recipe.run.timeout_s) for c in _chunks(ids, per)]
+
+    restarts = 0
+    todo = pending
+    while todo:
+        try:
+            for res in map_unordered(run_chunk, tasks_for(todo, size), backend=backend, workers=workers,
+                                     scheduler=scheduler):
+                _account(summ, res, on_progress)
+                if fail_fast and res.failed:
+                    oid, err, msg = res.failed[0]
+                    raise FailFast(f"{name} failed on {oid}: {err}: {msg}")
+            break
+        except FailFast:
+            raise
+        except Exception as e:  # a worker died (native crash, OOM kill): find what is left and go on
+            if not _is_worker_death(e) or restarts >= MAX_POOL_RESTARTS:
+                raise
+            restarts += 1
+            have, failed = store.done_ids(plan.table, name, plan.param_hash)
+            todo = [i for i in pending if i not in have | failed]
+            # Run what is left one object per task, so the next death names its object.
+            size = 1
+            log.warning("%s: a worker died (%s); %d objects left, retrying them one per task",
+                        name, type(e).__name__, len(todo))
+    summ.seconds = time.perf_counter() - t0
+    return summ
+
+
+def _is_worker_death(e: Exception) -> bool:
+    names = {type(e).__name__} | {c.__name__ for c in type(e).__mro__}
+    return bool(names & {"TerminatedWorkerError", "BrokenProcessPool", "KilledWorker", "CommClosedError"})
+
+
+def _account(summ: StageSummary, res: ChunkResult, on_progress) -> None:
+    summ.done += len(res.done)
+    summ.failed += len(res.failed)
+    if on_progress:
+        on_progress(summ.stage, len(res.done) + len(res.failed), -1)
+
+
+def run(out: str | Path, recipe, *, stages: list[str] | None = None, sel: Selection = Selection(),
+        workers: int = 1, backend: str = "loky", scheduler: str | None = None, force: set[str] = frozenset(),
+        retry_failed: bool = False, fail_fast: bool = False, finalize: bool = True,
+        on_progress: Callable[[str, int, int], None] | None = None, chunk_size: int | None = None) -> RunSummary:
+    """Run `stages` (all by default, in registry order) over the selected objects."""
+    from ..sources import resolve
+    from ..stages import REGISTRY
+    from .finalize import finalize as do_finalize
+    from .finalize import mark_shard_done
+
+    store = Store(out)
+    plans = make_plan(recipe)
+    order = [s.name for s in REGISTRY]
+    selected = order if not stages else [s for s in order if s in set(stages)]
+    unknown = set(stages or ()) - set(order)
+    if unknown:
+        raise KeyError(f"unknown stage {sorted(unknown)[0]!r}; stages are: {', '.join(order)}")
+    bad_force = set(force) - set(order) - {"all"}
+    if bad_force:
+        raise KeyError(f"--force names unknown stage {sorted(bad_force)[0]!r}; stages are: {', '.join(order)}")
+    source = resolve(recipe.source)
+
+    for name in check_conflicts(store, plans, selected, set(force)):
+        purge_stage(store, plans[name])
+    store.root.mkdir(parents=True, exist_ok=True)
+    for name in selected:
+        p = plans[name]
+        store.write_stage_state(name, {"param_hash": p.param_hash, "params": p.params, "version": p.version,
+                                       "table": p.table, "shaping": p.shaping})
+        if retry_failed:
+            n = drop_failures(store, p)
+            if n:
+                log.info("%s: retrying failed objects (%d error files/rows dropped)", name, n)
+    atomic_write_text(store.state / "source.txt", source.spec + "\n")
+
+    summary = RunSummary()
+    for name in selected:
+        summary.stages.append(run_stage(store, recipe, plans, name, sel, source_root=source.root, workers=workers,
+                                        backend=backend, scheduler=scheduler, fail_fast=fail_fast,
+                                        on_progress=on_progress, chunk_size=chunk_size))
+    if finalize:
+        all_in = mark_shard_done(store, plans, selected, sel)
+        if all_in:
+            summary.finalized = do_finalize(store, recipe, plans, source)
+    return summary

@@ -1,0 +1,43 @@
+"""`deformgrasp status`: per stage, how many objects are done, failed and pending."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from .plan import make_plan
+from .store import Store
+
+
+@dataclass
+class StageStatus:
+    stage: str
+    table: str
+    done: int
+    failed: int
+    pending: int
+    unmerged_chunks: int
+    param_hash: str | None
+    stale: bool  # stored rows were made with parameters other than the recipe's
+
+
+def status(out: str | Path, recipe) -> list[StageStatus]:
+    from ..stages import REGISTRY
+
+    store = Store(out)
+    plans = make_plan(recipe)
+    objects_plan = next(p for p in plans.values() if p.table == "objects")
+    st0 = store.read_stage_state(objects_plan.name)
+    obj_hash = st0["param_hash"] if st0 else objects_plan.param_hash
+    n_objects = len(store.done_ids("objects", objects_plan.name, obj_hash)[0])
+    out_rows = []
+    for s in REGISTRY:
+        st = store.read_stage_state(s.name)
+        h = st["param_hash"] if st else plans[s.name].param_hash
+        have, failed = store.done_ids(s.table, s.name, h)
+        if s.enumerate is not None:
+            pending = 0
+        else:
+            pending = max(0, n_objects - len(have) - len(failed))
+        out_rows.append(StageStatus(s.name, s.table, len(have), len(failed), pending, len(store.chunks(s.table, h)),
+                                    h if st else None, bool(st) and st["param_hash"] != plans[s.name].param_hash))
+    return out_rows

@@ -1,0 +1,188 @@
+"""The output folder: where each table's files live, atomic writes, and which objects are done.
+
+Layout of OUT (documented in the README):
+    OUT/<table>/part-00000-of-00004.parquet    merged shards (Hugging Face Hub names)
+    OUT/data_manifest.yaml                      realized recipe, files, counts, sha256, versions
+    OUT/README.md                               dataset card: `datasets.load_dataset(OUT, "<table>")`
+    OUT/logs/                                   one log file per command
+    OUT/.deformgrasp/stages/<stage>.json        parameter hash and parameters of stored rows
+    OUT/.deformgrasp/chunks/<table>/<hash>/     rows written by workers, not merged yet
+    OUT/.deformgrasp/errors/<stage>/<hash>/     errors rows written by workers
+    OUT/.deformgrasp/inflight/<stage>/          one marker per object being processed now
+    OUT/.deformgrasp/shards/<run>/              completion markers of array tasks
+
+Every file is written to a sibling temporary name and renamed into place, so a reader or
+a kill at any moment sees either the old file or the new one. Chunk names derive from
+their content's object ids, so two tasks writing the same folder never pick one name for
+different rows, and a redone chunk replaces its earlier copy.
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import uuid
+from pathlib import Path
+from typing import Iterable
+
+import pyarrow as pa
+import pyarrow.dataset as pads
+import pyarrow.parquet as pq
+
+from .hashing import digest
+
+STATE = ".deformgrasp"
+
+
+def _tmp_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_name(path)
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_parquet(path: Path, table: pa.Table, metadata: dict[str, str] | None = None) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if metadata:
+        meta = dict(table.schema.metadata or {})
+        meta.update({k.encode(): v.encode() for k, v in metadata.items()})
+        table = table.replace_schema_metadata(meta)
+    tmp = _tmp_name(path)
+    # Row groups of modest size keep filtered reads by object_id cheap.
+    pq.write_table(table, tmp, compression="zstd", row_group_size=2048)
+    with open(tmp, "rb+") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def part_name(i: int, n: int) -> str:
+    return f"part-{i:05d}-of-{n:05d}.parquet"
+
+
+class Store:
+    """Paths and reads of one output folder. Holds no state beyond the root path."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+
+    # -- paths ---------------------------------------------------------------
+    @property
+    def state(self) -> Path:
+        return self.root / STATE
+
+    def table_dir(self, table: str) -> Path:
+        return self.root / table
+
+    def chunk_dir(self, table: str, param_hash: str) -> Path:
+        return self.state / "chunks" / table / param_hash
+
+    def error_dir(self, stage: str, param_hash: str) -> Path:
+        return self.state / "errors" / stage / param_hash
+
+    def inflight_dir(self, stage: str) -> Path:
+        return self.state / "inflight" / stage
+
+    def stage_file(self, stage: str) -> Path:
+        return self.state / "stages" / f"{stage}.json"
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.root / "data_manifest.yaml"
+
+    # -- listing ---------------------------------------------------------------
+    def parts(self, table: str) -> list[Path]:
+        d = self.table_dir(table)
+        return sorted(d.glob("part-*.parquet")) if d.is_dir() else []
+
+    def chunks(self, table: str, param_hash: str) -> list[Path]:
+        d = self.chunk_dir(table, param_hash)
+        return sorted(d.glob("chunk-*.parquet")) if d.is_dir() else []
+
+    def error_chunks(self, stage: str, param_hash: str) -> list[Path]:
+        d = self.error_dir(stage, param_hash)
+        return sorted(d.glob("chunk-*.parquet")) if d.is_dir() else []
+
+    def chunk_hashes(self, table: str) -> list[str]:
+        d = self.state / "chunks" / table
+        return sorted(p.name for p in d.iterdir() if p.is_dir() and any(p.iterdir())) if d.is_dir() else []
+
+    def files(self, table: str, param_hash: str) -> list[Path]:
+        """Every file holding rows of `table` made with `param_hash`: merged parts first, then chunks."""
+        return [p for p in self.parts(table) if file_param_hash(p) == param_hash] + self.chunks(table, param_hash)
+
+    # -- stage state -------------------------------------------------------------
+    def read_stage_state(self, stage: str) -> dict | None:
+        f = self.stage_file(stage)
+        return json.loads(f.read_text()) if f.is_file() else None
+
+    def write_stage_state(self, stage: str, state: dict) -> None:
+        atomic_write_text(self.stage_file(stage), json.dumps(state, indent=2, sort_keys=True))
+
+    # -- reading -----------------------------------------------------------------
+    def ids_in(self, files: Iterable[Path]) -> list[set[str]]:
+        return [set(pq.read_table(f, columns=["object_id"]).column(0).to_pylist()) for f in files]
+
+    def done_ids(self, table: str, stage: str, param_hash: str) -> tuple[set[str], set[str]]:
+        """(objects with rows, objects with an errors row) for this stage at this hash."""
+        have: set[str] = set()
+        for s in self.ids_in(self.files(table, param_hash)):
+            have |= s
+        failed: set[str] = set()
+        for s in self.ids_in(self.error_chunks(stage, param_hash)):
+            failed |= s
+        merged = self.merged_errors(stage, param_hash)
+        failed |= set(merged.column("object_id").to_pylist()) if merged is not None else set()
+        return have, failed - have
+
+    def merged_errors(self, stage: str, param_hash: str | None = None) -> pa.Table | None:
+        parts = self.parts("errors")
+        if not parts:
+            return None
+        expr = pads.field("stage") == stage
+        if param_hash is not None:
+            expr = expr & (pads.field("param_hash") == param_hash)
+        return pads.dataset([str(p) for p in parts], format="parquet").to_table(filter=expr)
+
+    def read_rows(self, table: str, param_hash: str, ids: Iterable[str], columns: list[str] | None = None) -> pa.Table:
+        """Rows of `table` for `ids`. An object found in two files (a merge cut short) is taken
+        from the first file only, so readers never see it twice."""
+        ids = list(ids)
+        files = self.files(table, param_hash)
+        if not files:
+            raise FileNotFoundError(f"table {table!r} has no rows made with parameters {param_hash}")
+        pieces, seen = [], set()
+        flt = pads.field("object_id").isin(ids)
+        for f in files:
+            t = pads.dataset(str(f), format="parquet").to_table(filter=flt, columns=columns)
+            if t.num_rows == 0:
+                continue
+            got = set(t.column("object_id").to_pylist())
+            dup = got & seen
+            if dup:
+                t = t.filter(pa.compute.invert(pa.compute.is_in(t.column("object_id"), pa.array(sorted(dup)))))
+            seen |= got
+            pieces.append(t)
+        if not pieces:
+            return pads.dataset(str(files[0]), format="parquet").schema.empty_table()
+        return pa.concat_tables(pieces, promote_options="none")
+
+
+def file_param_hash(path: Path) -> str | None:
+    meta = pq.read_schema(path).metadata or {}
+    v = meta.get(b"deformgrasp.param_hash")
+    return v.decode() if v else None
+
+
+def chunk_name(stage: str, param_hash: str, ids: Iterable[str]) -> str:
+    return f"chunk-{digest(stage, param_hash, sorted(ids), n=20)}.parquet"

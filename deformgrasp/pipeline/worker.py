@@ -1,0 +1,231 @@
+"""One work unit: a chunk of objects through one stage, written as one chunk file.
+
+Runs wherever the executor puts it (this process, a loky worker, a Dask worker). It
+reads its inputs by path from the output folder, so nothing large travels through the
+scheduler, and it writes its own results before returning, so a parent killed at any
+moment loses at most the chunks still in flight.
+
+Failure handling per object:
+- an exception becomes an errors row (error = the exception class, message = one line);
+- over the per-object time limit becomes `Timeout` (enforced with SIGALRM where the
+  worker runs tasks on its main thread: this process and loky workers);
+- a process that dies mid-object (a native abort) leaves its in-flight marker behind;
+  the object is retried, and when the process has died on it twice it is recorded as
+  `Crash` instead of being tried a third time.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import tempfile
+import threading
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from .. import __version__
+from ..schemas import errors as errors_schema
+from ..schemas import get as get_schema
+from .hashing import object_seed
+from .rows import rows_to_table
+from .store import Store, atomic_write_parquet, chunk_name
+
+log = logging.getLogger("deformgrasp.worker")
+
+CRASH_LIMIT = 2  # deaths on one object before it is recorded as a crash
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    out: str
+    stage: str
+    param_hash: str
+    ids: tuple[str, ...]
+    recipe: dict
+    source_root: str
+    input_hashes: dict = field(default_factory=dict)  # table -> parameter hash of its rows
+    candidates: tuple = ()  # root stage only: the candidate dicts of `ids`
+    timeout_s: float = 600.0
+
+
+@dataclass
+class ChunkResult:
+    stage: str
+    done: list[str] = field(default_factory=list)
+    failed: list[tuple[str, str, str]] = field(default_factory=list)  # (object_id, error, message)
+    rows: int = 0
+    seconds: float = 0.0
+
+
+class ObjectTimeout(Exception):
+    pass
+
+
+@contextmanager
+def time_limit(seconds: float):
+    """Raise ObjectTimeout after `seconds`, where signals can be used (main thread, Unix)."""
+    usable = hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
+    if not usable or seconds <= 0:
+        yield
+        return
+
+    def _raise(signum, frame):
+        raise ObjectTimeout(f"over the per-object limit of {seconds:g} s")
+
+    old = signal.signal(signal.SIGALRM, _raise)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text[:500]
+
+
+# -- in-flight markers --------------------------------------------------------------
+_HOST = socket.gethostname()
+
+
+def _marker(store: Store, stage: str, object_id: str) -> Path:
+    return store.inflight_dir(stage) / f"{object_id}@{_HOST}@{os.getpid()}"
+
+
+def _is_stale(path: Path, timeout_s: float) -> bool:
+    try:
+        _, host, pid = path.name.rsplit("@", 2)
+    except ValueError:
+        return True
+    if host == _HOST:
+        if int(pid) == os.getpid():
+            return False
+        try:
+            os.kill(int(pid), 0)
+            return False
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+    # Another host: its process would have timed out by now.
+    try:
+        return time.time() - path.stat().st_mtime > timeout_s * 1.5 + 60
+    except FileNotFoundError:
+        return False
+
+
+def earlier_deaths(store: Store, stage: str, object_id: str, timeout_s: float) -> int:
+    d = store.inflight_dir(stage)
+    if not d.is_dir():
+        return 0
+    return sum(1 for p in d.glob(f"{object_id}@*") if _is_stale(p, timeout_s))
+
+
+def clear_markers(store: Store, stage: str, object_id: str) -> None:
+    for p in store.inflight_dir(stage).glob(f"{object_id}@*"):
+        try:
+            p.unlink()
+        except FileNotFoundError:
+            pass
+
+
+# -- the work unit -----------------------------------------------------------------
+def _group(table: pa.Table, ids) -> dict[str, pa.Table]:
+    if table.num_rows == 0:
+        return {i: table for i in ids}
+    col = table.column("object_id").to_numpy(zero_copy_only=False)
+    out = {}
+    for i in ids:
+        idx = np.flatnonzero(col == i)
+        out[i] = table.take(pa.array(idx, pa.int64()))
+    return out
+
+
+def run_chunk(task: ChunkTask) -> ChunkResult:
+    from ..recipe import recipe_model
+    from ..stages import ObjectInput, get as get_stage
+
+    t0 = time.perf_counter()
+    store = Store(task.out)
+    stage = get_stage(task.stage)
+    recipe = recipe_model().model_validate(task.recipe)
+    params = getattr(recipe.stages, stage.name)
+    schema = get_schema(stage.table)
+    result = ChunkResult(stage=stage.name)
+    ids = sorted(task.ids)
+
+    if stage.enumerate is not None:
+        object_rows = {c["object_id"]: c for c in task.candidates}
+        inputs = {i: {} for i in ids}
+    else:
+        objs = store.read_rows("objects", task.input_hashes["objects"], ids)
+        object_rows = {r["object_id"]: r for r in objs.to_pylist()}
+        per_table = {t: _group(store.read_rows(t, task.input_hashes[t], ids), ids) for t in stage.reads}
+        inputs = {i: {t: per_table[t][i] for t in stage.reads} for i in ids}
+
+    tables, err_rows = [], []
+    store.inflight_dir(stage.name).mkdir(parents=True, exist_ok=True)
+    for oid in ids:
+        deaths = earlier_deaths(store, stage.name, oid, task.timeout_s)
+        if deaths >= CRASH_LIMIT:
+            err = ("Crash", f"the worker process died {deaths} times while processing this object "
+                            f"(a native crash or a kill); rerun with --retry-failed to try again")
+        else:
+            marker = _marker(store, stage.name, oid)
+            marker.touch()
+            err = None
+            if os.environ.get("DEFORMGRASP_CRASH_ON") == f"{stage.name}:{oid}":
+                os.abort()  # fault injection for the crash-recovery tests: a real native abort
+            try:
+                seed = object_seed(recipe.seed, stage.name, oid)
+                with tempfile.TemporaryDirectory(prefix="dg-") as scratch:
+                    inp = ObjectInput(object_id=oid, object=object_rows[oid], tables=inputs[oid],
+                                      rng=np.random.default_rng(seed), seed=seed,
+                                      source_root=Path(task.source_root), scratch=Path(scratch))
+                    with time_limit(task.timeout_s):
+                        rows = list(stage.process(inp, params))
+                if not rows:
+                    raise RuntimeError(f"stage {stage.name} produced no rows and gave no reason")
+                for r in rows:
+                    r.setdefault("object_id", oid)
+                tables.append(rows_to_table(schema, rows))
+                result.rows += len(rows)
+            except ObjectTimeout as e:
+                err = ("Timeout", one_line(e))
+            except MemoryError:
+                err = ("MemoryError", "ran out of memory on this object")
+            except Exception as e:  # one object's failure never stops the batch
+                err = (type(e).__name__, one_line(e))
+                log.debug("%s failed on %s:\n%s", stage.name, oid, traceback.format_exc())
+        if err is None:
+            result.done.append(oid)
+        else:
+            result.failed.append((oid, *err))
+            err_rows.append(dict(object_id=oid, stage=stage.name, error=err[0], message=err[1],
+                                 param_hash=task.param_hash))
+            log.warning("%s: %s failed: %s: %s", stage.name, oid, err[0], err[1])
+        # The object is over (its rows are in memory): a later death in this chunk is not its fault.
+        clear_markers(store, stage.name, oid)
+
+    meta = {"deformgrasp.param_hash": task.param_hash, "deformgrasp.stage": stage.name,
+            "deformgrasp.version": __version__}
+    name = chunk_name(stage.name, task.param_hash, ids)
+    # Errors first: if a kill lands between the two writes, the succeeded objects are
+    # simply redone, and the errors file is replaced by an identical one.
+    if err_rows:
+        atomic_write_parquet(store.error_dir(stage.name, task.param_hash) / name,
+                             rows_to_table(errors_schema.SCHEMA, err_rows), meta)
+    if tables:
+        atomic_write_parquet(store.chunk_dir(stage.table, task.param_hash) / name,
+                             pa.concat_tables(tables), meta)
+    result.seconds = time.perf_counter() - t0
+    return result
