@@ -56,6 +56,14 @@ def contains(mesh, points: np.ndarray) -> np.ndarray:
     points : (n, 3) float
     Returns (n,) bool. Points outside the mesh's bounding box are outside without a ray.
     """
+    return contains_checked(mesh, points)[0]
+
+
+def contains_checked(mesh, points: np.ndarray) -> tuple[np.ndarray, int]:
+    """`contains`, plus the number of points whose lines crossed the surface an odd number
+    of times along every direction: their label is a guess. Non-zero means the mesh is
+    not a clean closed surface (open, or shells touching: a ray through a shared face
+    is counted once, not twice)."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     out = np.zeros(len(points), dtype=bool)
     lo, hi = mesh.bounds
@@ -73,4 +81,4 @@ def contains(mesh, points: np.ndarray) -> np.ndarray:
         out[todo] = (before % 2) == 1
         todo = todo[(total % 2) == 1]  # inconsistent lines: try the next direction
     # Lines still odd after every direction keep the last direction's answer.
-    return out
+    return out, len(todo)

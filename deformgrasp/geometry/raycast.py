@@ -153,7 +153,7 @@ def contacts_along_axis(caster: RayCaster, centers: np.ndarray, axes: np.ndarray
     Returns
     -------
     ok : (n,) bool
-      Both fingers found a front-facing surface on the line within the opening.
+      Both fingers found a front-facing surface on the line and width <= max_width.
     c_a, c_b : (n, 3) float64
       Contacts of jaw a and jaw b (NaN where not ok).
     n_a, n_b : (n, 3) float64
@@ -175,7 +175,7 @@ def contacts_along_axis(caster: RayCaster, centers: np.ndarray, axes: np.ndarray
     width = np.linalg.norm(c_b - c_a, axis=1)
     # The fingers must meet the surface in the right order (a before b along the axis).
     ok &= np.einsum("ij,ij->i", c_b - c_a, a) > 0.0
-    ok &= width <= max_width + 2 * margin
+    ok &= width <= max_width  # the jaw cannot open past max_width, margin or not
     nan = np.full((n, 3), np.nan)
     c_a = np.where(ok[:, None], c_a, nan)
     c_b = np.where(ok[:, None], c_b, nan)

@@ -103,32 +103,32 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, max_input_faces: int | N
 # ---------------------------------------------------------------------- surface samples
 
 def sample_lattice(triangles: np.ndarray, spacing: float):
-    """Deterministic surface samples no farther than ~0.6 * spacing from any surface point.
+    """Deterministic surface samples no farther than 0.58 * spacing from any surface point.
 
     triangles : (m, 3, 3) float
     Returns points (k, 3) float64 and tri (k,) int64, the triangle each point lies on.
-    Each triangle is cut into n^2 similar sub-triangles (n = ceil(longest edge / spacing));
-    their centroids are the samples, so a tiny triangle gives exactly one.
+    Triangles are split at the midpoint of their longest edge until no edge is longer
+    than `spacing`; the pieces' centroids are the samples. The count grows with area
+    and edge length, not with the square of the longest edge, so slivers stay cheap.
     """
     tri = np.asarray(triangles, dtype=np.float64)
-    edges = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2).max(axis=1)
-    n_div = np.maximum(1, np.ceil(edges / spacing)).astype(np.int64)
-    pts, ids = [], []
-    for n in np.unique(n_div):
-        sel = np.nonzero(n_div == n)[0]
-        # Barycentric (a, b) of the centroids of the "up" and "down" sub-triangles.
-        i, j = np.nonzero(np.add.outer(np.arange(n), np.arange(n)) <= n - 1)
-        ab = [np.stack([i + 1 / 3, j + 1 / 3], 1)]
-        k = (i + j) <= n - 2
-        ab.append(np.stack([i[k] + 2 / 3, j[k] + 2 / 3], 1))
-        ab = np.concatenate(ab) / n
-        t = tri[sel]
-        p = (t[:, None, 0] + ab[None, :, 0, None] * (t[:, None, 1] - t[:, None, 0])
-             + ab[None, :, 1, None] * (t[:, None, 2] - t[:, None, 0]))
-        pts.append(p.reshape(-1, 3))
-        ids.append(np.repeat(sel, len(ab)))
-    order = np.argsort(np.concatenate(ids), kind="stable")  # independent of grouping
-    return np.concatenate(pts)[order], np.concatenate(ids)[order]
+    ids = np.arange(len(tri))
+    done_p, done_t = [], []
+    while len(tri):
+        e = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)  # edge k runs from corner k to k+1
+        small = e.max(axis=1) <= spacing
+        done_p.append(tri[small].mean(axis=1))
+        done_t.append(ids[small])
+        tri, ids, e = tri[~small], ids[~small], e[~small]
+        k = e.argmax(axis=1)
+        rows = np.arange(len(tri))
+        a, b, c = tri[rows, k], tri[rows, (k + 1) % 3], tri[rows, (k + 2) % 3]
+        mid = 0.5 * (a + b)
+        tri = np.concatenate([np.stack([a, mid, c], 1), np.stack([mid, b, c], 1)])
+        ids = np.concatenate([ids, ids])
+    p, t = np.concatenate(done_p), np.concatenate(done_t)
+    order = np.argsort(t, kind="stable")  # group by source triangle, independent of split depth
+    return p[order], t[order]
 
 
 class SurfaceDistance:
@@ -180,40 +180,64 @@ def offset_surface(dist: SurfaceDistance, lo: np.ndarray, hi: np.ndarray, pitch:
     pad = 3  # nodes beyond the bbox, so the border is free space all round
     origin = lo - pad * pitch
     shape = tuple(int(s) for s in np.ceil((hi - lo) / pitch).astype(int) + 2 * pad + 1)
-    # Band: nodes near a sample. Any node within r of the surface is within
-    # r + 0.6 * spacing < 2 * pitch of a sample, i.e. a corner of its voxel or a neighbour's.
+    # Band: the 8 corner nodes of every voxel holding a sample. A node off the band is
+    # over one pitch from every sample along some axis, so (samples being within
+    # 0.6 * spacing < (1 - barrier) * pitch of the surface) it is farther than r: free.
     cell = np.floor((dist.samples - origin) / pitch).astype(np.int64)
     band = np.zeros(shape, dtype=bool)
     band[cell[:, 0], cell[:, 1], cell[:, 2]] = True
-    band = ndimage.binary_dilation(band, np.ones((3, 3, 3), bool))
     band[1:] |= band[:-1]
     band[:, 1:] |= band[:, :-1]
-    band[:, :, 1:] |= band[:, :, :-1]  # the other corners of each marked voxel
-    nodes = np.argwhere(band)
-    _, d_band, _ = dist.closest(origin + nodes * pitch)
-    cap = 2.0 * pitch  # beyond the band only "far" matters
-    d = np.full(shape, cap, dtype=np.float64)
-    d[band] = np.minimum(d_band, cap)
-    free = d > r
-    labels, _ = ndimage.label(free)
+    band[:, :, 1:] |= band[:, :, :-1]
+    d = np.full(shape, np.inf)
+    d[band] = dist.closest(origin + np.argwhere(band) * pitch)[1]
+    labels, _ = ndimage.label(d > r)
     outside = labels == labels[0, 0, 0]
+    # Outside nodes next to the inside carry the surface; give them their true distance too.
+    inside = ~outside
+    front = outside & ~band & ndimage.binary_dilation(inside, np.ones((3, 3, 3), bool))
+    if front.any():
+        d[front] = dist.closest(origin + np.argwhere(front) * pitch)[1]
+    d = np.minimum(d, 2.0 * pitch)
     # Outside: d - r > 0. Everywhere else strictly negative, so no value sits on the level.
     phi = np.where(outside, d - r, -np.abs(d - r) - 1e-3 * pitch).astype(np.float32)
-    mask = ndimage.binary_dilation(band, np.ones((3, 3, 3), bool))
+    mask = ndimage.binary_dilation(inside, np.ones((3, 3, 3), bool)) & ~ndimage.binary_erosion(inside, np.ones((3, 3, 3), bool))
     verts, faces, _, _ = marching_cubes(phi, level=0.0, spacing=(pitch, pitch, pitch),
-                                        gradient_direction="ascent", allow_degenerate=False, mask=mask)
+                                        gradient_direction="descent", allow_degenerate=False, mask=mask)
     verts = verts.astype(np.float64) + origin
     faces = faces.astype(np.int64)
     return verts, faces
 
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int):
-    """Quadric decimation to at most ~max_faces; (n, 3), (m, 3) -> (n', 3), (m', 3)."""
-    import fast_simplification
+    """At most ~max_faces faces, still a valid solid; (n, 3), (m, 3) -> (n', 3), (m', 3).
 
-    v, f = fast_simplification.simplify(np.ascontiguousarray(vertices, dtype=np.float64),
-                                        np.ascontiguousarray(faces, dtype=np.int32), target_count=int(max_faces))
-    return np.asarray(v, np.float64), np.asarray(f, np.int64)
+    Quadric decimation (fast_simplification) does not promise to keep a mesh closed, so
+    each try is re-validated: its default aggressiveness, then a gentler one, then
+    manifold3d's topology-safe `simplify` with a growing tolerance. None when all fail.
+    """
+    import fast_simplification
+    import manifold3d
+
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f32 = np.ascontiguousarray(faces, dtype=np.int32)
+    for agg in (7.0, 3.0):
+        dv, df = fast_simplification.simplify(v, f32, target_count=int(max_faces), agg=agg)
+        if len(df) <= max_faces * 1.05:
+            dv, df = _tidy(dv, df)
+            if not check_volume(dv, df):
+                return dv, df
+    man = manifold3d.Manifold(manifold3d.Mesh(vert_properties=v.astype(np.float32), tri_verts=f32.astype(np.uint32)))
+    ext = float(np.ptp(v, axis=0).max())
+    tol = ext * 1e-3
+    for _ in range(8):
+        s = man.simplify(tol)
+        if s.num_tri() <= max_faces:
+            out = s.to_mesh()
+            dv, df = _tidy(np.asarray(out.vert_properties, np.float64)[:, :3], np.asarray(out.tri_verts, np.int64))
+            return (dv, df) if not check_volume(dv, df) else None
+        tol *= 2
+    return None
 
 
 def _face_normals(v, f):
@@ -246,7 +270,7 @@ def project_back(vertices: np.ndarray, faces: np.ndarray, dist: SurfaceDistance,
 
 
 def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 128, max_faces: int = 20000,
-                    barrier: float = 0.55, half_thickness: float = 0.25, sample_spacing: float = 0.5,
+                    barrier: float = 0.55, half_thickness: float = 0.25, sample_spacing: float = 0.7,
                     max_input_faces: int | None = 2_000_000, min_resolution: int = 32):
     """A closed, consistently wound, positive-volume version of any triangle mesh.
 
@@ -271,34 +295,39 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 1
     closed = _as_closed(mesh)
     if closed is not None:
         cv, cf, method = closed
-        if len(cf) > max_faces:
-            dv, df = decimate(cv, cf, max_faces)
-            dv, df = _tidy(dv, df)
-            if not check_volume(dv, df):
-                return dv, df, dict(info, method=method + "_decimated", resolution=0)
-        else:
+        if len(cf) <= max_faces:
             return cv, cf, dict(info, method=method, resolution=0)
+        dec = decimate(cv, cf, max_faces)
+        if dec is not None:
+            return dec[0], dec[1], dict(info, method=method + "_decimated", resolution=0)
 
     lo, hi = v.min(axis=0), v.max(axis=0)
     res = int(resolution)
     while True:
         pitch = float((hi - lo).max()) / res
         dist = SurfaceDistance(v, f, sample_spacing * pitch)
-        ov, of = offset_surface(dist, lo, hi, pitch, barrier)
-        ov, of = _tidy(ov, of)
-        ok = not check_volume(ov, of)
-        if ok and len(of) > max_faces:
-            dv, df = _tidy(*decimate(ov, of, max_faces))
-            ok = not check_volume(dv, df)
-            ov, of = dv, df
-        if ok:
+        ov, of = _tidy(*offset_surface(dist, lo, hi, pitch, barrier))
+        problems = check_volume(ov, of)
+        if problems == ["volume %.3g is not positive (inside out)" % _volume(ov, of)]:
+            of = of[:, ::-1].copy()  # marching cubes' orientation convention, not a defect
+            problems = check_volume(ov, of)
+        if not problems and len(of) > max_faces:
+            dec = decimate(ov, of, max_faces)
+            if dec is None:
+                problems = ["decimation broke the solid"]
+            else:
+                ov, of = dec
+        if not problems:
             pv, moved = project_back(ov, of, dist, half_thickness * pitch)
-            if check_volume(pv, of):  # moving vertices cannot break topology, but guard anyway
-                pv, moved = ov, len(ov)
             return pv, of, dict(info, method=f"flood_fill_{res}", resolution=res, moved_back_partly=moved)
         if res // 2 < min_resolution:
-            raise RuntimeError(f"no valid volume down to resolution {res}")
+            raise RuntimeError(f"no valid volume down to resolution {res}: {'; '.join(problems)}")
         res //= 2
+
+
+def _volume(v, f) -> float:
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
 def _tidy(v, f):

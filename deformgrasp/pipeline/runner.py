@@ -18,7 +18,7 @@ from .executors import map_unordered
 from .hashing import shard_of
 from .plan import StagePlan, check_conflicts, make_plan
 from .store import Store, atomic_write_text
-from .worker import ChunkResult, ChunkTask, run_chunk
+from .worker import CRASH_LIMIT, ChunkResult, ChunkTask, earlier_deaths, run_chunk
 
 log = logging.getLogger("deformgrasp.runner")
 
@@ -208,14 +208,31 @@ def run_stage(store: Store, recipe, plans: dict[str, StagePlan], name: str, sel:
             if not _is_worker_death(e) or restarts >= MAX_POOL_RESTARTS:
                 raise
             restarts += 1
-            have, failed = store.done_ids(plan.table, name, plan.param_hash)
-            todo = [i for i in pending if i not in have | failed]
-            # Run what is left one object per task, so the next death names its object.
-            size = 1
-            log.warning("%s: a worker died (%s); %d objects left, retrying them one per task",
-                        name, type(e).__name__, len(todo))
+            todo = _left(store, plan, pending)
+            log.warning("%s: a worker died (%s); %d objects left", name, type(e).__name__, len(todo))
+            # The objects that were in flight are suspects: run each alone, so a second death
+            # names its object and no innocent neighbour is blamed. The worker records an
+            # object as a crash once its process has died on it twice.
+            suspects = [i for i in todo if earlier_deaths(store, name, i, recipe.run.timeout_s) > 0]
+            for oid in suspects:
+                for _ in range(CRASH_LIMIT):
+                    try:
+                        for res in map_unordered(run_chunk, tasks_for([oid], 1), backend=backend,
+                                                 workers=max(2, workers) if backend == "loky" else workers,
+                                                 scheduler=scheduler):
+                            _account(summ, res, on_progress)
+                        break
+                    except Exception as e2:
+                        if not _is_worker_death(e2):
+                            raise
+            todo = _left(store, plan, pending)
     summ.seconds = time.perf_counter() - t0
     return summ
+
+
+def _left(store: Store, plan: StagePlan, pending: list[str]) -> list[str]:
+    have, failed = store.done_ids(plan.table, plan.name, plan.param_hash)
+    return [i for i in pending if i not in have | failed]
 
 
 def _is_worker_death(e: Exception) -> bool:

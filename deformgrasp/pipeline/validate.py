@@ -72,6 +72,8 @@ def validate(out: str | Path) -> list[str]:
             if name == "objects" and object_ids is not None:
                 object_ids |= ids
             elif object_ids is not None:
+                if name == "errors":  # objects that failed ingest never reach `objects`
+                    ids = set(t.filter(pc.field("stage") != "ingest").column("object_id").to_pylist())
                 unknown = ids - object_ids
                 if unknown:
                     problems.append(f"{f['path']}: object_id {sorted(unknown)[0]!r} is not in objects ({len(unknown)} such)")

@@ -41,9 +41,17 @@ def load_mesh(path, process: bool = False):
     import trimesh
 
     try:
-        loaded = trimesh.load(str(path), force="mesh", process=process)
+        loaded = trimesh.load(str(path), process=process)
     except Exception as e:  # trimesh raises many kinds for corrupt files
         raise BadInput(f"cannot read mesh {path.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None
+    if isinstance(loaded, trimesh.PointCloud):
+        raise BadInput(f"{path.name} has {len(loaded.vertices)} vertices but no faces (a point cloud, not a mesh)")
+    if isinstance(loaded, trimesh.Scene):
+        geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
+        if not geoms:
+            kinds = sorted({type(g).__name__ for g in loaded.geometry.values()})
+            raise BadInput(f"{path.name} holds no triangle mesh" + (f" (only {', '.join(kinds)})" if kinds else ""))
+        loaded = trimesh.util.concatenate(geoms)
     if not isinstance(loaded, trimesh.Trimesh):
         raise BadInput(f"{path.name} holds no triangle mesh (got {type(loaded).__name__})")
     if len(loaded.vertices) == 0:

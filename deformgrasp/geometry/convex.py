@@ -1,0 +1,154 @@
+"""Convex decomposition with CoACD, isolated in a child process.
+
+CoACD's assertion failures call abort() and take the whole Python process with them
+(issues #23, #35), and fine settings can run for minutes. So each decomposition runs in
+a fresh `python -m deformgrasp.geometry.convex IN.npz OUT.npz` child started with
+subprocess (not multiprocessing: dask worker processes are daemonic and may not have
+multiprocessing children; a plain subprocess works under loky, dask and the shell).
+A child that dies by a signal or overruns its time limit becomes a `CoacdFailed` with a
+one-line reason; the parent carries on.
+
+Hulls come back re-hulled with qhull (trimesh.convex.convex_hull) so each is a closed,
+outward-wound convex mesh whatever CoACD's triangulation, and are returned as
+(vertices (v, 3) float64, faces (f, 3) int64) pairs.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+# Set (to anything) in the child's environment to make it abort() before running CoACD:
+# lets tests exercise real process death without a mesh that crashes CoACD.
+ABORT_ENV = "DEFORMGRASP_COACD_TEST_ABORT"
+
+
+class CoacdFailed(RuntimeError):
+    """CoACD crashed, timed out or returned nothing; the message says which."""
+
+
+def _signal_name(code: int) -> str:
+    try:
+        return signal.Signals(-code).name
+    except ValueError:
+        return f"signal {-code}"
+
+
+def decompose(vertices: np.ndarray, faces: np.ndarray, options: dict, timeout_s: float,
+              threads: int = 1, workdir: str | Path | None = None, env: dict | None = None):
+    """Run CoACD on a mesh in a child process.
+
+    vertices : (V, 3) float
+    faces    : (F, 3) int
+    options  : keyword arguments of coacd.run_coacd (threshold, max_convex_hull, ...)
+    timeout_s: wall-clock limit for the child, seconds
+    threads  : OpenMP threads the child may use (1: the pipeline parallelises objects)
+    Returns a list of (vertices (v, 3) float64, faces (f, 3) int64) convex hulls.
+    Raises CoacdFailed on a crash, a timeout or an empty result.
+    """
+    with tempfile.TemporaryDirectory(prefix="coacd-", dir=workdir) as tmp:
+        src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
+        np.savez(src, vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces, np.int32),
+                 options=np.array(json.dumps(options)))
+        child_env = dict(os.environ, OMP_NUM_THREADS=str(threads), **(env or {}))
+        t0 = time.monotonic()
+        proc = subprocess.Popen([sys.executable, "-m", "deformgrasp.geometry.convex", str(src), str(dst)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=child_env,
+                                start_new_session=True)
+        try:
+            _, err = proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            _kill(proc)
+            raise CoacdFailed(f"CoACD timed out after {timeout_s:g} s") from None
+        if proc.returncode != 0:
+            tail = err.decode(errors="replace").strip().splitlines()[-1:] if err else []
+            how = (f"exit code {proc.returncode} / {_signal_name(proc.returncode)}" if proc.returncode < 0
+                   else f"exit code {proc.returncode}")
+            raise CoacdFailed(f"CoACD crashed ({how}) after {time.monotonic() - t0:.1f} s"
+                              + (f": {tail[0][:200]}" if tail else ""))
+        with np.load(dst) as out:
+            verts, fcs, voff, foff = out["vertices"], out["faces"], out["voff"], out["foff"]
+    parts = [(verts[voff[i]:voff[i + 1]], fcs[foff[i]:foff[i + 1]]) for i in range(len(voff) - 1)]
+    hulls = [h for h in (_rehull(v) for v, _ in parts) if h is not None]
+    if not hulls:
+        raise CoacdFailed("CoACD returned no convex hull with volume")
+    return hulls
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    # The child leads its own session, so this kills it and only it (and any threads).
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
+
+
+def _rehull(points: np.ndarray):
+    """Closed outward convex hull (vertices, faces) of points, or None if flat or degenerate."""
+    import trimesh
+
+    if len(points) < 4:
+        return None
+    try:
+        h = trimesh.convex.convex_hull(np.asarray(points, dtype=np.float64))
+    except Exception:  # qhull refuses coplanar input
+        return None
+    if not h.volume > 0:
+        return None
+    return np.asarray(h.vertices, dtype=np.float64), np.asarray(h.faces, dtype=np.int64)
+
+
+def hull_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit normals (f, 3) and offsets (f,) of a convex hull: inside iff n.p - d <= 0 for all."""
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return n, np.einsum("ij,ij->i", n, tri[:, 0])
+
+
+def coverage(points: np.ndarray, hulls, tol: float) -> float:
+    """Share of points inside some hull or within `tol` outside all planes of one hull.
+
+    points : (m, 3) float
+    hulls  : list of (vertices, faces)
+    tol    : metres. Distance to a convex hull is at least its largest plane distance,
+             so this is a slightly generous "within tol of a hull" near hull corners.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    best = np.full(len(p), np.inf)
+    for v, f in hulls:
+        n, d = hull_planes(v, f)
+        best = np.minimum(best, (p @ n.T - d).max(axis=1))
+    return float(np.mean(best <= tol)) if len(p) else 1.0
+
+
+def _child(src: str, dst: str) -> None:
+    if os.environ.get(ABORT_ENV):
+        os.abort()
+    import coacd
+
+    coacd.set_log_level("error")  # CoACD logs every iteration at 'info'
+    with np.load(src) as inp:
+        mesh = coacd.Mesh(inp["vertices"], inp["faces"])
+        options = json.loads(str(inp["options"]))
+    parts = coacd.run_coacd(mesh, **options)
+    vs = [np.asarray(v, np.float64).reshape(-1, 3) for v, _ in parts]
+    fs = [np.asarray(f, np.int64).reshape(-1, 3) for _, f in parts]
+    voff = np.concatenate([[0], np.cumsum([len(v) for v in vs])]).astype(np.int64)
+    foff = np.concatenate([[0], np.cumsum([len(f) for f in fs])]).astype(np.int64)
+    tmp = dst + ".tmp.npz"
+    np.savez(tmp, vertices=np.concatenate(vs) if vs else np.zeros((0, 3)),
+             faces=np.concatenate(fs) if fs else np.zeros((0, 3), np.int64), voff=voff, foff=foff)
+    os.replace(tmp, dst)
+
+
+if __name__ == "__main__":
+    _child(sys.argv[1], sys.argv[2])

@@ -1,0 +1,219 @@
+"""Parallel-jaw gripper as three boxes, its grasp frame, and a swept collision test by ray casting.
+
+Owns: the gripper's geometry, the grasp pose convention and choosing a collision-free
+approach direction around the closing axis. Does not own: contacts or quality.
+
+Gripper frame (the `pose` column): x = closing axis (contact_a -> contact_b),
+z = approach (from the palm toward the object), y = z × x (right-handed),
+origin = grasp centre (midpoint of the contacts). In this frame, with the jaws open
+to `w`:
+
+  finger a : x in [-w/2 - t, -w/2],  y in [-fw/2, fw/2],  z in [tip - L, tip]
+  finger b : x in [ w/2, w/2 + t],   same y, z
+  palm     : x in [-w/2 - t, w/2 + t], same y, z in [tip - L - p, tip - L]
+
+t = finger_thickness, fw = finger_width, L = finger_length, tip = tip_past_center,
+p = palm_thickness.
+
+Collision test: the open gripper (w = max_width) is swept along +z from outside the
+object's bounding sphere to its final pose; it collides when the object meets the swept
+volume. Rays along +z on a grid over the gripper's x-y cross-section (spacing
+`spacing`, box edges included) stop at the palm front, or at the fingertips inside a
+finger's column; any hit is a collision. This is stricter than a static overlap test
+(the gripper must also get there) and is exact up to features thinner than the grid
+spacing (a surface tip poking in between grid lines is caught by also testing the
+mesh vertices against the column). All grasps x approaches of one round are one Embree call.
+
+Cost: rays = grasps x approaches tried x grid points (~260 at 2.5 mm); approaches are
+tried in rounds of 1, 1, 2, 4, ..., so a grasp stops costing rays once one is free.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .raycast import RayCaster
+
+
+@dataclass(frozen=True)
+class ParallelJaw:
+    """Sizes in metres. Defaults: Dex-Net's yumi_metal_spline max width 0.05 m and finger
+    radius 0.01 m (finger width = 2 radii, thickness = 1 radius, tip = 1 radius past the
+    contact line); finger length and palm thickness are not in Dex-Net's config (chosen)."""
+
+    max_width: float = 0.05
+    finger_thickness: float = 0.01
+    finger_width: float = 0.02
+    finger_length: float = 0.04
+    tip_past_center: float = 0.01
+    palm_thickness: float = 0.01
+
+    def local_boxes(self, width: float | None = None):
+        """Boxes in the gripper frame: (3, 2, 3) float [finger a, finger b, palm] x [min, max] corners."""
+        w = self.max_width if width is None else float(width)
+        t, fw, L, tip, p = (self.finger_thickness, self.finger_width, self.finger_length,
+                            self.tip_past_center, self.palm_thickness)
+        y, z = (-fw / 2, fw / 2), (tip - L, tip)
+        return np.array([
+            [[-w / 2 - t, y[0], z[0]], [-w / 2, y[1], z[1]]],
+            [[w / 2, y[0], z[0]], [w / 2 + t, y[1], z[1]]],
+            [[-w / 2 - t, y[0], tip - L - p], [w / 2 + t, y[1], tip - L]],
+        ])
+
+
+def grasp_pose(centers: np.ndarray, axes: np.ndarray, approaches: np.ndarray) -> np.ndarray:
+    """Gripper frames in the object frame.
+
+    centers, axes, approaches : (n, 3) float  (axes ⊥ approaches, both unit)
+    returns : (n, 4, 4) float64   columns x = axis, y = approach × axis, z = approach, origin = centre
+    """
+    x = np.asarray(axes, dtype=np.float64)
+    z = np.asarray(approaches, dtype=np.float64)
+    T = np.zeros((len(x), 4, 4))
+    T[:, :3, 0], T[:, :3, 1], T[:, :3, 2] = x, np.cross(z, x), z
+    T[:, :3, 3] = centers
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def gripper_boxes(pose: np.ndarray, width: float | None = None, gripper: ParallelJaw = ParallelJaw()):
+    """The gripper's three boxes at each pose, trimesh-style (a transform and extents per box).
+
+    pose : (n, 4, 4) or (4, 4) float   gripper frames in the object frame
+    width : float                      jaw opening (None: fully open, max_width)
+    returns : transforms (n, 3, 4, 4) float64 box-centre frames, extents (3, 3) float64
+    """
+    P = np.asarray(pose, dtype=np.float64).reshape(-1, 4, 4)
+    lo_hi = gripper.local_boxes(width)
+    centre_local = lo_hi.mean(axis=1)
+    T = np.repeat(P[:, None], 3, axis=1)
+    T[:, :, :3, 3] = P[:, None, :3, 3] + np.einsum("nij,bj->nbi", P[:, :3, :3], centre_local)
+    return T, lo_hi[:, 1] - lo_hi[:, 0]
+
+
+def approach_candidates(centers: np.ndarray, axes: np.ndarray, n_approaches: int,
+                        toward: np.ndarray = np.zeros(3)) -> np.ndarray:
+    """Approach directions around each closing axis, the most promising first.
+
+    The first points from the outside toward `toward` (the object's centre), i.e. the
+    gripper comes from the side of the object the grasp is on; then alternately ±k·360°/n
+    from it.
+
+    centers, axes : (n, 3) float
+    returns : (n, n_approaches, 3) float unit, each ⊥ its axis
+    """
+    a = np.asarray(axes, dtype=np.float64)
+    ref = np.asarray(toward, dtype=np.float64) - centers
+    ref = ref - np.sum(ref * a, axis=1, keepdims=True) * a
+    norm = np.linalg.norm(ref, axis=1)
+    # Where the centre lies on the axis through `toward`, any perpendicular will do.
+    alt = np.cross(a, np.eye(3)[np.argmin(np.abs(a), axis=1)])
+    ref = np.where((norm > 1e-9)[:, None], ref, alt)
+    z0 = ref / np.linalg.norm(ref, axis=1, keepdims=True)
+    y0 = np.cross(a, z0)
+    k = np.arange(n_approaches)
+    step = (k + 1) // 2 * np.where(k % 2 == 1, 1, -1)  # 0, +1, -1, +2, -2, ...
+    theta = 2 * np.pi * step / n_approaches
+    return np.cos(theta)[None, :, None] * z0[:, None] + np.sin(theta)[None, :, None] * y0[:, None]
+
+
+def _sweep_grid(gripper: ParallelJaw, spacing: float):
+    """Ray grid over the open gripper's x-y cross-section: (m, 2) xy and (m,) front z."""
+    w, t, fw = gripper.max_width, gripper.finger_thickness, gripper.finger_width
+
+    def seg(lo, hi):
+        return np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / spacing)) + 1))
+
+    xs = np.unique(np.concatenate([seg(-w / 2 - t, -w / 2), seg(-w / 2, w / 2), seg(w / 2, w / 2 + t)]))
+    ys = seg(-fw / 2, fw / 2)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    xy = np.stack([X.ravel(), Y.ravel()], axis=1)
+    in_finger = np.abs(xy[:, 0]) >= w / 2 - 1e-12
+    front = np.where(in_finger, gripper.tip_past_center, gripper.tip_past_center - gripper.finger_length)
+    return xy, front
+
+
+def swept_collision(caster: RayCaster, poses: np.ndarray, gripper: ParallelJaw = ParallelJaw(),
+                    spacing: float = 0.0025) -> np.ndarray:
+    """Whether the open gripper, moved along its approach to each pose, meets the object.
+
+    poses : (n, 4, 4) float   gripper frames in the object frame
+    returns : (n,) bool       True = collision
+    """
+    P = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    n = len(P)
+    if n == 0:
+        return np.zeros(0, bool)
+    xy, front = _sweep_grid(gripper, spacing)
+    radius = float(np.linalg.norm(caster.vertices, axis=1).max())
+    # Start behind the object's bounding sphere: |c·z + z_far| > radius for any centre c.
+    z_far = -(np.linalg.norm(P[:, :3, 3], axis=1) + radius + 1e-3)  # (n,)
+    R, c = P[:, :3, :3], P[:, :3, 3]
+    origins = (c[:, None] + xy[None, :, 0, None] * R[:, None, :, 0] + xy[None, :, 1, None] * R[:, None, :, 1]
+               + z_far[:, None, None] * R[:, None, :, 2])
+    dirs = np.broadcast_to(R[:, None, :, 2], origins.shape)
+    length = front[None, :] - z_far[:, None]
+    hit, _, _, _ = caster.first_hit(origins.reshape(-1, 3), dirs.reshape(-1, 3), max_dist=length.reshape(-1))
+    collide = hit.reshape(n, len(xy)).any(axis=1)
+    # Rays miss surface tips that poke into the column between grid lines; such a tip is
+    # a mesh vertex inside the swept column, so test the vertices too.
+    todo = np.flatnonzero(~collide)
+    if len(todo):
+        collide[todo] = _vertices_in_sweep(caster.vertices, P[todo], gripper)
+    return collide
+
+
+def _vertices_in_sweep(vertices: np.ndarray, P: np.ndarray, gripper: ParallelJaw, budget: int = 1 << 21) -> np.ndarray:
+    """(n,) bool: some vertex lies in the open gripper's column swept from z = -inf to its front."""
+    w, t, fw = gripper.max_width, gripper.finger_thickness, gripper.finger_width
+    tip, root = gripper.tip_past_center, gripper.tip_past_center - gripper.finger_length
+    out = np.zeros(len(P), bool)
+    step = max(1, budget // max(1, len(vertices)))
+    for lo in range(0, len(P), step):
+        Q = P[lo:lo + step]
+        # vertices in each gripper frame: (k, V, 3) = R^T (v - c)
+        local = np.einsum("kji,kvj->kvi", Q[:, :3, :3], vertices[None] - Q[:, None, :3, 3])
+        x, y, z = local[..., 0], local[..., 1], local[..., 2]
+        ax = np.abs(x)
+        front = np.where(ax >= w / 2, tip, root)
+        inside = (ax <= w / 2 + t) & (np.abs(y) <= fw / 2) & (z <= front)
+        out[lo:lo + step] = inside.any(axis=1)
+    return out
+
+
+def find_approach(caster: RayCaster, centers: np.ndarray, axes: np.ndarray, gripper: ParallelJaw = ParallelJaw(),
+                  n_approaches: int = 16, spacing: float = 0.0025, toward: np.ndarray = np.zeros(3),
+                  first_round: int = 1):
+    """The first collision-free approach of each grasp, in `approach_candidates` order.
+
+    Approaches are tested in rounds of 1, 1, 2, 4, ... (one Embree call per round, only
+    for grasps still without a free approach): most grasps are free at the first try.
+
+    Returns
+    -------
+    approach : (n, 3) float   the chosen approach; the first candidate where none is free
+    free : (n,) bool          a collision-free approach was found
+    tried : (n,) int          approaches tested (for cost accounting)
+    """
+    cands = approach_candidates(centers, axes, n_approaches, toward)
+    n = len(cands)
+    choice = np.zeros(n, np.int64)
+    free = np.zeros(n, bool)
+    tried = np.zeros(n, np.int64)
+    lo, size = 0, max(1, first_round)
+    while lo < n_approaches:
+        todo = np.flatnonzero(~free)
+        if len(todo) == 0:
+            break
+        ks = np.arange(lo, min(lo + size, n_approaches))
+        lo, size = lo + len(ks), (size if lo == 0 else 2 * size)
+        g = np.repeat(todo, len(ks))
+        k = np.tile(ks, len(todo))
+        poses = grasp_pose(centers[g], axes[g], cands[g, k])
+        ok = ~swept_collision(caster, poses, gripper, spacing).reshape(len(todo), len(ks))
+        tried[todo] += len(ks)
+        found = ok.any(axis=1)
+        choice[todo[found]] = ks[np.argmax(ok[found], axis=1)]
+        free[todo[found]] = True
+    return cands[np.arange(n), choice], free, tried

@@ -1,0 +1,141 @@
+"""Headless pybullet rendering: one DIRECT client per process, TinyRenderer or EGL.
+
+Owns: the process's pybullet connection (made once, reused for every object; the scene is
+cleared with resetSimulation between objects), the choice of renderer, turning VisualParts
+into bodies, and one getCameraImage call per view with an exact OpenCV camera.
+
+Renderer choice (`renderer` = auto | tiny | egl):
+- tiny: pybullet's CPU TinyRenderer; always available; deterministic.
+- egl : the eglRenderer plugin (GPU). The plugin "loads" on machines without a GPU and then
+        renders nothing useful, so availability is decided by (1) DEFORMGRASP_EGL=0 disables it,
+        (2) an EGL-capable device node must exist (/dev/nvidia[0-9]* or /dev/dri/renderD*),
+        (3) a probe render of a cube must hit pixels. auto = egl when all three hold, else tiny;
+        an explicit egl that fails raises RuntimeError.
+Pixel sampling: TinyRenderer samples pixel (i, j) half a pixel off OpenGL's centres (+0.5 in x,
+-0.5 in y, measured against rendered planes); `PIXEL_SHIFT` corrects it so every image obeys
+the stored K exactly. EGL follows OpenGL (shift 0; not yet verified on a GPU node).
+"""
+from __future__ import annotations
+
+import glob
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import camera
+
+PIXEL_SHIFT = {"tiny": (0.5, -0.5), "egl": (0.0, 0.0)}
+# TinyRenderer clears depth to just below 1.0 (far plane); anything under this hit a surface.
+ZBUF_HIT = 1.0 - 1e-6
+
+_CLIENT: dict = {}  # pid -> (client id, renderer name, requested renderer); per process, never shared
+
+
+def _egl_devices() -> bool:
+    return bool(glob.glob("/dev/nvidia[0-9]*") or glob.glob("/dev/dri/renderD*"))
+
+
+def _try_egl(p, cid: int) -> bool:
+    """Load the EGL plugin and check that it really renders; unload it again if not."""
+    import pkgutil
+
+    if os.environ.get("DEFORMGRASP_EGL", "") == "0" or not _egl_devices():
+        return False
+    loader = pkgutil.get_loader("eglRenderer")
+    if loader is None:
+        return False
+    plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=cid)
+    if plugin < 0:
+        return False
+    vs = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.1] * 3, physicsClientId=cid)
+    p.createMultiBody(0, -1, vs, physicsClientId=cid)
+    V = p.computeViewMatrix([0.6, 0.4, 0.5], [0, 0, 0], [0, 0, 1], physicsClientId=cid)
+    P = p.computeProjectionMatrixFOV(50, 1, 0.1, 3, physicsClientId=cid)
+    img = p.getCameraImage(32, 32, V, P, renderer=p.ER_BULLET_HARDWARE_OPENGL, physicsClientId=cid)
+    ok = int((np.asarray(img[4]).reshape(-1) >= 0).sum()) > 10
+    p.resetSimulation(physicsClientId=cid)
+    if not ok:
+        p.unloadPlugin(plugin, physicsClientId=cid)
+    return ok
+
+
+def client(renderer: str = "auto") -> tuple[int, str]:
+    """(pybullet client id, renderer used: 'tiny' | 'egl') for this process, connecting once."""
+    import pybullet as p
+
+    pid = os.getpid()
+    have = _CLIENT.get(pid)
+    if have is not None and p.isConnected(physicsClientId=have[0]) and have[2] == renderer:
+        return have[0], have[1]
+    if have is not None and p.isConnected(physicsClientId=have[0]):
+        p.disconnect(physicsClientId=have[0])  # another renderer asked for: plugins cannot be mixed
+    cid = p.connect(p.DIRECT)
+    used = "tiny"
+    if renderer in ("auto", "egl"):
+        if _try_egl(p, cid):
+            used = "egl"
+        elif renderer == "egl":
+            p.disconnect(physicsClientId=cid)
+            raise RuntimeError("renderer=egl: the EGL plugin is missing or renders nothing here (no GPU?); "
+                               "use renderer=tiny or auto")
+    _CLIENT[pid] = (cid, used, renderer)
+    return cid, used
+
+
+@dataclass
+class Lighting:
+    """getCameraImage's lighting. direction: towards the light, world frame (object frame)."""
+
+    direction: tuple[float, float, float]
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    distance: float = 2.0
+    ambient: float = 0.6
+    diffuse: float = 0.35
+    specular: float = 0.05
+    shadow: bool = False
+
+
+class Scene:
+    """One object's parts loaded as static bodies in the process's client, rendered many times."""
+
+    def __init__(self, parts, texture_files: dict[int, str], renderer: str = "auto"):
+        import pybullet as p
+
+        self.p = p
+        self.cid, self.renderer = client(renderer)
+        p.resetSimulation(physicsClientId=self.cid)  # drop the previous object's bodies and textures
+        self.bodies = []
+        textures = {k: p.loadTexture(f, physicsClientId=self.cid) for k, f in texture_files.items()}
+        for part in parts:
+            kw = dict(vertices=part.vertices.tolist(), indices=part.faces.reshape(-1).tolist(),
+                      normals=part.normals.tolist())
+            # TinyRenderer reads UVs even for untextured shapes; zeros keep it defined
+            kw["uvs"] = (part.uvs if part.uvs is not None else np.zeros((len(part.vertices), 2))).tolist()
+            vs = p.createVisualShape(p.GEOM_MESH, physicsClientId=self.cid, **kw)
+            body = p.createMultiBody(0, -1, vs, basePosition=[0, 0, 0], physicsClientId=self.cid)
+            tex = textures.get(id(part.texture)) if part.texture is not None else None
+            if tex is not None:
+                p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=list(part.rgba),
+                                    physicsClientId=self.cid)
+            else:
+                p.changeVisualShape(body, -1, rgbaColor=list(part.rgba), physicsClientId=self.cid)
+            self.bodies.append(body)
+
+    def render(self, K: np.ndarray, T: np.ndarray, width: int, height: int, near: float, far: float,
+               light: Lighting) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One view: (rgba (H, W, 4) uint8, zbuf (H, W) float32 OpenGL depth in [0, 1], seg (H, W) int32)."""
+        p = self.p
+        P = camera.gl_projection(K, width, height, near, far, PIXEL_SHIFT[self.renderer])
+        r = p.getCameraImage(width, height, camera.gl_matrix_list(camera.gl_view(T)), camera.gl_matrix_list(P),
+                             lightDirection=list(light.direction), lightColor=list(light.color),
+                             lightDistance=light.distance, shadow=int(light.shadow),
+                             lightAmbientCoeff=light.ambient, lightDiffuseCoeff=light.diffuse,
+                             lightSpecularCoeff=light.specular,
+                             renderer=p.ER_BULLET_HARDWARE_OPENGL if self.renderer == "egl" else p.ER_TINY_RENDERER,
+                             physicsClientId=self.cid)
+        # numpy-enabled pybullet returns arrays; older builds return flat tuples
+        rgba = np.asarray(r[2], dtype=np.uint8).reshape(height, width, 4)
+        zbuf = np.asarray(r[3], dtype=np.float32).reshape(height, width)
+        seg = np.asarray(r[4], dtype=np.int32).reshape(height, width)
+        return rgba, zbuf, seg

@@ -1,0 +1,125 @@
+"""Reading and writing `renders` rows: PNG codecs, decode_view, back_project, contact sheets.
+
+Encodings (also in the `renders` schema docs):
+- rgb   : 8-bit RGB PNG, background pixels set to the configured colour.
+- depth : 16-bit greyscale PNG of z-depth in units of DEPTH_UNIT_M (0.1 mm; 65535 = 6.5535 m);
+          0 = no surface. z-depth is the camera-frame z (along the optical axis), not the ray length.
+- mask  : 8-bit greyscale PNG, 255 = object, 0 = background.
+PNGs are written by `encode_png` (Up filter, zlib level 1, Z_RLE): cheap next to the render itself.
+"""
+from __future__ import annotations
+
+import io
+import struct
+import zlib
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .geometry.camera import back_project  # noqa: F401  (re-exported: decode_view's partner)
+
+DEPTH_UNIT_M = 1e-4
+PNG_LEVEL = 1
+
+
+def encode_png(a: np.ndarray, level: int = PNG_LEVEL) -> bytes:
+    """(H, W, 3) uint8 -> RGB PNG, (H, W) uint8 -> greyscale PNG, (H, W) uint16 -> 16-bit greyscale PNG.
+
+    A minimal writer (one IDAT, the 'Up' filter on every row, zlib `level` with Z_RLE), because Pillow's
+    adaptive filtering costs as much as the render at 137 px; the output is standard PNG.
+    """
+    a = np.asarray(a)
+    if a.dtype not in (np.uint8, np.uint16) or a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
+        raise ValueError(f"encode_png: unsupported array {a.dtype} {a.shape}")
+    h, w = a.shape[:2]
+    colour = 2 if a.ndim == 3 else 0
+    rows = a.astype(">u2" if a.dtype == np.uint16 else np.uint8, copy=False).view(np.uint8).reshape(h, -1)
+    raw = np.empty((h, rows.shape[1] + 1), np.uint8)
+    raw[:, 0] = 2  # filter type Up: each byte minus the byte above (mod 256)
+    raw[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+    ihdr = struct.pack(">IIBBBBB", w, h, 16 if a.dtype == np.uint16 else 8, colour, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", _deflate(raw.tobytes(), level))
+            + chunk(b"IEND", b""))
+
+
+def _deflate(data: bytes, level: int) -> bytes:
+    # Z_RLE: after the Up filter renders are mostly runs of zeros; as small as the default, faster
+    c = zlib.compressobj(level, zlib.DEFLATED, 15, 9, zlib.Z_RLE)
+    return c.compress(data) + c.flush()
+
+
+def decode_png(b: bytes) -> np.ndarray:
+    """PNG bytes -> array: (H, W, 3) uint8, (H, W) uint8, or (H, W) uint16 for 16-bit."""
+    from PIL import Image
+
+    img = Image.open(io.BytesIO(b))
+    if img.mode in ("I;16", "I;16B", "I"):
+        return np.asarray(img, dtype=np.uint16)
+    return np.asarray(img)
+
+
+def depth_to_png(depth_m: np.ndarray, valid: np.ndarray) -> tuple[bytes, bool]:
+    """depth_m (H, W) float metres, valid (H, W) bool -> (16-bit PNG bytes, True if any depth was clipped)."""
+    q = np.rint(depth_m / DEPTH_UNIT_M)
+    clipped = bool(valid.any() and q[valid].max() > 65535)
+    q = np.where(valid, np.clip(q, 1, 65535), 0).astype(np.uint16)
+    return encode_png(q), clipped
+
+
+def decode_view(row: dict) -> dict:
+    """A `renders` row -> dict(rgb (H, W, 3) uint8, depth (H, W) float32 metres (0 = none),
+    mask (H, W) bool, K (3, 3) float64, T_world_to_cam (4, 4) float64 OpenCV)."""
+    return dict(rgb=decode_png(row["rgb"]),
+                depth=decode_png(row["depth"]).astype(np.float32) * np.float32(DEPTH_UNIT_M),
+                mask=decode_png(row["mask"]) > 127,
+                K=np.asarray(row["intrinsics"], np.float64).reshape(3, 3),
+                T_world_to_cam=np.asarray(row["extrinsics"], np.float64).reshape(4, 4))
+
+
+def _depth_image(depth: np.ndarray) -> np.ndarray:
+    """(H, W) metres -> (H, W, 3) uint8, near = bright, no hit = black (scaled per view)."""
+    hit = depth > 0
+    out = np.zeros(depth.shape + (3,), np.uint8)
+    if hit.any():
+        lo, hi = depth[hit].min(), depth[hit].max()
+        g = 1.0 - (depth - lo) / max(hi - lo, 1e-9)
+        out[hit] = (55 + 200 * g[hit, None]).astype(np.uint8)
+    return out
+
+
+def contact_sheet(rows: Sequence[dict], path: str | Path, depth: bool = True, mask: bool = True,
+                  columns: int = 8) -> Path:
+    """Write a PNG grid of views for people to look at: per view an RGB tile, with optional
+    depth (near = bright) and mask tiles stacked under it. rows: `renders` rows, one object's views."""
+    from PIL import Image
+
+    views = [decode_view(r) for r in sorted(rows, key=lambda r: int(r["view"]))]
+    if not views:
+        raise ValueError("contact_sheet: no rows")
+    h, w = views[0]["rgb"].shape[:2]
+    pad = 2
+    tiles = []
+    for v in views:
+        stack = [v["rgb"]]
+        if depth:
+            stack.append(_depth_image(v["depth"]))
+        if mask:
+            stack.append(np.repeat((v["mask"] * 255).astype(np.uint8)[..., None], 3, -1))
+        tiles.append(np.concatenate(stack, 0))
+    th, tw = tiles[0].shape[:2]
+    ncol = min(columns, len(tiles))
+    nrow = -(-len(tiles) // ncol)
+    sheet = np.full((nrow * (th + pad) + pad, ncol * (tw + pad) + pad, 3), 128, np.uint8)
+    for i, t in enumerate(tiles):
+        r, c = divmod(i, ncol)
+        y, x = pad + r * (th + pad), pad + c * (tw + pad)
+        sheet[y:y + t.shape[0], x:x + t.shape[1]] = t
+    path = Path(path)
+    Image.fromarray(sheet).save(path, format="PNG")
+    return path

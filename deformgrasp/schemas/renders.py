@@ -1,0 +1,37 @@
+"""`renders`: one row per rendered view of an object (RGB, depth, mask PNGs and the exact camera)."""
+import pyarrow as pa
+
+from .arrow import binary, f64, i32, mat3, mat4, string
+from .table import TableSchema, column
+
+SCHEMA = TableSchema(
+    name="renders",
+    version=1,
+    doc="Multi-view renders of each object's source mesh (with its textures), placed in the object frame. "
+        "Decode with deformgrasp.render_io.decode_view(row); back-project with render_io.back_project.",
+    key=("object_id", "view"),
+    columns=[
+        column("object_id", string, "the object rendered"),
+        column("view", i32, "view index 0..n-1 within the object"),
+        column("rgb", binary, "RGB PNG (H, W, 3) 8-bit; background pixels set to the stage's background_rgb"),
+        column("depth", binary, "16-bit greyscale PNG (H, W): z-depth (camera z, along the optical axis, not "
+               "ray length) in units of 0.1 mm, i.e. metres = value * 1e-4; 0 = no surface", "1e-4 m"),
+        column("mask", binary, "8-bit greyscale PNG (H, W): 255 where the object is seen, 0 elsewhere"),
+        column("intrinsics", mat3, "K (3, 3) in pixels, OpenCV: u = fx x/z + cx, pixel centres at integers "
+               "(image centre ((W-1)/2, (H-1)/2))", "px"),
+        column("extrinsics", mat4, "T (4, 4) world(object frame)-to-camera, OpenCV camera axes x right, y down, "
+               "z forward: x_cam = T @ [x_obj, 1]", "m"),
+        column("azimuth_deg", f64, "camera azimuth about the up axis", "deg"),
+        column("elevation_deg", f64, "camera elevation above the plane normal to the up axis", "deg"),
+        column("distance", f64, "camera centre to the object-frame origin", "m"),
+        column("width", i32, "image width W", "px"),
+        column("height", i32, "image height H", "px"),
+        column("renderer", string, "renderer that made the image: tiny (pybullet TinyRenderer, CPU) or egl (GPU)"),
+        column("warnings", pa.list_(string), "non-fatal problems of this object's render (missing textures, "
+               "fallbacks), the same for every view of the object"),
+    ],
+    notes="Camera: OpenCV (x right, y down, z forward); extrinsics map object-frame points (metres, "
+          "object = source*scale+offset, see the meshes table) into the camera. Up axis is z, or y for "
+          "ShapeNet sources (stage param up_axis). Depth PNG: uint16, metres = value*1e-4, z-depth, 0 = none. "
+          "Lighting and background are the stage's parameters (recorded in the run's parameter hash).",
+)

@@ -1,0 +1,180 @@
+"""`render`: multi-view RGB, depth and mask renders of each object with exact cameras (`renders` table).
+
+Per object: the ORIGINAL source mesh with its materials/textures is loaded (render_visual), put in
+the object frame of the `meshes` row (object = source * scale + offset, applied in numpy) and
+rendered headless by pybullet (render_bullet; one DIRECT client per worker process, reused).
+
+Views (defaults = 3D-R2N2): 24 views at 137x137, azimuth U[0, 360), elevation U[25, 30) deg,
+distance = U[0.65, 0.95) x 1.75 x (bbox diagonal of the meshes row), FOV 2 atan(16/35) = 49.13 deg
+(35 mm lens, 32 mm sensor) over the longer image side. The camera looks at the bbox centre of the
+`meshes` row (the object-frame origin). Up axis: z, or y for ShapeNet sources (up_axis=auto).
+Drawn from obj.rng only, so a seed gives identical bytes for a renderer.
+
+Camera: OpenCV, K in pixels with pixel centres at integers, extrinsics world(object)-to-camera.
+Depth: z-depth (along the optical axis), 16-bit PNG in 0.1 mm, 0 = no hit.
+Lighting: pybullet's directional light, given in the camera frame by default (so every view is lit
+alike) with pybullet's default coefficients; no shadows. Background: pixels outside the segmentation
+mask are set to background_rgb (white), so the renderer's own clear colour never shows.
+"""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from .. import render_io
+from ..geometry import camera
+from .base import BadInput, ObjectInput, Params, Stage
+
+R2N2_FOV_DEG = float(np.degrees(2 * np.arctan(16.0 / 35.0)))  # 49.134: 32 mm sensor, 35 mm lens
+
+
+class RenderParams(Params):
+    num_views: int = Field(24, ge=1, le=4096, description="views per object")
+    width: int = Field(137, ge=8, le=4096, description="image width, pixels")
+    height: int = Field(137, ge=8, le=4096, description="image height, pixels")
+    view_mode: Literal["random", "grid"] = Field("random", description="random: uniform in the ranges (3D-R2N2); "
+                                                 "grid: evenly spaced azimuths on grid_rings elevations")
+    azimuth_deg: tuple[float, float] = Field((0.0, 360.0), description="azimuth range [lo, hi), degrees")
+    elevation_deg: tuple[float, float] = Field((25.0, 30.0), description="elevation range [lo, hi), degrees, "
+                                               "inside (-90, 90)")
+    distance_ratio: tuple[float, float] = Field((0.65, 0.95), description="camera distance range as a fraction "
+                                                "of max_distance_diagonals x bbox diagonal")
+    max_distance_diagonals: float = Field(1.75, gt=0, description="maximum camera distance in bbox diagonals "
+                                          "(3D-R2N2: 1.75 for unit-diagonal ShapeNet objects)")
+    fov_deg: float = Field(R2N2_FOV_DEG, gt=1, lt=179, description="field of view over the longer image side, "
+                           "degrees (3D-R2N2: 35 mm lens, 32 mm sensor)")
+    grid_rings: int = Field(1, ge=1, description="grid mode: number of elevation rings (num_views divisible by it)")
+    up_axis: Literal["auto", "x", "y", "z"] = Field("auto", description="object-frame up axis for azimuth/elevation;"
+                                                    " auto: y for ShapeNet sources, z otherwise")
+    renderer: Literal["auto", "tiny", "egl"] = Field("auto", description="tiny: CPU TinyRenderer; egl: GPU plugin; "
+                                                     "auto: egl when it is present and renders, else tiny")
+    textures: bool = Field(True, description="render the source's materials/textures (False: plain grey)")
+    background_rgb: tuple[int, int, int] = Field((255, 255, 255), description="RGB of pixels outside the mask")
+    light_direction: tuple[float, float, float] = Field((-0.4, -0.8, -1.0), description="direction TOWARDS the "
+                                                        "light, in light_frame (camera: OpenCV x right, y down, "
+                                                        "z forward; default above-left, behind the camera)")
+    light_frame: Literal["camera", "world"] = Field("camera", description="frame of light_direction; camera keeps "
+                                                    "every view lit alike, world = object frame")
+    light_color: tuple[float, float, float] = Field((1.0, 1.0, 1.0), description="light RGB in [0, 1]")
+    ambient: float = Field(0.6, ge=0, description="ambient coefficient (pybullet default 0.6)")
+    diffuse: float = Field(0.35, ge=0, description="diffuse coefficient (pybullet default 0.35)")
+    specular: float = Field(0.05, ge=0, description="specular coefficient (pybullet default 0.05)")
+    shadow: bool = Field(False, description="cast shadows (TinyRenderer shadow map)")
+    max_total_vertices: int = Field(2_000_000, ge=3, description="source visuals with more vertices are replaced by "
+                                    "the watertight mesh (untextured, with a warning)")
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        for name in ("azimuth_deg", "elevation_deg", "distance_ratio"):
+            lo, hi = getattr(self, name)
+            if hi < lo:
+                raise ValueError(f"{name}: upper bound {hi} is below lower bound {lo}")
+        if not (-90 < self.elevation_deg[0] and self.elevation_deg[1] < 90):
+            raise ValueError("elevation_deg must lie inside (-90, 90): at the poles the camera roll is undefined")
+        if self.distance_ratio[0] <= 0:
+            raise ValueError("distance_ratio must be positive")
+        if self.view_mode == "grid" and self.num_views % self.grid_rings:
+            raise ValueError(f"num_views={self.num_views} is not divisible by grid_rings={self.grid_rings}")
+        if not np.any(self.light_direction):
+            raise ValueError("light_direction must not be zero")
+        return self
+
+
+def _up(obj: ObjectInput, params: RenderParams) -> tuple[str, np.ndarray]:
+    axis = params.up_axis if params.up_axis != "auto" else ("y" if obj.object.get("source") == "shapenet" else "z")
+    return axis, np.eye(3)[{"x": 0, "y": 1, "z": 2}[axis]]
+
+
+def _visual(obj: ObjectInput, params: RenderParams, mesh: dict, warn):
+    """The source mesh's parts in the object frame, or the watertight mesh when it cannot be used."""
+    from ..render_visual import load_visual, parts_from_arrays
+
+    scale, offset = float(mesh["scale"]), np.asarray(mesh["offset"], np.float64)
+    try:
+        parts = load_visual(obj.source_file, obj.source_root, scale, offset, warn, textures=params.textures)
+    except (ValueError, OSError) as e:
+        warn(f"source visual unusable ({e}); rendered the watertight mesh, untextured")
+        return parts_from_arrays(mesh["vertices"], mesh["faces"])
+    n = sum(len(p.vertices) for p in parts)
+    if n > params.max_total_vertices:
+        warn(f"source visual has {n} vertices > render.max_total_vertices={params.max_total_vertices}; "
+             f"rendered the watertight mesh, untextured")
+        return parts_from_arrays(mesh["vertices"], mesh["faces"])
+    return parts
+
+
+def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
+    from ..render_bullet import ZBUF_HIT, Lighting, Scene
+    from ..render_visual import texture_files
+
+    mesh = obj.row("meshes")
+    scale = float(mesh["scale"])
+    verts = np.asarray(mesh["vertices"], np.float64).reshape(-1, 3)
+    if not (np.isfinite(scale) and scale > 0) or len(verts) == 0 or not np.isfinite(verts).all():
+        raise BadInput(f"meshes row unusable for rendering (scale={scale}, {len(verts)} vertices)")
+    warnings: list[str] = []
+
+    def warn(msg: str) -> None:
+        if msg not in warnings:
+            warnings.append(msg)
+            obj.warn(msg)
+
+    parts = _visual(obj, params, mesh, warn)
+    lo, hi = verts.min(0), verts.max(0)
+    centre, diag = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
+    if diag <= 0:
+        raise BadInput("meshes row has a zero-size bounding box")
+    vlo = np.min([p.vertices.min(0) for p in parts], 0)
+    vhi = np.max([p.vertices.max(0) for p in parts], 0)
+    if np.abs(np.r_[vlo - lo, vhi - hi]).max() > 0.05 * diag:
+        # the contract says both are in one frame; a mismatch means scale/offset or the source changed
+        warn(f"source visual bounds differ from the meshes row bounds by "
+             f"{np.abs(np.r_[vlo - lo, vhi - hi]).max() / diag:.0%} of the diagonal")
+    # clip planes tight around everything drawn: the depth buffer's precision is spent on the object
+    all_lo, all_hi = np.minimum(lo, vlo), np.maximum(hi, vhi)
+    radius = 1.01 * float(np.linalg.norm(np.maximum(centre - all_lo, all_hi - centre)))
+
+    axis, up = _up(obj, params)
+    views = camera.sample_views(obj.rng, params.num_views, params.view_mode, params.azimuth_deg,
+                                params.elevation_deg, params.distance_ratio, params.grid_rings)
+    W, H = params.width, params.height
+    K = camera.intrinsics_from_fov(W, H, params.fov_deg)
+    bg = np.asarray(params.background_rgb, np.uint8)
+    ldir = np.asarray(params.light_direction, np.float64)
+    ldir /= np.linalg.norm(ldir)
+
+    with tempfile.TemporaryDirectory(dir=obj.scratch) as tmp:
+        scene = Scene(parts, texture_files(parts, Path(tmp)), params.renderer)
+    rows = []
+    clipped = False
+    for i, (az, el, ratio) in enumerate(views):
+        dist = ratio * params.max_distance_diagonals * diag
+        eye = centre + camera.spherical_eye(az, el, dist, axis)
+        T = camera.look_at(eye, centre, up)
+        near, far = max(dist - radius, 0.01 * dist), dist + radius
+        world_light = T[:3, :3].T @ ldir if params.light_frame == "camera" else ldir
+        light = Lighting(tuple(world_light), params.light_color, 2.0 * dist, params.ambient, params.diffuse,
+                         params.specular, params.shadow)
+        rgba, zbuf, seg = scene.render(K, T, W, H, near, far, light)
+        mask = seg >= 0
+        hit = zbuf < ZBUF_HIT
+        rgb = np.where(mask[..., None], rgba[..., :3], bg)  # the renderer's clear colour never shows
+        depth_png, c = render_io.depth_to_png(camera.linear_depth(zbuf, near, far), hit)
+        clipped |= c
+        rows.append(dict(object_id=obj.object_id, view=i, rgb=render_io.encode_png(rgb), depth=depth_png,
+                         mask=render_io.encode_png(mask.view(np.uint8) * np.uint8(255)), intrinsics=K,
+                         extrinsics=T, azimuth_deg=float(az), elevation_deg=float(el), distance=float(dist),
+                         width=W, height=H, renderer=scene.renderer, warnings=None))
+    if clipped:
+        warn("depth beyond 6.5535 m was clipped to 65535 in the 16-bit depth PNG")
+    for r in rows:
+        r["warnings"] = list(warnings)
+    return rows
+
+
+STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=1,
+              doc="multi-view RGB/depth/mask renders of the textured source mesh, exact OpenCV cameras")

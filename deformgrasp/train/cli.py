@@ -1,0 +1,170 @@
+"""The three training commands as plain functions (the CLI wires them into typer).
+
+- train(dataset_dir, out_dir, config) -> checkpoint path: retrieval embedding + DeformNet.
+- transfer(checkpoint, dataset_dir, query) -> pyarrow Table of transferred grasps for one
+  object id of the dataset (closed and scored on its true mesh) or an image file (deformed
+  grasps only: there is no true mesh to close the jaws on, so rfc is null).
+- evaluate(checkpoint, dataset_dir, out_dir) -> summary dict; writes results.md, results.parquet, plots.
+A checkpoint holds the config, the dataset manifest's sha256 and the template ids (the
+dataset's train split); transfer and evaluate warn when the dataset's manifest differs.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from . import require_torch
+
+torch = require_torch()
+log = logging.getLogger("deformgrasp.train")
+
+
+def _say(msg: str) -> None:
+    log.info(msg)
+    print(msg, flush=True)
+
+
+def train(dataset_dir, out_dir, config=None, log_fn=_say) -> Path:
+    from .config import load_config
+    from .data import load, manifest_sha256
+    from .deformnet import train_deformnet
+    from .retrieval import TemplateIndex, embed, train_embedding
+
+    cfg = load_config(config)
+    torch.manual_seed(cfg.seed)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    objects = load(dataset_dir, cfg.image_size, max_views=cfg.max_views)
+    train_ids = sorted(i for i, o in objects.items() if o.split == "train")
+    if len(train_ids) < 3:
+        raise ValueError(f"need at least 3 train-split objects, found {len(train_ids)}")
+    views = min(len(objects[i].images) for i in train_ids)
+    t0 = time.perf_counter()
+    retr, rlosses = train_embedding(np.stack([objects[i].images[:views] for i in train_ids]), cfg, log_fn)
+    t1 = time.perf_counter()
+    # Held-out pairs for the DeformNet log: val/test objects with the template retrieval gives them.
+    index = TemplateIndex.build(retr, {i: objects[i] for i in train_ids}, cfg.torch_device())
+    held = {}
+    for i in sorted(o for o in objects if objects[o].split != "train"):
+        q = embed(retr, objects[i].images[:1], cfg.torch_device())[0]
+        held[i] = index.pick(q, cfg.k, cfg.pick, seed_key=i)
+    deform, history = train_deformnet(objects, cfg, log_fn, held_out=held or None)
+    t2 = time.perf_counter()
+    ratios = [objects[i].cameras[:, 0].mean() / float(np.ptp(objects[i].points, 0).max()) for i in train_ids]
+    ckpt = dict(config=cfg.to_dict(), dataset_manifest_sha256=manifest_sha256(dataset_dir), dataset_dir=str(dataset_dir),
+                template_ids=train_ids, retrieval=retr.state_dict(), deformnet=deform.state_dict(),
+                retrieval_losses=rlosses, deform_history=history, camera_distance_ratio=float(np.median(ratios)),
+                seconds=dict(retrieval=t1 - t0, deformnet=t2 - t1),
+                seconds_per_epoch=dict(retrieval=(t1 - t0) / max(cfg.retrieval_epochs, 1),
+                                       deformnet=(t2 - t1) / max(cfg.deform_epochs, 1)))
+    path = out / "checkpoint.pt"
+    torch.save(ckpt, path)
+    (out / "train_log.json").write_text(json.dumps(dict(retrieval_losses=rlosses, deform_history=history,
+                                                        seconds=ckpt["seconds"], config=ckpt["config"]), indent=1))
+    log_fn(f"checkpoint written: {path}")
+    return path
+
+
+def load_checkpoint(checkpoint, dataset_dir=None):
+    """(models dict, cfg, ckpt) on the config's device; warns when dataset_dir's manifest is not the training one."""
+    from .config import load_config
+    from .data import manifest_sha256
+    from .deformnet import DeformNet
+    from .retrieval import ImageEncoder
+
+    ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    cfg = load_config(ckpt["config"])
+    dev = cfg.torch_device()
+    retr = ImageEncoder(cfg.embed_dim)
+    retr.load_state_dict(ckpt["retrieval"])
+    net = DeformNet(cfg.lattice)
+    net.load_state_dict(ckpt["deformnet"])
+    if dataset_dir is not None and manifest_sha256(dataset_dir) != ckpt["dataset_manifest_sha256"]:
+        warnings.warn(f"{dataset_dir}/data_manifest.yaml differs from the dataset the checkpoint was trained on")
+    return dict(retrieval=retr.to(dev).eval(), deformnet=net.to(dev).eval()), cfg, ckpt
+
+
+def _templates(dataset_dir, cfg, ckpt):
+    from .data import load
+
+    objs = load(dataset_dir, cfg.image_size, max_views=cfg.max_views)
+    missing = [i for i in ckpt["template_ids"] if i not in objs]
+    if missing:
+        raise ValueError(f"{len(missing)} template objects of the checkpoint are not in {dataset_dir} (e.g. {missing[0]})")
+    return objs, {i: objs[i] for i in ckpt["template_ids"]}
+
+
+def transfer(checkpoint, dataset_dir, query):
+    """Transferred grasps for `query` (an object id of dataset_dir, or an image file) as a pyarrow Table."""
+    import pyarrow as pa
+
+    from ..pipeline.hashing import object_seed
+    from ..schemas import arrow as A
+    from .data import _decode_resize, grasp_settings
+    from .retrieval import TemplateIndex, embed
+    from .transfer import deform, transfer_grasps
+
+    models, cfg, ckpt = load_checkpoint(checkpoint, dataset_dir)
+    objs, templates = _templates(dataset_dir, cfg, ckpt)
+    dev = cfg.torch_device()
+    index = TemplateIndex.build(models["retrieval"], templates, dev)
+    target = objs.get(str(query))
+    if target is None:
+        p = Path(query)
+        if not p.is_file():
+            raise ValueError(f"{query!r} is neither an object id of {dataset_dir} nor an image file")
+        image, qid = _decode_resize(p.read_bytes(), cfg.image_size), p.stem
+    else:
+        v = min(cfg.eval_view, len(target.images) - 1)
+        image, qid = target.images[v], target.object_id
+    q = embed(models["retrieval"], image[None], dev)[0]
+    sid = index.pick(q, cfg.k, cfg.pick, seed_key=qid, exclude=qid)
+    S = templates[sid]
+    if target is not None:
+        camera = target.cameras[v]
+    else:  # no camera given with a bare image: the training views' typical distance for a shape of the template's size
+        camera = np.array([ckpt["camera_distance_ratio"] * float(np.ptp(S.points, 0).max()), 0.0, np.radians(30.0)])
+    offsets, box = deform(models["deformnet"], S, image, camera, cfg)
+    rng = np.random.default_rng(object_seed(cfg.seed, "transfer", qid))
+    if target is not None:
+        parts = (target.face_part, target.part_names) if target.face_part is not None else None
+        tr = transfer_grasps(S, target.vertices, target.faces, offsets, box, grasp_settings(dataset_dir),
+                             cfg.max_template_grasps, rng, parts)
+    else:
+        from .transfer import ffd_np, template_grasps
+
+        idx = template_grasps(S, cfg.max_template_grasps)
+        ca = ffd_np(np.asarray(S.grasps["contact_a"])[idx], offsets, box)
+        cb = ffd_np(np.asarray(S.grasps["contact_b"])[idx], offsets, box)
+        w = np.linalg.norm(cb - ca, axis=1)
+        nan = np.full(len(idx), np.nan)
+        tr = dict(template_grasp_id=np.asarray(S.grasps["grasp_id"])[idx], deformed_contact_a=ca, deformed_contact_b=cb,
+                  center=(ca + cb) / 2, axis=(cb - ca) / np.maximum(w, 1e-12)[:, None], deformed_width=w,
+                  template_rfc=np.asarray(S.grasps["rfc"])[idx], ok=np.zeros(len(idx), bool), contact_a=ca, contact_b=cb,
+                  width=w, rfc=nan, template_part=np.full(len(idx), "", object), part=np.full(len(idx), "", object))
+    n = len(tr["rfc"])
+    cols = dict(object_id=([qid] * n, A.string), grasp_id=(list(range(n)), A.i64), template_id=([sid] * n, A.string),
+                template_grasp_id=(list(tr["template_grasp_id"]), A.i64), center=(list(tr["center"]), A.vec3),
+                axis=(list(tr["axis"]), A.vec3), contact_a=(list(tr["contact_a"]), A.vec3),
+                contact_b=(list(tr["contact_b"]), A.vec3), width=(list(tr["width"]), A.f64),
+                closed=(list(tr["ok"]), pa.bool_()), rfc=(list(tr["rfc"]), A.f64),
+                deformed_contact_a=(list(tr["deformed_contact_a"]), A.vec3),
+                deformed_contact_b=(list(tr["deformed_contact_b"]), A.vec3), template_rfc=(list(tr["template_rfc"]), A.f64),
+                template_part=([str(x) for x in tr["template_part"]], A.string), part=([str(x) for x in tr["part"]], A.string))
+    return pa.table({k: A.to_arrow(v, t) for k, (v, t) in cols.items()})
+
+
+def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say) -> dict:
+    from .data import grasp_settings
+    from .evaluate import evaluate_objects
+
+    models, cfg, ckpt = load_checkpoint(checkpoint, dataset_dir)
+    objs, templates = _templates(dataset_dir, cfg, ckpt)
+    summary = evaluate_objects(models, objs, templates, cfg, grasp_settings(dataset_dir), Path(out_dir), log_fn)
+    (Path(out_dir) / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary

@@ -1,0 +1,158 @@
+"""A deformgrasp dataset folder as per-object arrays and tensors for training.
+
+Owns: reading objects (split, category), meshes, voxels (32^3), points (surface), renders
+(RGB PNGs, decoded with PIL and resized), grasps and parts from the Parquet tables, and
+the per-dataset grasp settings (friction, gripper opening, RFC samples) the evaluation
+must share with the grasps stage. Reads files only (deformgrasp.open_dataset); no stage
+code runs. Frames: everything stays in each object's own object frame (metres).
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class ObjectData:
+    object_id: str
+    category: str
+    split: str
+    vertices: np.ndarray  # (V, 3) float32, object frame m
+    faces: np.ndarray  # (F, 3) int32
+    points: np.ndarray  # (N, 3) float32 surface samples
+    voxels: np.ndarray  # (n, n, n) bool [x, y, z]
+    images: np.ndarray  # (views, H, W, 3) uint8, resized to image_size
+    cameras: np.ndarray  # (views, 3) [distance m, azimuth rad, elevation rad]
+    grasps: dict = field(default_factory=dict)  # center, axis, contact_a, contact_b (g, 3), width, rfc (g,), grasp_id
+    face_part: np.ndarray | None = None  # (F,) int
+    part_names: list = field(default_factory=list)
+
+
+def manifest_sha256(dataset_dir) -> str:
+    """sha256 of <dataset>/data_manifest.yaml, '' when there is none."""
+    f = Path(dataset_dir) / "data_manifest.yaml"
+    return hashlib.sha256(f.read_bytes()).hexdigest() if f.is_file() else ""
+
+
+def grasp_settings(dataset_dir) -> dict:
+    """mu, max_width, rfc_samples of the grasps stage that made the dataset (from its manifest)."""
+    import yaml
+
+    f = Path(dataset_dir) / "data_manifest.yaml"
+    m = (yaml.safe_load(f.read_text()) or {}) if f.is_file() else {}
+    g = {}
+    for section in (m.get("recipe", {}) or {}).get("stages", {}), m.get("stages", {}) or {}:
+        g.update((section or {}).get("grasps", {}) or {})
+    return dict(mu=float(g.get("friction", g.get("mu", 0.5))),
+                max_width=float(g.get("max_width", g.get("gripper_max_width", 0.085))),
+                rfc_samples=int(g.get("rfc_samples", g.get("n_samples", 25))))
+
+
+def _by_object(table, columns) -> dict[str, dict]:
+    from ..schemas.arrow import to_numpy
+
+    have = [c for c in columns if c in table.column_names]
+    cols = {c: to_numpy(table.column(c)) for c in have}
+    ids = table.column("object_id").to_pylist()
+    out: dict[str, dict] = {}
+    for i, oid in enumerate(ids):
+        out.setdefault(oid, {k: [] for k in have})
+        for k in have:
+            out[oid][k].append(cols[k][i])
+    return out
+
+
+def _decode_resize(png: bytes, size: int) -> np.ndarray:
+    import io
+
+    from PIL import Image
+
+    img = Image.open(io.BytesIO(png)).convert("RGB")
+    if img.size != (size, size):
+        img = img.resize((size, size), Image.BILINEAR)
+    return np.asarray(img, dtype=np.uint8)
+
+
+def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None = None) -> dict[str, ObjectData]:
+    """Every object that has a row in each needed table, keyed by object_id (sorted).
+
+    splits : optional iterable of split names to keep (train, val, test).
+    """
+    from .. import open_dataset
+    from ..geometry.voxelize import unpack
+
+    ds = open_dataset(dataset_dir)
+    need = ["objects", "meshes", "voxels", "points", "renders", "grasps"]
+    missing = [t for t in need if t not in ds]
+    if missing:
+        raise FileNotFoundError(f"{dataset_dir} lacks tables {missing}; run the pipeline's stages first")
+    objs = ds.to_table("objects", columns=["object_id", "category", "split"]).to_pylist()
+    if splits is not None:
+        keep = set(splits)
+        objs = [o for o in objs if o["split"] in keep]
+    ids = {o["object_id"] for o in objs}
+    import pyarrow.dataset as pads
+
+    flt = pads.field("object_id").isin(sorted(ids))
+    meshes = _by_object(ds.to_table("meshes", columns=["object_id", "vertices", "faces"], filter=flt), ["vertices", "faces"])
+    vox_t = ds.to_table("voxels", filter=flt)
+    vox = {}
+    for r in vox_t.to_pylist():
+        if r["object_id"] not in vox or r["resolution"] == 32:
+            vox[r["object_id"]] = unpack(r)[0]
+    pts = _by_object(ds.to_table("points", columns=["object_id", "surface"], filter=flt), ["surface"])
+    rcols = ["object_id", "view", "rgb", "distance", "azimuth_deg", "elevation_deg"]
+    rt = ds.to_table("renders", columns=[c for c in rcols if c in ds["renders"].schema.names], filter=flt)
+    renders: dict[str, list] = {}
+    for r in rt.to_pylist():
+        renders.setdefault(r["object_id"], []).append(r)
+    gcols = ["grasp_id", "center", "axis", "contact_a", "contact_b", "width", "rfc"]
+    grasps = _by_object(ds.to_table("grasps", filter=flt), gcols)
+    parts = (_by_object(ds.to_table("parts", filter=flt), ["face_part", "part_names"]) if "parts" in ds else {})
+    out: dict[str, ObjectData] = {}
+    for o in sorted(objs, key=lambda o: o["object_id"]):
+        oid = o["object_id"]
+        if not all(oid in t for t in (meshes, vox, pts, renders, grasps)):
+            continue
+        views = sorted(renders[oid], key=lambda r: r.get("view", 0))[:max_views]
+        imgs = np.stack([_decode_resize(r["rgb"], image_size) for r in views])
+        cams = np.array([[r.get("distance", 0.0) or 0.0, np.radians(r.get("azimuth_deg", 0.0) or 0.0),
+                          np.radians(r.get("elevation_deg", 0.0) or 0.0)] for r in views], np.float32)
+        g = {k: np.asarray(v) for k, v in grasps[oid].items()}
+        if "center" not in g:
+            g["center"] = (g["contact_a"] + g["contact_b"]) / 2
+        if "axis" not in g:
+            d = g["contact_b"] - g["contact_a"]
+            g["axis"] = d / np.linalg.norm(d, axis=1, keepdims=True)
+        if "grasp_id" not in g:
+            g["grasp_id"] = np.arange(len(g["center"]))
+        p = parts.get(oid)
+        out[oid] = ObjectData(oid, o["category"], o["split"], np.asarray(meshes[oid]["vertices"][0], np.float32),
+                              np.asarray(meshes[oid]["faces"][0], np.int32), np.asarray(pts[oid]["surface"][0], np.float32),
+                              vox[oid], imgs, cams, g,
+                              None if p is None else np.asarray(p["face_part"][0]),
+                              [] if p is None else [str(n) for n in p["part_names"][0]])
+    if not out:
+        raise ValueError(f"no object of {dataset_dir} has rows in all of {need}" + (f" in splits {sorted(splits)}" if splits else ""))
+    return out
+
+
+def image_tensor(images: np.ndarray):
+    """(..., H, W, 3) uint8 -> (..., 3, H, W) float32 tensor in [-1, 1]."""
+    import torch
+
+    t = torch.as_tensor(np.ascontiguousarray(images)).float().div_(127.5).sub_(1.0)
+    return t.movedim(-1, -3)
+
+
+def camera_features(cameras: np.ndarray, template_size):
+    """(..., 3) [distance, azimuth, elevation] -> (..., 5) [log(distance / template_size), sin/cos az, sin/cos el]."""
+    import torch
+
+    c = torch.as_tensor(np.asarray(cameras, np.float32))
+    s = torch.as_tensor(np.asarray(template_size, np.float32))
+    d = torch.log(torch.clamp(c[..., 0], min=1e-6) / s)
+    return torch.stack([d, torch.sin(c[..., 1]), torch.cos(c[..., 1]), torch.sin(c[..., 2]), torch.cos(c[..., 2])], -1)

@@ -1,0 +1,109 @@
+"""Grasp transfer: move a template's grasps with its FFD deformation and close them on the target.
+
+Owns: deforming each template grasp's two contacts with the same FFD as the surface
+points, re-deriving its closing axis (contact a -> contact b), centre (midpoint) and width,
+and then putting it on the target the way a parallel-jaw gripper would: the jaws close along
+the deformed axis through the deformed centre on the TRUE target mesh
+(`geometry.raycast.contacts_along_axis`), and the grasp is scored with the same robust force
+closure as the grasps stage (`geometry.grasp_quality.robust_force_closure`, same friction,
+opening and sample count, from the dataset manifest). A grasp whose jaws do not close on
+the target (miss, or the object is wider than the opening there) gets rfc 0.
+
+The rigid baseline is the same procedure with zero offsets: the template's grasps kept where
+they are in the canonical object frame (both frames are bbox-centred with the source axes,
+so this is the bbox-centre alignment). Part labels of transferred grasps come from the
+target's `parts` faces nearest to the new contacts.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import require_torch
+from .ffd import ffd
+
+torch = require_torch()
+
+
+@torch.no_grad()
+def deform(model, template, image: np.ndarray, camera: np.ndarray, cfg):
+    """Offsets (l, m, n, 3) metres and the lattice box (2, 3) that deform `template` toward the imaged shape."""
+    from .data import camera_features, image_tensor
+    from .deformnet import predict_offsets, template_box
+
+    dev = cfg.torch_device()
+    box = template_box(template, cfg.box_pad)
+    cam = camera_features(camera, float((box[1] - box[0]).max()))[None].to(dev)
+    x = image_tensor(image[None]).to(dev)
+    vox = torch.as_tensor(template.voxels, dtype=torch.float32)[None, None].to(dev)
+    model.eval()
+    off, _ = predict_offsets(model, x, vox, cam, torch.as_tensor(box)[None].to(dev))
+    return off[0].cpu().numpy(), box
+
+
+def ffd_np(points: np.ndarray, offsets: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """numpy wrapper of ffd: points (n, 3) -> (n, 3) float64."""
+    p = torch.as_tensor(np.asarray(points, np.float64))
+    return ffd(p, torch.as_tensor(np.asarray(offsets, np.float64)), torch.as_tensor(np.asarray(box, np.float64))).numpy()
+
+
+def template_grasps(template, n_max: int) -> np.ndarray:
+    """Indices of the template's grasps to transfer: the n_max best by their rfc on the template."""
+    rfc = np.asarray(template.grasps["rfc"], np.float64)
+    return np.argsort(-rfc, kind="stable")[:n_max]
+
+
+def contact_parts(vertices, faces, face_part, names, c_a, c_b, ok) -> np.ndarray:
+    """Part held by each grasp: the common part of its contacts' nearest faces, 'mixed', or '' where not ok / unlabeled."""
+    from ..geometry.part_labels import nearest_faces
+
+    out = np.full(len(c_a), "", dtype=object)
+    if face_part is None or not names or names == ["unlabeled"] or not np.any(ok):
+        return out
+    idx = np.flatnonzero(ok)
+    tri, _ = nearest_faces(vertices, faces, np.concatenate([c_a[idx], c_b[idx]]))
+    lab = np.asarray(names, dtype=object)[np.asarray(face_part)[tri]]
+    a, b = lab[:len(idx)], lab[len(idx):]
+    out[idx] = np.where(a == b, a, "mixed")
+    return out
+
+
+def close_on_target(target_vertices, target_faces, centers, axes, settings: dict, rng) -> dict:
+    """Close the jaws along each line on the target mesh and score the grasps there."""
+    from ..geometry.grasp_quality import robust_force_closure
+    from ..geometry.raycast import RayCaster, contacts_along_axis
+
+    caster = RayCaster(target_vertices, target_faces)
+    ok, c_a, c_b, _, _, width = contacts_along_axis(caster, centers, axes, settings["max_width"])
+    rfc = robust_force_closure(caster, centers, axes, settings["mu"], n_samples=settings["rfc_samples"], rng=rng,
+                               max_width=settings["max_width"]) if len(centers) else np.zeros(0)
+    return dict(ok=ok, contact_a=c_a, contact_b=c_b, width=width, rfc=np.where(ok, rfc, 0.0))
+
+
+def transfer_grasps(template, target_vertices, target_faces, offsets, box, settings: dict, n_max: int,
+                    rng: np.random.Generator, target_parts=None) -> dict:
+    """Template grasps deformed by (offsets, box) and closed on the target mesh.
+
+    offsets : (l, m, n, 3) metres, or None for the rigid baseline (identity).
+    target_parts : optional (face_part (F,), names) of the target mesh.
+    Returns dict of arrays over the transferred grasps: template_grasp_id, deformed_contact_a/b (g, 3),
+    center, axis (g, 3), deformed_width (g,), ok, contact_a/b, width, rfc, template_part, part.
+    """
+    g = template.grasps
+    idx = template_grasps(template, n_max)
+    ca, cb = np.asarray(g["contact_a"], np.float64)[idx], np.asarray(g["contact_b"], np.float64)[idx]
+    if offsets is not None:
+        moved = ffd_np(np.concatenate([ca, cb]), offsets, box)
+        ca, cb = moved[:len(idx)], moved[len(idx):]
+    d = cb - ca
+    w = np.linalg.norm(d, axis=1)
+    axes = d / np.maximum(w, 1e-12)[:, None]
+    centers = (ca + cb) / 2
+    res = close_on_target(target_vertices, target_faces, centers, axes, settings, rng)
+    tpl_ok = np.ones(len(idx), bool)
+    tpl_part = contact_parts(template.vertices, template.faces, template.face_part, template.part_names,
+                             np.asarray(g["contact_a"])[idx], np.asarray(g["contact_b"])[idx], tpl_ok)
+    part = (contact_parts(target_vertices, target_faces, target_parts[0], target_parts[1], res["contact_a"],
+                          res["contact_b"], res["ok"]) if target_parts is not None else np.full(len(idx), "", object))
+    return dict(template_grasp_id=np.asarray(g["grasp_id"])[idx], deformed_contact_a=ca, deformed_contact_b=cb,
+                center=centers, axis=axes, deformed_width=w, template_rfc=np.asarray(g["rfc"], np.float64)[idx],
+                template_part=tpl_part, part=part, **res)

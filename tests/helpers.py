@@ -1,0 +1,71 @@
+"""Small shared helpers for the tests: comparing output folders, making mesh folders."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+
+def read_tables(out: Path) -> dict:
+    """Every merged table of an output folder as one Arrow table each."""
+    tables = {}
+    for d in sorted(Path(out).iterdir()):
+        parts = sorted(d.glob("part-*.parquet")) if d.is_dir() else []
+        if parts:
+            import pyarrow as pa
+
+            tables[d.name] = pa.concat_tables([pq.read_table(p) for p in parts]).replace_schema_metadata(None)
+    return tables
+
+
+def assert_same_tables(a: Path, b: Path, tables: list[str] | None = None) -> None:
+    ta, tb = read_tables(a), read_tables(b)
+    names = tables or sorted(set(ta) | set(tb))
+    for n in names:
+        assert n in ta and n in tb, f"table {n} missing in one folder: {sorted(ta)} vs {sorted(tb)}"
+        assert ta[n].num_rows == tb[n].num_rows, f"{n}: {ta[n].num_rows} vs {tb[n].num_rows} rows"
+        assert ta[n].equals(tb[n]), f"{n}: rows differ"
+
+
+def write_box_obj(path: Path, size=(1.0, 2.0, 3.0)) -> None:
+    import trimesh
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    trimesh.creation.box(extents=size).export(path)
+
+
+def make_mesh_folder(root: Path, n: int = 6) -> Path:
+    """A `dir:` source with n good meshes in two categories and one corrupt file."""
+    import trimesh
+
+    for i in range(n):
+        cat = "boxes" if i % 2 == 0 else "spheres"
+        m = trimesh.creation.box(extents=(1 + i * 0.1, 1, 2)) if cat == "boxes" else trimesh.creation.icosphere(1, 1 + i * 0.1)
+        (root / cat).mkdir(parents=True, exist_ok=True)
+        m.export(root / cat / f"m{i}.obj")
+    (root / "boxes" / "corrupt.obj").write_text("v 0 0 0\nv nan 1 0\nf 1 2 9\ngarbage here\n")
+    return root
+
+
+def shapenet_layout(root: Path) -> Path:
+    """A tiny ShapeNetCore tree: v1 and v2 layouts and a taxonomy.json."""
+    import json
+
+    import trimesh
+
+    (root).mkdir(parents=True, exist_ok=True)
+    (root / "taxonomy.json").write_text(json.dumps([
+        {"synsetId": "04074963", "name": "remote control,remote", "children": [], "numInstances": 2},
+        {"synsetId": "03797390", "name": "mug", "children": [], "numInstances": 1}]))
+    trimesh.creation.box(extents=(0.2, 0.05, 0.02)).export(root / "04074963" / "aaa1" / "model.obj") if \
+        (root / "04074963" / "aaa1").mkdir(parents=True) is None else None
+    (root / "04074963" / "bbb2" / "models").mkdir(parents=True)
+    trimesh.creation.box(extents=(0.18, 0.06, 0.02)).export(root / "04074963" / "bbb2" / "models" / "model_normalized.obj")
+    (root / "03797390" / "ccc3").mkdir(parents=True)
+    trimesh.creation.cylinder(radius=0.04, height=0.1).export(root / "03797390" / "ccc3" / "model.obj")
+    return root
+
+
+def rng_floats(seed: int, n: int) -> np.ndarray:
+    return np.random.default_rng(seed).random(n)

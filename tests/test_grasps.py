@@ -1,0 +1,259 @@
+"""The grasps stage and its geometry: contacts, force closure, RFC, collisions, rows."""
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import trimesh
+
+from deformgrasp.geometry.antipodal import sample_antipodal
+from deformgrasp.geometry.grasp_quality import Sigmas, ferrari_canny, force_closure, robust_force_closure
+from deformgrasp.geometry.gripper import ParallelJaw, gripper_boxes
+from deformgrasp.geometry.raycast import RayCaster, contacts_along_axis
+from deformgrasp.pipeline.rows import rows_to_table
+from deformgrasp.schemas import get
+from deformgrasp.schemas.arrow import f32, i32, ragged, to_arrow
+from deformgrasp.stages import BadInput, run_one
+from deformgrasp.stages.grasps import STAGE, GraspsParams
+
+MU = 0.5
+
+
+def meshes_table(object_id: str, mesh: trimesh.Trimesh) -> pa.Table:
+    """A one-row `meshes` table with the columns the grasps stage reads."""
+    return pa.table({
+        "object_id": pa.array([object_id]),
+        "vertices": to_arrow([np.asarray(mesh.vertices, np.float32)], ragged(f32, 3)),
+        "faces": to_arrow([np.asarray(mesh.faces, np.int32)], ragged(i32, 3)),
+        "volume": pa.array([float(mesh.volume)]),
+        "area": pa.array([float(mesh.area)]),
+    })
+
+
+def run(mesh, object_id="obj", seed=0, **params):
+    return run_one(STAGE, {"object_id": object_id}, tables={"meshes": meshes_table(object_id, mesh)},
+                   params=GraspsParams(**params), seed=seed)
+
+
+def bundled(name: str, longest: float = 0.08) -> trimesh.Trimesh:
+    """A pybullet_data object, centred on its bbox and scaled so its longest side is `longest` m."""
+    pybullet_data = pytest.importorskip("pybullet_data")
+    m = trimesh.load(f"{pybullet_data.getDataPath()}/{name}", force="mesh")  # process=True merges vertices
+    m.apply_translation(-m.bounds.mean(axis=0))
+    m.apply_scale(longest / m.extents.max())
+    assert m.is_volume
+    return m
+
+
+def wedge(half_angle_deg: float, height=0.03, length=0.04) -> trimesh.Trimesh:
+    """Prism whose two slanted faces meet at the bottom edge with the given half-angle."""
+    t = np.tan(np.deg2rad(half_angle_deg)) * height
+    pts = [(0, -length / 2, 0), (0, length / 2, 0)] + [(sx * t, sy * length / 2, height) for sx in (-1, 1) for sy in (-1, 1)]
+    m = trimesh.convex.convex_hull(np.array(pts, float))
+    m.apply_translation(-m.bounds.mean(axis=0))
+    return m
+
+
+def close_x(mesh, center=(0, 0, 0), axis=(1, 0, 0), max_width=0.05):
+    c = RayCaster(mesh.vertices, mesh.faces)
+    return contacts_along_axis(c, np.array([center], float), np.array([axis], float), max_width)
+
+
+# --- contacts and force closure on shapes with known answers ----------------------------------
+
+def test_box_grasped_across_opposite_faces_is_in_force_closure():
+    box = trimesh.creation.box(extents=(0.04, 0.03, 0.08))
+    ok, ca, cb, na, nb, w = close_x(box)
+    assert ok[0] and w[0] == pytest.approx(0.04, abs=1e-6)
+    np.testing.assert_allclose(ca[0], [-0.02, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(na[0], [-1, 0, 0], atol=1e-9)
+    assert force_closure(ca, cb, na, nb, MU)[0]
+    assert ferrari_canny(ca, cb, na, nb, MU, torque_scaling=1 / 0.04)[0] > 0
+
+
+def test_cylinder_grasped_across_its_side_is_in_force_closure():
+    cyl = trimesh.creation.cylinder(radius=0.015, height=0.08, sections=64)
+    ok, ca, cb, na, nb, w = close_x(cyl, axis=(1, 0, 0))
+    assert ok[0] and 0.0295 < w[0] <= 0.03 + 1e-9
+    assert force_closure(ca, cb, na, nb, MU)[0]
+
+
+@pytest.mark.parametrize("half_angle,closed", [(35.0, False), (15.0, True)])
+def test_wedge_is_in_closure_only_below_the_friction_angle(half_angle, closed):
+    # atan(0.5) = 26.6 degrees: the slanted faces' normals make `half_angle` with the closing line.
+    ok, ca, cb, na, nb, _ = close_x(wedge(half_angle))
+    assert ok[0]
+    assert bool(force_closure(ca, cb, na, nb, MU)[0]) is closed
+
+
+def test_jaws_that_start_inside_a_wide_object_find_no_contacts():
+    ok, *_ = close_x(trimesh.creation.box(extents=(0.06, 0.03, 0.03)), max_width=0.05)
+    assert not ok[0]
+
+
+def test_first_hit_agrees_with_trimesh_ray_engine():
+    sphere = trimesh.creation.icosphere(3, radius=0.02)
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(200, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = -0.05 * d + 0.01 * rng.normal(size=(200, 3))
+    hit, p, tri, _ = RayCaster(sphere.vertices, sphere.faces).first_hit(o, d)
+    ref = sphere.ray.intersects_first(o, d)
+    np.testing.assert_array_equal(hit, ref >= 0)
+    np.testing.assert_array_equal(tri[hit], ref[hit])
+    assert trimesh.proximity.closest_point(sphere, p[hit])[1].max() < 1e-7
+
+
+# --- the stage on real objects ------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def duck_rows():
+    mesh = bundled("duck_vhacd.obj")
+    return mesh, run(mesh, "duck")
+
+
+def test_stage_rows_fit_the_schema_and_conventions(duck_rows):
+    mesh, rows = duck_rows
+    table = rows_to_table(get("grasps"), rows)
+    assert table.num_rows == len(rows) == 100
+    assert [r["grasp_id"] for r in rows] == list(range(len(rows)))
+    rfc = np.array([r["rfc"] for r in rows])
+    assert ((rfc >= 0) & (rfc <= 1)).all() and (np.diff(rfc) <= 0).all()
+    for r in rows:
+        ax, ap, P = np.asarray(r["axis"], float), np.asarray(r["approach"], float), r["pose"]
+        assert np.linalg.norm(ax) == pytest.approx(1, abs=1e-6) and np.linalg.norm(ap) == pytest.approx(1, abs=1e-6)
+        assert abs(ax @ ap) < 1e-6
+        np.testing.assert_allclose(P[:3, 0], ax, atol=1e-6)
+        np.testing.assert_allclose(P[:3, 2], ap, atol=1e-6)
+        np.testing.assert_allclose(P[:3, 1], np.cross(ap, ax), atol=1e-6)
+        np.testing.assert_allclose(P[:3, 3], r["center"], atol=1e-6)
+        assert 0.0025 <= r["width"] <= 0.05 and r["force_closure"]
+        np.testing.assert_allclose(r["contact_b"] - r["contact_a"], r["width"] * ax, atol=1e-6)
+        assert r["ferrari_canny"] >= 0
+    contacts = np.concatenate([[r["contact_a"] for r in rows], [r["contact_b"] for r in rows]]).astype(float)
+    assert trimesh.proximity.closest_point(mesh, contacts)[1].max() < 1e-5
+
+
+def _manifold(mesh):
+    import manifold3d as mf
+
+    return mf.Manifold(mf.Mesh(vert_properties=np.asarray(mesh.vertices, np.float32),
+                               tri_verts=np.asarray(mesh.faces, np.uint32)))
+
+
+def _overlap_volume(solid, transform, extents, sweep_back=0.0):
+    """Volume of (box, optionally extruded back along its -z by sweep_back) ∩ solid, by manifold3d booleans."""
+    import manifold3d as mf
+
+    ext = np.array(extents, float) + [0, 0, sweep_back]
+    local = np.eye(4)
+    local[2, 3] = -sweep_back / 2
+    T = transform @ local
+    box = mf.Manifold.cube(ext.tolist(), True).transform(T[:3, :4].tolist())
+    return (box ^ solid).volume()
+
+
+def test_collision_free_poses_are_free_by_manifold_booleans(duck_rows):
+    # An independent method: exact mesh booleans of the gripper's boxes (and their swept volume
+    # back along the approach) with the object, instead of ray casting.
+    mesh, rows = duck_rows
+    solid = _manifold(mesh)
+    poses = np.stack([r["pose"] for r in rows])
+    T, ext = gripper_boxes(poses)  # fully open, as checked by the stage
+    free = np.array([r["collision_free"] for r in rows])
+    assert free.any() and (~free).any()
+    sweep = 0.2  # past the object's far side
+    for i in np.flatnonzero(free):
+        for b in range(3):
+            assert _overlap_volume(solid, T[i, b], ext[b]) < 1e-11, (i, b)
+            assert _overlap_volume(solid, T[i, b], ext[b], sweep) < 1e-11, (i, b)
+    # The flagged ones really do hit the object on the way in.
+    hits = [max(_overlap_volume(solid, T[i, b], ext[b], sweep) for b in range(3)) > 1e-10 for i in np.flatnonzero(~free)]
+    assert np.mean(hits) > 0.9
+
+
+def test_same_seed_same_rows_and_another_seed_differs():
+    mesh = bundled("random_urdfs/003/003.obj")
+    a, b, c = run(mesh, seed=3), run(mesh, seed=3), run(mesh, seed=4)
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b):
+        for k in ra:
+            np.testing.assert_array_equal(np.asarray(ra[k]), np.asarray(rb[k]), err_msg=k)
+    assert any(not np.array_equal(ra["center"], rc["center"]) for ra, rc in zip(a, c))
+
+
+@pytest.mark.parametrize("name", ["random_urdfs/000/000.obj", "random_urdfs/008/008.obj", "random_urdfs/014/014.obj"])
+def test_stage_finds_ranked_grasps_on_bundled_objects(name):
+    rows = run(bundled(name), num_grasps=50, ferrari_canny=False)
+    assert len(rows) == 50
+    assert rows[0]["rfc"] > 0 and np.isnan(rows[0]["ferrari_canny"])
+    assert max(r["width"] for r in rows) <= 0.05
+
+
+# --- RFC behaves like a probability of closure under noise --------------------------------------
+
+@pytest.fixture(scope="module")
+def cylinder_grasps():
+    cyl = trimesh.creation.cylinder(radius=0.015, height=0.06, sections=48)
+    caster = RayCaster(cyl.vertices, cyl.faces)
+    g, _ = sample_antipodal(caster, np.random.default_rng(0), num_points=150)
+    return caster, g
+
+
+def test_mean_rfc_rises_with_friction(cylinder_grasps):
+    caster, g = cylinder_grasps
+    means = [robust_force_closure(caster, g["center"], g["axis"], mu, rng=np.random.default_rng(1)).mean()
+             for mu in (0.2, 0.5, 1.0)]
+    assert means[0] < means[1] < means[2]
+
+
+def test_mean_rfc_falls_as_noise_grows(cylinder_grasps):
+    caster, g = cylinder_grasps
+    rfc = [robust_force_closure(caster, g["center"], g["axis"], MU, Sigmas().scaled(k), rng=np.random.default_rng(1))
+           for k in (0.0, 0.5, 1.0, 2.0)]
+    assert (rfc[0] == 1).all()  # without noise every sampled antipodal grasp is in closure
+    means = [r.mean() for r in rfc]
+    assert means[0] > means[1] > means[2] > means[3]
+    assert all(((r >= 0) & (r <= 1)).all() for r in rfc)
+
+
+# --- bad inputs become BadInput with a reason -----------------------------------------------------
+
+def test_open_mesh_is_refused():
+    box = trimesh.creation.box(extents=(0.04, 0.03, 0.05))
+    box.update_faces(np.arange(len(box.faces)) != 0)
+    with pytest.raises(BadInput, match="not watertight"):
+        run(box)
+
+
+def test_inside_out_mesh_is_refused():
+    box = trimesh.creation.box(extents=(0.04, 0.03, 0.05))
+    box.invert()
+    with pytest.raises(BadInput, match="not a volume"):
+        run(box)
+
+
+def test_object_wider_than_the_opening_is_refused_with_its_width():
+    with pytest.raises(BadInput, match=r"fits the 0.05 m opening: the object's smallest width is 0.12 m"):
+        run(trimesh.creation.box(extents=(0.12, 0.15, 0.2)))
+
+
+def test_object_smaller_than_min_width_is_refused():
+    with pytest.raises(BadInput, match="smaller than grasps.min_width"):
+        run(trimesh.creation.box(extents=(0.001, 0.002, 0.002)))
+
+
+def test_nan_vertices_are_refused():
+    box = trimesh.creation.box(extents=(0.04, 0.03, 0.05))
+    v = box.vertices.copy()
+    v[0, 0] = np.nan
+    with pytest.raises(BadInput, match="NaN"):
+        run(trimesh.Trimesh(v, box.faces, process=False))
+
+
+def test_draw_grasps_writes_a_png(tmp_path, duck_rows):
+    from deformgrasp.viz.grasps import draw_grasps
+
+    mesh, rows = duck_rows
+    out = draw_grasps(mesh.vertices, mesh.faces, rows_to_table(get("grasps"), rows), tmp_path / "duck.png", top=10)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,0 +1,260 @@
+"""The pipeline core: resume, shards, executors, parameter changes, validation, bad input.
+
+These run the `ingest` stage (and, where registered, the cheap geometry stages) on the
+bundled pybullet objects and on folders the tests write, through the same entry points
+as the CLI.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from deformgrasp.pipeline.plan import RunRefused
+from deformgrasp.pipeline.runner import Selection, run
+from deformgrasp.pipeline.validate import validate
+from deformgrasp.recipe import RecipeError, load_recipe
+from deformgrasp.sources import SourceError
+
+from helpers import assert_same_tables, make_mesh_folder, read_tables, shapenet_layout
+
+CLI = [sys.executable, "-m", "deformgrasp.cli"]
+
+
+def cli(*args, env=None, check=True):
+    p = subprocess.run([*CLI, *args], capture_output=True, text=True, env={**os.environ, **(env or {})})
+    if check and p.returncode != 0:
+        raise AssertionError(f"deformgrasp {' '.join(args)} exited {p.returncode}:\n{p.stdout}\n{p.stderr}")
+    return p
+
+
+def test_ingest_writes_objects_and_realized_manifest_then_skips(tmp_path):
+    out = tmp_path / "ds"
+    cli("run", "--out", str(out), "--limit", "20", "--stages", "ingest")
+    objects = pq.read_table(out / "objects" / "part-00000-of-00001.parquet")
+    assert objects.num_rows == 20
+    assert set(objects.column("split").to_pylist()) <= {"train", "val", "test"}
+    import yaml
+
+    manifest = yaml.safe_load((out / "data_manifest.yaml").read_text())
+    assert manifest["tables"]["objects"]["rows"] == 20
+    assert manifest["recipe"]["seed"] == 0 and "pyarrow" in manifest["versions"]
+    t0 = time.perf_counter()
+    p = cli("run", "--out", str(out), "--limit", "20", "--stages", "ingest")
+    assert time.perf_counter() - t0 < 10
+    assert "done=0" in p.stderr and "skipped=20" in p.stderr
+
+
+def test_object_ids_are_stable_and_file_name_safe(tmp_path):
+    import re
+
+    r = load_recipe()
+    from deformgrasp.stages.ingest import enumerate_objects
+
+    a = [c["object_id"] for c in enumerate_objects(r)]
+    b = [c["object_id"] for c in enumerate_objects(r)]
+    assert a == b and len(a) == len(set(a)) and len(a) > 1000
+    assert all(re.fullmatch(r"[A-Za-z0-9_.-]+", i) for i in a)
+    assert {"bundled-mug", "bundled-duck", "bundled-teddy", "bundled-bunny"} <= set(a)
+
+
+def test_resume_after_sigkill_equals_clean_run(tmp_path):
+    clean, killed = tmp_path / "clean", tmp_path / "killed"
+    args = ["run", "--stages", "ingest", "--limit", "400", "--chunk-size", "4", "--no-progress"]
+    cli(*args, "--out", str(clean))
+    # Kill at several moments: early, and once chunks are being written.
+    for wait_chunks in (1, 12, 40):
+        proc = subprocess.Popen([*CLI, *args, "--out", str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.time() + 60
+        while time.time() < deadline and proc.poll() is None:
+            chunks = list((killed / ".deformgrasp" / "chunks").rglob("chunk-*.parquet"))
+            if len(chunks) >= wait_chunks:
+                break
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    cli(*args, "--out", str(killed))
+    assert_same_tables(clean, killed)
+    assert validate(killed) == []
+
+
+def test_shard_union_equals_one_run(tmp_path):
+    one, sharded = tmp_path / "one", tmp_path / "sharded"
+    recipe = load_recipe()
+    run(one, recipe, stages=["ingest"], sel=Selection(limit=60))
+    results = [run(sharded, recipe, stages=["ingest"], sel=Selection(limit=60, shard_index=i, num_shards=3))
+               for i in range(3)]
+    # Only the last task to finish merges.
+    assert [r.finalized for r in results] == [False, False, True]
+    assert sum(r.stages[0].done for r in results) == 60
+    assert_same_tables(one, sharded)
+
+
+def test_worker_count_does_not_change_rows(tmp_path):
+    recipe = load_recipe()
+    run(tmp_path / "w1", recipe, stages=["ingest"], sel=Selection(limit=40), workers=1)
+    run(tmp_path / "w2", recipe, stages=["ingest"], sel=Selection(limit=40), workers=2, chunk_size=3)
+    assert_same_tables(tmp_path / "w1", tmp_path / "w2")
+
+
+def test_dask_local_cluster_run_equals_local_run(tmp_path):
+    from dask.distributed import LocalCluster
+
+    recipe = load_recipe()
+    run(tmp_path / "local", recipe, stages=["ingest"], sel=Selection(limit=30))
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        run(tmp_path / "dask", recipe, stages=["ingest"], sel=Selection(limit=30), backend="dask",
+            scheduler=cluster.scheduler_address, chunk_size=4)
+    assert_same_tables(tmp_path / "local", tmp_path / "dask")
+
+
+def test_changed_parameter_is_refused_then_forced(tmp_path):
+    out = tmp_path / "ds"
+    run(out, load_recipe(), stages=["ingest"], sel=Selection(limit=10))
+    changed = load_recipe(overrides=["seed=7"])
+    with pytest.raises(RunRefused, match="--force ingest"):
+        run(out, changed, stages=["ingest"], sel=Selection(limit=10))
+    run(out, changed, stages=["ingest"], sel=Selection(limit=10), force={"ingest"})
+    import yaml
+
+    assert yaml.safe_load((out / "data_manifest.yaml").read_text())["recipe"]["seed"] == 7
+    assert validate(out) == []
+
+
+def test_validate_catches_truncated_file_and_changed_byte(tmp_path):
+    out = tmp_path / "ds"
+    run(out, load_recipe(), stages=["ingest"], sel=Selection(limit=10))
+    part = out / "objects" / "part-00000-of-00001.parquet"
+    good = part.read_bytes()
+    part.write_bytes(good[: len(good) // 2])
+    assert any("truncated" in p or "sha256" in p for p in validate(out))
+    flipped = bytearray(good)
+    flipped[len(good) // 3] ^= 0x01
+    part.write_bytes(bytes(flipped))
+    problems = validate(out)
+    assert any("sha256" in p for p in problems)
+    assert cli("validate", "--out", str(out), check=False).returncode == 1
+    part.write_bytes(good)
+    assert cli("validate", "--out", str(out)).returncode == 0
+
+
+def test_corrupt_mesh_is_an_error_row_and_the_others_go_on(tmp_path):
+    src = make_mesh_folder(tmp_path / "meshes", n=6)
+    (src / "spheres" / "empty.obj").write_text("")
+    (src / "spheres" / "points_only.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n")
+    out = tmp_path / "ds"
+    run(out, load_recipe(source=f"dir:{src}"), stages=["ingest"])
+    tables = read_tables(out)
+    assert tables["objects"].num_rows == 6
+    errs = {r["object_id"]: r for r in tables["errors"].to_pylist()}
+    assert len(errs) == 3
+    msgs = " | ".join(r["message"] for r in errs.values())
+    assert "empty file" in msgs and "no faces" in msgs
+    assert all(r["stage"] == "ingest" for r in errs.values())
+    assert validate(out) == []
+
+
+def test_worker_crash_costs_one_error_row(tmp_path):
+    src = make_mesh_folder(tmp_path / "meshes", n=6)
+    out = tmp_path / "ds"
+    from deformgrasp.sources import candidates, resolve
+
+    victim = candidates(resolve(f"dir:{src}"))[2]["object_id"]
+    p = cli("run", "--out", str(out), "--source", f"dir:{src}", "--stages", "ingest", "--workers", "2",
+            "--chunk-size", "2", env={"DEFORMGRASP_CRASH_ON": f"ingest:{victim}"})
+    assert "finalized" in p.stderr
+    tables = read_tables(out)
+    errs = {r["object_id"]: r for r in tables["errors"].to_pylist()}
+    assert errs[victim]["error"] == "Crash"
+    assert tables["objects"].num_rows == 5  # six good meshes less the victim; the corrupt one is an error too
+    assert errs[next(i for i in errs if "corrupt" in i)]["error"] == "BadInput"
+    assert victim not in tables["objects"].column("object_id").to_pylist()
+
+
+def test_shapenet_layout_v1_and_v2_with_taxonomy_filter(tmp_path):
+    root = shapenet_layout(tmp_path / "ShapeNetCore")
+    out = tmp_path / "ds"
+    run(out, load_recipe(source=str(root), categories=["remote"]), stages=["ingest"], sel=Selection(categories=("remote",)))
+    objs = read_tables(out)["objects"].to_pylist()
+    assert {o["object_id"] for o in objs} == {"shapenet-04074963-aaa1", "shapenet-04074963-bbb2"}
+    assert {o["source_path"] for o in objs} == {"04074963/aaa1/model.obj", "04074963/bbb2/models/model_normalized.obj"}
+    assert all(o["category"] == "remote" and o["synset"] == "04074963" for o in objs)
+    out2 = tmp_path / "ds2"
+    run(out2, load_recipe(source=f"shapenet:{root}", categories=["03797390"]), stages=["ingest"])
+    assert read_tables(out2)["objects"].column("category").to_pylist() == ["mug"]
+
+
+@pytest.mark.parametrize("args, expect", [
+    (["--source", "/no/such/folder"], "source folder does not exist: /no/such/folder"),
+    (["--source", "dir:EMPTY"], "no meshes found"),
+    (["--category", "remtoe"], "unknown category 'remtoe'"),
+    (["--set", "ingest.max_file_mb=lots"], "stages.ingest.max_file_mb: Input should be a valid number"),
+    (["--set", "ingest.max_fiel_mb=3"], "stages.ingest.max_fiel_mb: unknown key"),
+    (["--set", "splits.train=0.9"], "train + val + test must be 1"),
+    (["--stages", "ingset"], "unknown stage 'ingset'"),
+])
+def test_bad_input_gives_one_clear_line(tmp_path, args, expect):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    args = [a.replace("EMPTY", str(empty)) for a in args]
+    p = cli("run", "--out", str(tmp_path / "ds"), "--stages", "ingest", *args, check=False) if "--stages" not in args \
+        else cli("run", "--out", str(tmp_path / "ds"), *args, check=False)
+    assert p.returncode == 2, p.stderr
+    assert expect in " ".join(p.stderr.split()), p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_output_made_by_another_recipe_is_refused_and_kept(tmp_path):
+    out = tmp_path / "ds"
+    cli("run", "--out", str(out), "--limit", "5", "--stages", "ingest")
+    before = (out / "objects" / "part-00000-of-00001.parquet").read_bytes()
+    p = cli("run", "--out", str(out), "--limit", "5", "--stages", "ingest", "--set", "splits.train=0.5",
+            "--set", "splits.val=0.25", "--set", "splits.test=0.25", check=False)
+    assert p.returncode == 2
+    assert "made by another recipe" in p.stderr and "splits.train: 0.8 -> 0.5" in " ".join(p.stderr.split())
+    assert (out / "objects" / "part-00000-of-00001.parquet").read_bytes() == before
+
+
+def test_outputs_load_in_pyarrow_pandas_and_hf_datasets(tmp_path):
+    out = tmp_path / "ds"
+    run(out, load_recipe(), stages=["ingest"], sel=Selection(limit=12))
+    import pandas as pd
+    import pyarrow.dataset as pads
+
+    assert pads.dataset(out / "objects").count_rows() == 12
+    df = pd.read_parquet(out / "objects")
+    assert len(df) == 12 and df["bounds"].iloc[0].shape == (2,)
+    datasets = pytest.importorskip("datasets")
+    hf = datasets.load_dataset(str(out), "objects", split="train")
+    assert len(hf) == 12 and len(hf[0]["bounds"]) == 2
+    import deformgrasp
+
+    ds = deformgrasp.open_dataset(out)
+    assert "objects" in ds.tables and ds["objects"].count_rows() == 12
+
+
+def test_recipe_errors_name_the_key(tmp_path):
+    bad = tmp_path / "r.yaml"
+    bad.write_text("seed: 1\nstages:\n  ingest:\n    max_file_mb: -3\n")
+    with pytest.raises(RecipeError, match=r"stages.ingest.max_file_mb: Input should be greater than 0"):
+        load_recipe(bad)
+    bad.write_text("sede: 1\n")
+    with pytest.raises(RecipeError, match=r"sede: unknown key"):
+        load_recipe(bad)
+
+
+def test_status_counts_done_failed_pending(tmp_path):
+    src = make_mesh_folder(tmp_path / "meshes", n=4)
+    out = tmp_path / "ds"
+    cli("run", "--out", str(out), "--source", f"dir:{src}", "--stages", "ingest")
+    p = cli("status", "--out", str(out))
+    line = next(l for l in p.stdout.splitlines() if l.strip().startswith("ingest"))
+    assert line.split()[2:4] == ["4", "1"]

@@ -1,0 +1,258 @@
+"""The `render` stage: exact cameras, depth/mask agreement, determinism, and bad inputs that never crash."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pybullet_data
+import pytest
+import trimesh
+from scipy.ndimage import binary_dilation
+
+from deformgrasp.geometry import camera
+from deformgrasp.pipeline.rows import rows_to_table, table_to_rows
+from deformgrasp.render_io import back_project, contact_sheet, decode_view
+from deformgrasp.schemas import get
+from deformgrasp.stages import BadInput, run_one
+from deformgrasp.stages.render import STAGE, RenderParams
+
+DATA = Path(pybullet_data.getDataPath())
+SIZE = 0.1  # longest bbox side of the test objects, metres
+FEW = RenderParams(num_views=6)
+
+
+def meshes_table(source: Path, object_id: str) -> tuple[pa.Table, trimesh.Trimesh]:
+    """A `meshes` row as the watertight stage would write it (here: the source mesh itself), and
+    that mesh in the object frame: longest side SIZE, origin at the bbox centre."""
+    m = trimesh.load(str(source), force="mesh", process=False)
+    lo, hi = m.bounds
+    scale = SIZE / float((hi - lo).max())
+    offset = -(lo + hi) / 2 * scale
+    v = (m.vertices * scale + offset).astype(np.float32)
+    t = pa.table(dict(object_id=pa.array([object_id]),
+                      vertices=pa.array([v.tolist()], pa.list_(pa.list_(pa.float32(), 3))),
+                      faces=pa.array([m.faces.astype(np.int32).tolist()], pa.list_(pa.list_(pa.int32(), 3))),
+                      scale=pa.array([scale]), offset=pa.array([offset.tolist()], pa.list_(pa.float64(), 3))))
+    return t, trimesh.Trimesh(v.astype(np.float64), m.faces, process=False)
+
+
+def render(root: Path, rel: str, object_id: str = "bundled-x", params: RenderParams = FEW, seed: int = 0,
+           mesh_source: Path | None = None):
+    table, mesh = meshes_table(mesh_source or root / rel, object_id)
+    rows = run_one(STAGE, dict(object_id=object_id, source="bundled", source_path=rel), {"meshes": table},
+                   params=params, seed=seed, source_root=root)
+    return rows, mesh
+
+
+OBJECTS = ["duck.obj", "objects/mug.obj", "random_urdfs/000/000.obj"]
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    return {rel: render(DATA, rel) for rel in OBJECTS}
+
+
+@pytest.mark.parametrize("rel", OBJECTS)
+def test_depth_back_projects_onto_mesh(rendered, rel):
+    rows, mesh = rendered[rel]
+    for r in rows:
+        v = decode_view(r)
+        pts = back_project(v["depth"], v["K"], v["T_world_to_cam"])
+        assert len(pts) > 100
+        _, dist, _ = trimesh.proximity.closest_point(mesh, pts[::5])
+        assert np.median(dist) < 0.01 * SIZE, f"view {r['view']}: median {np.median(dist):.2e} m"
+
+
+@pytest.mark.parametrize("rel", OBJECTS)
+def test_mask_equals_valid_depth(rendered, rel):
+    for r in rendered[rel][0]:
+        v = decode_view(r)
+        assert v["mask"].any()
+        assert np.array_equal(v["mask"], v["depth"] > 0)
+
+
+@pytest.mark.parametrize("rel", OBJECTS)
+def test_mesh_vertices_project_inside_mask(rendered, rel):
+    rows, mesh = rendered[rel]
+    for r in rows:
+        v = decode_view(r)
+        uv, z = camera.project(mesh.vertices, v["K"], v["T_world_to_cam"])
+        assert (z > 0).all()
+        ui = np.rint(uv).astype(int)
+        h, w = v["mask"].shape
+        inside = (ui[:, 0] >= 0) & (ui[:, 0] < w) & (ui[:, 1] >= 0) & (ui[:, 1] < h)
+        assert inside.all(), "the object leaves the frame"
+        near = binary_dilation(v["mask"])  # one pixel of slack: silhouette vertices sit on the edge
+        assert near[ui[:, 1], ui[:, 0]].mean() >= 0.99
+
+
+def test_views_follow_r2n2_ranges_and_camera_geometry(rendered):
+    rows, mesh = rendered["objects/mug.obj"]
+    diag = np.linalg.norm(np.ptp(mesh.vertices, axis=0))
+    for r in rows:
+        assert 0 <= r["azimuth_deg"] < 360 and 25 <= r["elevation_deg"] < 30
+        assert 0.65 * 1.75 <= r["distance"] / diag < 0.95 * 1.75
+        T = np.asarray(r["extrinsics"])
+        eye = -T[:3, :3].T @ T[:3, 3]
+        assert np.isclose(np.linalg.norm(eye), r["distance"])
+        K = np.asarray(r["intrinsics"])
+        assert np.isclose(K[0, 2], (r["width"] - 1) / 2) and np.isclose(K[0, 0], K[1, 1])
+        assert np.isclose(2 * np.degrees(np.arctan(r["width"] / 2 / K[0, 0])), 2 * np.degrees(np.arctan(16 / 35)))
+
+
+def test_opencv_extrinsics_match_pybullet_view_matrix():
+    import pybullet as p
+
+    eye, target, up = [0.3, -0.2, 0.25], [0.01, 0.02, -0.01], [0, 0, 1]
+    V = np.asarray(p.computeViewMatrix(eye, target, up)).reshape(4, 4).T  # pybullet is column-major
+    assert np.allclose(camera.cv_from_gl_view(V), camera.look_at(eye, target, up), atol=1e-6)
+
+
+def test_rows_fit_schema_and_round_trip(rendered):
+    rows, _ = rendered["duck.obj"]
+    table = rows_to_table(get("renders"), rows)
+    assert table.num_rows == len(rows)
+    back = table_to_rows(table)
+    assert back[0]["rgb"] == rows[0]["rgb"]
+    assert np.array_equal(back[0]["extrinsics"], rows[0]["extrinsics"])
+    assert rows[0]["renderer"] == "tiny"  # no GPU on the test machines: auto must fall back
+
+
+def test_same_seed_identical_bytes_other_object_other_views():
+    a, _ = render(DATA, "random_urdfs/001/001.obj", "bundled-random-001")
+    b, _ = render(DATA, "random_urdfs/001/001.obj", "bundled-random-001")
+    c, _ = render(DATA, "random_urdfs/001/001.obj", "bundled-random-001b")
+    for ra, rb in zip(a, b):
+        assert ra["rgb"] == rb["rgb"] and ra["depth"] == rb["depth"] and ra["mask"] == rb["mask"]
+        assert np.array_equal(ra["extrinsics"], rb["extrinsics"])
+    assert [r["azimuth_deg"] for r in a] != [r["azimuth_deg"] for r in c]
+
+
+def test_grid_mode_spaces_azimuths_evenly():
+    rows, _ = render(DATA, "objects/mug.obj", params=RenderParams(num_views=8, view_mode="grid", grid_rings=2))
+    az = sorted({round(r["azimuth_deg"], 6) for r in rows})
+    assert np.allclose(np.diff(az), 90.0) and len({r["elevation_deg"] for r in rows}) == 2
+
+
+def test_background_colour_fills_outside_mask():
+    rows, _ = render(DATA, "objects/mug.obj", params=RenderParams(num_views=2, background_rgb=(10, 20, 30)))
+    v = decode_view(rows[0])
+    assert (v["rgb"][~v["mask"]] == [10, 20, 30]).all()
+    assert not (v["rgb"][v["mask"]] == [10, 20, 30]).all(-1).any()
+
+
+def test_duck_texture_is_used():
+    textured, _ = render(DATA, "duck.obj", params=RenderParams(num_views=1))
+    plain, _ = render(DATA, "duck.obj", params=RenderParams(num_views=1, textures=False))
+    t, g = decode_view(textured[0]), decode_view(plain[0])
+    rgb = t["rgb"][t["mask"]].astype(float).mean(0)
+    assert rgb[0] > rgb[2] + 60  # the duck is yellow
+    assert np.ptp(g["rgb"][g["mask"]].astype(float).mean(0)) < 5  # untextured: grey
+    assert textured[0]["warnings"] == []
+
+
+def _duck_copy(root: Path, mtl_text: str, sub: str = "model") -> str:
+    d = root / sub
+    d.mkdir(parents=True)
+    shutil.copy(DATA / "duck.obj", d / "duck.obj")
+    (d / "duck.mtl").write_text(mtl_text)
+    return f"{sub}/duck.obj"
+
+
+def _mtl(map_kd: str) -> str:
+    return f"newmtl blinn3\nKd 0.64 0.64 0.64\nmap_Kd {map_kd}\n"
+
+
+def _assert_untextured_with_warning(rows, word):
+    assert rows and all(word in " ".join(r["warnings"]) for r in rows), rows[0]["warnings"]
+    v = decode_view(rows[0])
+    assert np.ptp(v["rgb"][v["mask"]].astype(float).mean(0)) < 8
+
+
+def test_missing_texture_renders_untextured_with_warning(tmp_path):
+    rel = _duck_copy(tmp_path, _mtl("nothere.png"))
+    rows, _ = render(tmp_path, rel, params=RenderParams(num_views=2))
+    _assert_untextured_with_warning(rows, "not found")
+
+
+def test_texture_outside_source_root_is_dropped(tmp_path):
+    root = tmp_path / "root"
+    shutil.copy(DATA / "duckCM.png", tmp_path / "duckCM.png")  # exists, but outside the root
+    rel = _duck_copy(root, _mtl("../../duckCM.png"))
+    rows, _ = render(root, rel, params=RenderParams(num_views=2))
+    _assert_untextured_with_warning(rows, "outside the source root")
+
+
+def test_texture_inside_root_via_dotdot_is_kept(tmp_path):
+    shutil.copy(DATA / "duckCM.png", tmp_path / "duckCM.png")
+    rel = _duck_copy(tmp_path, _mtl("../duckCM.png"))
+    rows, _ = render(tmp_path, rel, params=RenderParams(num_views=1))
+    assert rows[0]["warnings"] == []
+
+
+@pytest.mark.parametrize("mtl", ["\x00\xff\xfe garbage \x01\nmap_Kd\nKd x y z\nnewmtl\n", "map_Kd duckCM.png\n",
+                                 "newmtl blinn3\nmap_Kd -s 1 1 1 -bm 2\n"])
+def test_odd_material_file_never_crashes(tmp_path, mtl):
+    rel = _duck_copy(tmp_path, mtl)
+    rows, mesh = render(tmp_path, rel, params=RenderParams(num_views=2))
+    v = decode_view(rows[0])
+    assert v["mask"].any() and np.array_equal(v["mask"], v["depth"] > 0)
+
+
+def test_unreadable_texture_image_warns(tmp_path):
+    rel = _duck_copy(tmp_path, _mtl("bad.png"))
+    (tmp_path / "model" / "bad.png").write_bytes(b"\x89PNG not really")
+    rows, _ = render(tmp_path, rel, params=RenderParams(num_views=1))
+    _assert_untextured_with_warning(rows, "texture")
+
+
+def test_shape_over_pybullet_vertex_cap_is_split(tmp_path):
+    sphere = trimesh.creation.icosphere(subdivisions=7)  # 163842 vertices > 131072 per shape
+    sphere.export(tmp_path / "big.obj")
+    rows, mesh = render(tmp_path, "big.obj", params=RenderParams(num_views=1))
+    v = decode_view(rows[0])
+    pts = back_project(v["depth"], v["K"], v["T_world_to_cam"])
+    assert np.abs(np.linalg.norm(pts, axis=1) - SIZE / 2).max() < 0.01 * SIZE
+    # the silhouette is a full disc: no shape was dropped
+    assert v["mask"].sum() > 0.9 * np.pi * (v["mask"].any(0).sum() / 2) ** 2
+
+
+def test_too_many_vertices_falls_back_to_watertight_mesh(tmp_path):
+    trimesh.creation.icosphere(subdivisions=3).export(tmp_path / "s.obj")
+    rows, _ = render(tmp_path, "s.obj", params=RenderParams(num_views=1, max_total_vertices=100))
+    assert "max_total_vertices" in rows[0]["warnings"][0]
+    assert decode_view(rows[0])["mask"].any()
+
+
+@pytest.mark.parametrize("ext", ["ply", "stl", "glb"])
+def test_non_obj_sources_render(tmp_path, ext):
+    trimesh.creation.capsule(height=1.0, radius=0.3).export(tmp_path / f"c.{ext}")
+    rows, mesh = render(tmp_path, f"c.{ext}", params=RenderParams(num_views=2))
+    v = decode_view(rows[0])
+    pts = back_project(v["depth"], v["K"], v["T_world_to_cam"])
+    assert np.median(trimesh.proximity.closest_point(mesh, pts[::5])[1]) < 0.01 * SIZE
+
+
+def test_missing_source_falls_back_with_warning(tmp_path):
+    trimesh.creation.box().export(tmp_path / "wt.obj")
+    rows, _ = render(tmp_path, "gone.obj", params=RenderParams(num_views=1), mesh_source=tmp_path / "wt.obj")
+    assert "watertight mesh" in rows[0]["warnings"][0]
+
+
+def test_bad_meshes_row_is_bad_input(tmp_path):
+    table, _ = meshes_table(DATA / "objects/mug.obj", "x")
+    table = table.set_column(table.schema.get_field_index("scale"), "scale", pa.array([0.0]))
+    with pytest.raises(BadInput, match="scale"):
+        run_one(STAGE, dict(object_id="x", source="bundled", source_path="objects/mug.obj"), {"meshes": table},
+                params=FEW, source_root=DATA)
+
+
+def test_contact_sheet_writes_png(rendered, tmp_path):
+    from PIL import Image
+
+    rows, _ = rendered["duck.obj"]
+    out = contact_sheet(rows, tmp_path / "sheet.png", columns=3)
+    img = Image.open(out)
+    assert img.size[0] > 3 * 137 and img.size[1] > 2 * 3 * 137
