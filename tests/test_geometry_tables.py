@@ -200,7 +200,10 @@ def test_voxel_iou_against_shapenet_binvox():
         n = ref.shape[0]
         pitch = scale / n
         ours = vx.solid_voxels(mesh, translate, pitch, n) | vx.surface_voxels(mesh.triangles, translate, pitch, n)
-        print(f, vx.voxel_iou(ours, ref))
+        iou = vx.voxel_iou(ours, ref)
+        print(f, iou)
+        # ours adds every surface voxel; binvox marks fewer of them, so not 1.0
+        assert iou >= 0.5, (f, iou)
 
 
 # ---------------------------------------------------------------- binvox

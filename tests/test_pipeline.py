@@ -186,7 +186,7 @@ def test_shapenet_layout_v1_and_v2_with_taxonomy_filter(tmp_path):
     objs = read_tables(out)["objects"].to_pylist()
     assert {o["object_id"] for o in objs} == {"shapenet-04074963-aaa1", "shapenet-04074963-bbb2"}
     assert {o["source_path"] for o in objs} == {"04074963/aaa1/model.obj", "04074963/bbb2/models/model_normalized.obj"}
-    assert all(o["category"] == "remote" and o["synset"] == "04074963" for o in objs)
+    assert all(o["category"] == "remote_control" and o["synset"] == "04074963" for o in objs)
     out2 = tmp_path / "ds2"
     run(out2, load_recipe(source=f"shapenet:{root}", categories=["03797390"]), stages=["ingest"])
     assert read_tables(out2)["objects"].column("category").to_pylist() == ["mug"]

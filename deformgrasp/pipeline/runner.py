@@ -268,6 +268,12 @@ def run(out: str | Path, recipe, *, stages: list[str] | None = None, sel: Select
     if bad_force:
         raise KeyError(f"--force names unknown stage {sorted(bad_force)[0]!r}; stages are: {', '.join(order)}")
     source = resolve(recipe.source)
+    if sel.categories:  # names, aliases or synset ids -> the category names stored in `objects`
+        from dataclasses import replace
+
+        from ..sources import candidates, canonical_categories
+
+        sel = replace(sel, categories=tuple(canonical_categories(candidates(source), list(sel.categories))))
 
     for name in check_conflicts(store, plans, selected, set(force)):
         purge_stage(store, plans[name])

@@ -23,7 +23,7 @@ SCHEMA = TableSchema(
                "z forward: x_cam = T @ [x_obj, 1]", "m"),
         column("azimuth_deg", f64, "camera azimuth about the up axis", "deg"),
         column("elevation_deg", f64, "camera elevation above the plane normal to the up axis", "deg"),
-        column("distance", f64, "camera centre to the object-frame origin", "m"),
+        column("distance", f64, "camera centre to the look-at point: the bbox centre of the meshes row (the object-frame origin)", "m"),
         column("width", i32, "image width W", "px"),
         column("height", i32, "image height H", "px"),
         column("renderer", string, "renderer that made the image: tiny (pybullet TinyRenderer, CPU) or egl (GPU)"),

@@ -80,15 +80,26 @@ def candidates(source: Source) -> list[dict]:
     return sorted(found, key=lambda c: c["object_id"])
 
 
+def _names(c: dict) -> set[str]:
+    return {c["category"], *c.get("aliases", ()), *([c["synset"]] if c["synset"] else [])}
+
+
+def canonical_categories(found: list[dict], wanted: list[str]) -> list[str]:
+    """The category names meant by `wanted` (names, aliases or synset ids); unknown ones are an error."""
+    out = []
+    for w in wanted:
+        hits = sorted({c["category"] for c in found if w in _names(c)})
+        if not hits:
+            names = sorted({c["category"] for c in found})
+            shown = ", ".join(names[:30]) + (" …" if len(names) > 30 else "")
+            raise SourceError(f"unknown category {w!r}; this source has: {shown}")
+        out += [h for h in hits if h not in out]
+    return out
+
+
 def select_categories(found: list[dict], wanted: list[str]) -> list[dict]:
-    """Keep candidates whose category name or synset id is in `wanted`; unknown names are an error."""
+    """Keep candidates whose category, alias or synset id is in `wanted`."""
     if not wanted:
         return found
-    known = {c["category"] for c in found} | {c["synset"] for c in found if c["synset"]}
-    unknown = [w for w in wanted if w not in known]
-    if unknown:
-        names = sorted({c["category"] for c in found})
-        shown = ", ".join(names[:30]) + (" …" if len(names) > 30 else "")
-        raise SourceError(f"unknown category {unknown[0]!r}; this source has: {shown}")
-    keep = set(wanted)
-    return [c for c in found if c["category"] in keep or c["synset"] in keep]
+    keep = set(canonical_categories(found, wanted))
+    return [c for c in found if c["category"] in keep]

@@ -1,8 +1,8 @@
 """ShapeNetCore v1 (`<synset>/<id>/model.obj`) and v2 (`<synset>/<id>/models/model_normalized.obj`).
 
-`taxonomy.json` (a list of {synsetId, name, ...}) gives category names; its first
-comma-separated name is used (`04074963` -> `remote`), and the synset id is kept too,
-so either filters. Materials and textures are resolved by the stages that use them,
+`taxonomy.json` (a list of {synsetId, name, ...}) gives category names: the first
+comma-separated name is the category (`04074963` -> `remote_control`), and every name
+of the list, like the synset id, filters (`--category remote`). Materials and textures are resolved by the stages that use them,
 relative to the model folder and never outside the source root.
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ def taxonomy(root: Path) -> dict[str, str]:
     for e in entries if isinstance(entries, list) else []:
         sid, name = e.get("synsetId"), e.get("name", "")
         if sid:
-            names[sid] = name.split(",")[0].strip().replace(" ", "_") or sid
+            names[sid] = [n.strip().replace(" ", "_") for n in name.split(",") if n.strip()] or [sid]
     return names
 
 
@@ -46,7 +46,8 @@ def candidates(root: Path) -> list[dict]:
             mesh = v2 if v2.is_file() else v1 if v1.is_file() else None
             if mesh is None:
                 continue
-            out.append(dict(object_id=f"shapenet-{syn.name}-{model.name}", category=names.get(syn.name, syn.name),
+            aliases = names.get(syn.name, [syn.name])
+            out.append(dict(object_id=f"shapenet-{syn.name}-{model.name}", category=aliases[0], aliases=aliases,
                             synset=syn.name, source="shapenet", source_path=mesh.relative_to(root).as_posix(),
                             source_scale=1.0))
     return out
