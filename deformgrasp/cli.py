@@ -285,6 +285,39 @@ def schema(table: Optional[str] = typer.Argument(None, help="table name (default
 
 
 @app.command()
+def show(object_id: str = typer.Argument(..., help="object id (see the objects table)"), out: Path = _OUT,
+         to: Path = typer.Option(Path("show"), "--to", help="folder for the pictures"),
+         top: int = typer.Option(20, help="grasps to draw, best rfc first")):
+    """Write pictures of one object: its grasps coloured by rfc, and a contact sheet of its renders."""
+    from .dataset import open_dataset
+
+    ds = open_dataset(out)
+    to.mkdir(parents=True, exist_ok=True)
+    made = []
+    if "meshes" in ds and "grasps" in ds:
+        mesh = ds.rows("meshes", object_id)
+        grasps = ds.to_table("grasps", filter=__import__("pyarrow.dataset").dataset.field("object_id") == object_id)
+        if mesh:
+            from .viz.grasps import draw_grasps
+
+            path = to / f"{object_id}-grasps.png"
+            draw_grasps(mesh[0]["vertices"], mesh[0]["faces"], grasps, path, top=top)
+            made.append(path)
+    if "renders" in ds:
+        rows = ds.rows("renders", object_id)
+        if rows:
+            from .render_io import contact_sheet
+
+            path = to / f"{object_id}-views.png"
+            contact_sheet(rows, path)
+            made.append(path)
+    if not made:
+        _fail(f"nothing to show for {object_id!r} in {out} (no meshes+grasps or renders rows for it)")
+    for p in made:
+        out_console.print(str(p))
+
+
+@app.command()
 def recipe(config: Optional[Path] = _CONFIG, set_: Optional[List[str]] = _SET):
     """Print the fully resolved recipe, every default included."""
     import yaml

@@ -153,10 +153,12 @@ def _overlap_volume(solid, transform, extents, sweep_back=0.0):
     return (box ^ solid).volume()
 
 
-def test_collision_free_poses_are_free_by_manifold_booleans(duck_rows):
+@pytest.mark.parametrize("name", ["duck_vhacd.obj", "random_urdfs/022/022.obj"])
+def test_collision_free_poses_are_free_by_manifold_booleans(name, duck_rows):
     # An independent method: exact mesh booleans of the gripper's boxes (and their swept volume
     # back along the approach) with the object, instead of ray casting.
-    mesh, rows = duck_rows
+    mesh, rows = duck_rows if name == "duck_vhacd.obj" else (bundled(name), None)
+    rows = rows or run(mesh, ferrari_canny=False)
     solid = _manifold(mesh)
     poses = np.stack([r["pose"] for r in rows])
     T, ext = gripper_boxes(poses)  # fully open, as checked by the stage
@@ -165,8 +167,8 @@ def test_collision_free_poses_are_free_by_manifold_booleans(duck_rows):
     sweep = 0.2  # past the object's far side
     for i in np.flatnonzero(free):
         for b in range(3):
-            assert _overlap_volume(solid, T[i, b], ext[b]) < 1e-11, (i, b)
-            assert _overlap_volume(solid, T[i, b], ext[b], sweep) < 1e-11, (i, b)
+            assert _overlap_volume(solid, T[i, b], ext[b]) < 1e-12, (i, b)
+            assert _overlap_volume(solid, T[i, b], ext[b], sweep) < 1e-12, (i, b)
     # The flagged ones really do hit the object on the way in.
     hits = [max(_overlap_volume(solid, T[i, b], ext[b], sweep) for b in range(3)) > 1e-10 for i in np.flatnonzero(~free)]
     assert np.mean(hits) > 0.9

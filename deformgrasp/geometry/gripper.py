@@ -19,12 +19,16 @@ Collision test: the open gripper (w = max_width) is swept along +z from outside 
 object's bounding sphere to its final pose; it collides when the object meets the swept
 volume. Rays along +z on a grid over the gripper's x-y cross-section (spacing
 `spacing`, box edges included) stop at the palm front, or at the fingertips inside a
-finger's column; any hit is a collision. This is stricter than a static overlap test
-(the gripper must also get there) and is exact up to features thinner than the grid
-spacing (a surface tip poking in between grid lines is caught by also testing the
-mesh vertices against the column). All grasps x approaches of one round are one Embree call.
+finger's column; any hit is a collision. A surface tip poking in between grid lines is
+caught by also testing the mesh vertices against the column, and a surface crossing a
+front edge of a box by casting those edges as rays. What can still be missed is a mesh
+sliver crossing the column's inside without a vertex in it, a grid ray or a front edge
+through it (never seen on the test objects: exact mesh booleans agree). This is stricter
+than a static overlap test: the gripper must also get there. All grasps x approaches of
+one round are one Embree call, plus a vectorised vertex test.
 
-Cost: rays = grasps x approaches tried x grid points (~260 at 2.5 mm); approaches are
+Cost: rays = grasps x approaches tried x (grid points (~260 at 2.5 mm) + 12 edges), and
+O(V) per pose for the vertex test; approaches are
 tried in rounds of 1, 1, 2, 4, ..., so a grasp stops costing rays once one is free.
 """
 from __future__ import annotations
@@ -134,6 +138,20 @@ def _sweep_grid(gripper: ParallelJaw, spacing: float):
     return xy, front
 
 
+def _front_edges(gripper: ParallelJaw):
+    """Segments (start (m, 3), end (m, 3)) along the front edges of the fingertips and the palm."""
+    w, t, fw = gripper.max_width, gripper.finger_thickness, gripper.finger_width
+    tip, root, y = gripper.tip_past_center, gripper.tip_past_center - gripper.finger_length, fw / 2
+    segs = []
+    for x0, x1 in ((-w / 2 - t, -w / 2), (w / 2, w / 2 + t)):  # fingertip front rectangles
+        segs += [((x0, -y, tip), (x1, -y, tip)), ((x0, y, tip), (x1, y, tip)),
+                 ((x0, -y, tip), (x0, y, tip)), ((x1, -y, tip), (x1, y, tip))]
+    segs += [((-w / 2, -y, root), (w / 2, -y, root)), ((-w / 2, y, root), (w / 2, y, root)),  # palm front
+             ((-w / 2, -y, root), (-w / 2, y, root)), ((w / 2, -y, root), (w / 2, y, root))]
+    s = np.array(segs, dtype=np.float64)
+    return s[:, 0], s[:, 1]
+
+
 def swept_collision(caster: RayCaster, poses: np.ndarray, gripper: ParallelJaw = ParallelJaw(),
                     spacing: float = 0.0025) -> np.ndarray:
     """Whether the open gripper, moved along its approach to each pose, meets the object.
@@ -154,8 +172,18 @@ def swept_collision(caster: RayCaster, poses: np.ndarray, gripper: ParallelJaw =
                + z_far[:, None, None] * R[:, None, :, 2])
     dirs = np.broadcast_to(R[:, None, :, 2], origins.shape)
     length = front[None, :] - z_far[:, None]
-    hit, _, _, _ = caster.first_hit(origins.reshape(-1, 3), dirs.reshape(-1, 3), max_dist=length.reshape(-1))
-    collide = hit.reshape(n, len(xy)).any(axis=1)
+    # The front edges of the fingertips and the palm, as segments: a surface crossing a box
+    # edge between grid rays is caught here.
+    a, b = _front_edges(gripper)
+    seg_o = c[:, None] + np.einsum("nij,mj->nmi", R, a)
+    seg_d = np.einsum("nij,mj->nmi", R, b - a)
+    seg_len = np.linalg.norm(b - a, axis=1)
+    hit, _, _, _ = caster.first_hit(
+        np.concatenate([origins.reshape(-1, 3), seg_o.reshape(-1, 3)]),
+        np.concatenate([dirs.reshape(-1, 3), (seg_d / seg_len[None, :, None]).reshape(-1, 3)]),
+        max_dist=np.concatenate([length.reshape(-1), np.tile(seg_len, n)]))
+    m = n * len(xy)
+    collide = hit[:m].reshape(n, len(xy)).any(axis=1) | hit[m:].reshape(n, len(a)).any(axis=1)
     # Rays miss surface tips that poke into the column between grid lines; such a tip is
     # a mesh vertex inside the swept column, so test the vertices too.
     todo = np.flatnonzero(~collide)

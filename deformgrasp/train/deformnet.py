@@ -1,6 +1,6 @@
 """DeformNet: image + template voxels -> FFD control-point offsets that deform the template into the imaged shape.
 
-Owns: the network, the loss (Chamfer(deformed template points, target points) + lam * mean |offset|_1,
+Owns: the network, the loss (Chamfer(deformed template points, target points) + lam * sum |offset|_1,
 both in units of the template's lattice-box longest side, so the loss does not depend on an
 object's size), and its training loop.
 
@@ -77,14 +77,22 @@ def predict_offsets(model, image, voxels, cam, box):
     return out * (box[:, 1] - box[:, 0])[:, None, None, None, :], out
 
 
+REF_POINTS = 1024  # the paper's training cloud size: the Chamfer term is a sum over this many points
+
+
 def loss_fn(model, image, voxels, cam, box, tpl_points, tgt_points, lam: float):
-    """(total, chamfer) batch means, in template-box units (Chamfer of squared distances / L^2, L1 of offsets / L)."""
+    """(total, chamfer) batch means, in template-box units (lengths / the box's longest side L).
+
+    total = CD_sum + lam * sum_i |dP_i|_1, as in the paper: CD_sum is PSGN's Chamfer summed over
+    points (the mean over the cloud x REF_POINTS, so lam keeps its meaning at any train_points),
+    and the L1 term is summed over all control points. `chamfer` is the per-point mean.
+    """
     off, _ = predict_offsets(model, image, voxels, cam, box)
     deformed = ffd(tpl_points, off, box)
     L = box_scale(box)
     cd = chamfer(deformed / L[:, None, None], tgt_points / L[:, None, None])
-    reg = (off.abs() / L[:, None, None, None, None]).mean(dim=(1, 2, 3, 4))
-    return (cd + lam * reg).mean(), cd.mean()
+    reg = (off.abs() / L[:, None, None, None, None]).sum(dim=(1, 2, 3, 4))
+    return (REF_POINTS * cd + lam * reg).mean(), cd.mean()
 
 
 def nearest_shapes(objects: dict, ids: list[str], k: int, n: int = 512, seed: int = 0) -> dict[str, list[str]]:
