@@ -326,6 +326,52 @@ def recipe(config: Optional[Path] = _CONFIG, set_: Optional[List[str]] = _SET):
     out_console.print(yaml.safe_dump(r.model_dump(mode="json"), sort_keys=False), highlight=False)
 
 
+def _train_call(fn_name: str, *args):
+    import deformgrasp.train as T
+
+    try:
+        return getattr(T, fn_name)(*args)
+    except T.TorchMissing as e:
+        _fail(str(e))
+    except FileNotFoundError as e:
+        _fail(str(e))
+
+
+@app.command()
+def train(dataset: Path = typer.Argument(Path("dataset"), help="a deformgrasp output folder"),
+          out: Path = typer.Argument(Path("runs/transfer"), help="folder for the checkpoint"),
+          config: Optional[Path] = typer.Option(None, "--config", help="training config YAML (defaults in deformgrasp/train/config.py)")):
+    """Train template retrieval and DeformNet on a dataset's renders, voxels and points (needs the train extra: pip install deformgrasp\\[train])."""
+    ckpt = _train_call("train", dataset, out, str(config) if config else None)
+    out_console.print(f"checkpoint: {ckpt}")
+
+
+@app.command()
+def transfer(checkpoint: Path = typer.Argument(..., help="checkpoint written by `deformgrasp train`"),
+             dataset: Path = typer.Argument(Path("dataset"), help="the dataset with the templates"),
+             query: str = typer.Argument(..., help="an object id of the dataset, or an image file"),
+             save: Optional[Path] = typer.Option(None, "--save", help="write the transferred grasps as Parquet")):
+    """Transfer a retrieved template's grasps onto a novel object (an object id or an image)."""
+    import pyarrow.parquet as pq
+
+    table = _train_call("transfer", checkpoint, dataset, query)
+    if save:
+        pq.write_table(table, save)
+        out_console.print(f"wrote {table.num_rows} grasps to {save}")
+    else:
+        out_console.print(table.to_pandas().head(20).to_string())
+
+
+@app.command()
+def evaluate(checkpoint: Path = typer.Argument(..., help="checkpoint written by `deformgrasp train`"),
+             dataset: Path = typer.Argument(Path("dataset"), help="the dataset (its test split is used)"),
+             out: Path = typer.Argument(Path("runs/evaluate"), help="folder for results.md, results.parquet, plots")):
+    """Table 1 of the paper on the test split: generated vs deformed vs rigid-only grasps, and semantic retention."""
+    res = _train_call("evaluate", checkpoint, dataset, out)
+    md = Path(out) / "results.md"
+    out_console.print(md.read_text() if md.is_file() else res, highlight=False)
+
+
 def main():  # pragma: no cover
     app()
 

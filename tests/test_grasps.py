@@ -7,7 +7,8 @@ import pytest
 import trimesh
 
 from deformgrasp.geometry.antipodal import sample_antipodal
-from deformgrasp.geometry.grasp_quality import Sigmas, ferrari_canny, force_closure, robust_force_closure
+from deformgrasp.geometry.grasp_quality import (Sigmas, ferrari_canny, force_closure,
+                                               robust_force_closure)
 from deformgrasp.geometry.gripper import ParallelJaw, gripper_boxes
 from deformgrasp.geometry.raycast import RayCaster, contacts_along_axis
 from deformgrasp.pipeline.rows import rows_to_table
@@ -31,14 +32,16 @@ def meshes_table(object_id: str, mesh: trimesh.Trimesh) -> pa.Table:
 
 
 def run(mesh, object_id="obj", seed=0, **params):
-    return run_one(STAGE, {"object_id": object_id}, tables={"meshes": meshes_table(object_id, mesh)},
-                   params=GraspsParams(**params), seed=seed)
+    tables = {"meshes": meshes_table(object_id, mesh)}
+    return run_one(STAGE, {"object_id": object_id}, tables=tables, params=GraspsParams(**params),
+                   seed=seed)
 
 
 def bundled(name: str, longest: float = 0.08) -> trimesh.Trimesh:
     """A pybullet_data object, centred on its bbox and scaled so its longest side is `longest` m."""
     pybullet_data = pytest.importorskip("pybullet_data")
-    m = trimesh.load(f"{pybullet_data.getDataPath()}/{name}", force="mesh")  # process=True merges vertices
+    # process=True (the default) merges duplicate vertices, which closes these meshes
+    m = trimesh.load(f"{pybullet_data.getDataPath()}/{name}", force="mesh")
     m.apply_translation(-m.bounds.mean(axis=0))
     m.apply_scale(longest / m.extents.max())
     assert m.is_volume
@@ -48,7 +51,8 @@ def bundled(name: str, longest: float = 0.08) -> trimesh.Trimesh:
 def wedge(half_angle_deg: float, height=0.03, length=0.04) -> trimesh.Trimesh:
     """Prism whose two slanted faces meet at the bottom edge with the given half-angle."""
     t = np.tan(np.deg2rad(half_angle_deg)) * height
-    pts = [(0, -length / 2, 0), (0, length / 2, 0)] + [(sx * t, sy * length / 2, height) for sx in (-1, 1) for sy in (-1, 1)]
+    pts = [(0, -length / 2, 0), (0, length / 2, 0)]
+    pts += [(sx * t, sy * length / 2, height) for sx in (-1, 1) for sy in (-1, 1)]
     m = trimesh.convex.convex_hull(np.array(pts, float))
     m.apply_translation(-m.bounds.mean(axis=0))
     return m
@@ -121,7 +125,8 @@ def test_stage_rows_fit_the_schema_and_conventions(duck_rows):
     assert ((rfc >= 0) & (rfc <= 1)).all() and (np.diff(rfc) <= 0).all()
     for r in rows:
         ax, ap, P = np.asarray(r["axis"], float), np.asarray(r["approach"], float), r["pose"]
-        assert np.linalg.norm(ax) == pytest.approx(1, abs=1e-6) and np.linalg.norm(ap) == pytest.approx(1, abs=1e-6)
+        assert np.linalg.norm(ax) == pytest.approx(1, abs=1e-6)
+        assert np.linalg.norm(ap) == pytest.approx(1, abs=1e-6)
         assert abs(ax @ ap) < 1e-6
         np.testing.assert_allclose(P[:3, 0], ax, atol=1e-6)
         np.testing.assert_allclose(P[:3, 2], ap, atol=1e-6)
@@ -130,7 +135,7 @@ def test_stage_rows_fit_the_schema_and_conventions(duck_rows):
         assert 0.0025 <= r["width"] <= 0.05 and r["force_closure"]
         np.testing.assert_allclose(r["contact_b"] - r["contact_a"], r["width"] * ax, atol=1e-6)
         assert r["ferrari_canny"] >= 0
-    contacts = np.concatenate([[r["contact_a"] for r in rows], [r["contact_b"] for r in rows]]).astype(float)
+    contacts = np.array([r[k] for r in rows for k in ("contact_a", "contact_b")], float)
     assert trimesh.proximity.closest_point(mesh, contacts)[1].max() < 1e-5
 
 
@@ -142,7 +147,7 @@ def _manifold(mesh):
 
 
 def _overlap_volume(solid, transform, extents, sweep_back=0.0):
-    """Volume of (box, optionally extruded back along its -z by sweep_back) ∩ solid, by manifold3d booleans."""
+    """Volume of (box extruded back along its -z by sweep_back) ∩ solid, by manifold3d."""
     import manifold3d as mf
 
     ext = np.array(extents, float) + [0, 0, sweep_back]
@@ -170,7 +175,8 @@ def test_collision_free_poses_are_free_by_manifold_booleans(name, duck_rows):
             assert _overlap_volume(solid, T[i, b], ext[b]) < 1e-12, (i, b)
             assert _overlap_volume(solid, T[i, b], ext[b], sweep) < 1e-12, (i, b)
     # The flagged ones really do hit the object on the way in.
-    hits = [max(_overlap_volume(solid, T[i, b], ext[b], sweep) for b in range(3)) > 1e-10 for i in np.flatnonzero(~free)]
+    hits = [max(_overlap_volume(solid, T[i, b], ext[b], sweep) for b in range(3)) > 1e-10
+            for i in np.flatnonzero(~free)]
     assert np.mean(hits) > 0.9
 
 
@@ -184,7 +190,7 @@ def test_same_seed_same_rows_and_another_seed_differs():
     assert any(not np.array_equal(ra["center"], rc["center"]) for ra, rc in zip(a, c))
 
 
-@pytest.mark.parametrize("name", ["random_urdfs/000/000.obj", "random_urdfs/008/008.obj", "random_urdfs/014/014.obj"])
+@pytest.mark.parametrize("name", [f"random_urdfs/{i:03d}/{i:03d}.obj" for i in (0, 8, 14)])
 def test_stage_finds_ranked_grasps_on_bundled_objects(name):
     rows = run(bundled(name), num_grasps=50, ferrari_canny=False)
     assert len(rows) == 50
@@ -204,15 +210,15 @@ def cylinder_grasps():
 
 def test_mean_rfc_rises_with_friction(cylinder_grasps):
     caster, g = cylinder_grasps
-    means = [robust_force_closure(caster, g["center"], g["axis"], mu, rng=np.random.default_rng(1)).mean()
-             for mu in (0.2, 0.5, 1.0)]
+    means = [robust_force_closure(caster, g["center"], g["axis"], mu,
+                                  rng=np.random.default_rng(1)).mean() for mu in (0.2, 0.5, 1.0)]
     assert means[0] < means[1] < means[2]
 
 
 def test_mean_rfc_falls_as_noise_grows(cylinder_grasps):
     caster, g = cylinder_grasps
-    rfc = [robust_force_closure(caster, g["center"], g["axis"], MU, Sigmas().scaled(k), rng=np.random.default_rng(1))
-           for k in (0.0, 0.5, 1.0, 2.0)]
+    rfc = [robust_force_closure(caster, g["center"], g["axis"], MU, Sigmas().scaled(k),
+                                rng=np.random.default_rng(1)) for k in (0.0, 0.5, 1.0, 2.0)]
     assert (rfc[0] == 1).all()  # without noise every sampled antipodal grasp is in closure
     means = [r.mean() for r in rfc]
     assert means[0] > means[1] > means[2] > means[3]
@@ -236,7 +242,8 @@ def test_inside_out_mesh_is_refused():
 
 
 def test_object_wider_than_the_opening_is_refused_with_its_width():
-    with pytest.raises(BadInput, match=r"fits the 0.05 m opening: the object's smallest width is 0.12 m"):
+    with pytest.raises(BadInput, match=r"fits the 0.05 m opening: the object's smallest width "
+                                       r"is 0.12 m"):
         run(trimesh.creation.box(extents=(0.12, 0.15, 0.2)))
 
 
@@ -253,9 +260,46 @@ def test_nan_vertices_are_refused():
         run(trimesh.Trimesh(v, box.faces, process=False))
 
 
+def test_shape_without_antipodal_pairs_is_refused_with_counts():
+    # A regular tetrahedron has no two faces within 2*atan(0.5) of antiparallel.
+    corners = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float)
+    tet = trimesh.convex.convex_hull(corners * 0.012)
+    with pytest.raises(BadInput, match=r"no antipodal grasp found .* outside friction cone"):
+        run(tet)
+
+
+def test_ray_casting_refuses_to_run_without_embree():
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['embreex'] = None\n"
+            "from deformgrasp.geometry.raycast import RayCaster\n"
+            "import trimesh; m = trimesh.creation.box()\n"
+            "try:\n    RayCaster(m.vertices, m.faces)\n"
+            "except ImportError as e:\n    print('ImportError:', e)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         cwd=str(__import__("pathlib").Path(__file__).resolve().parent.parent))
+    want = "ImportError: deformgrasp ray casting needs Embree: `pip install embreex`"
+    assert want in out.stdout, out.stderr
+
+
+def test_dexnet_cone_sampling_favours_the_normal_over_uniform():
+    from deformgrasp.geometry.antipodal import cone_directions
+
+    inward = np.tile([0.0, 0.0, 1.0], (20000, 1))
+    cos_u = cone_directions(inward, MU, np.random.default_rng(0), "uniform")[:, 2]
+    cos_d = cone_directions(inward, MU, np.random.default_rng(0), "dexnet")[:, 2]
+    edge = np.cos(np.arctan(MU))
+    assert cos_u.min() >= edge - 1e-12 and cos_d.min() >= edge - 1e-12
+    # uniform over the solid angle: cos(angle) is uniform on [cos(atan mu), 1]
+    assert np.mean(cos_u) == pytest.approx((1 + edge) / 2, abs=2e-3)
+    assert np.mean(cos_d) > np.mean(cos_u)
+
+
 def test_draw_grasps_writes_a_png(tmp_path, duck_rows):
     from deformgrasp.viz.grasps import draw_grasps
 
     mesh, rows = duck_rows
-    out = draw_grasps(mesh.vertices, mesh.faces, rows_to_table(get("grasps"), rows), tmp_path / "duck.png", top=10)
+    table = rows_to_table(get("grasps"), rows)
+    out = draw_grasps(mesh.vertices, mesh.faces, table, tmp_path / "duck.png", top=10)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

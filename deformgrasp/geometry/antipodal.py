@@ -51,7 +51,8 @@ def sample_surface(caster: RayCaster, count: int, rng: np.random.Generator):
     return points, face
 
 
-def cone_directions(inward: np.ndarray, mu: float, rng: np.random.Generator, cone: str = "uniform") -> np.ndarray:
+def cone_directions(inward: np.ndarray, mu: float, rng: np.random.Generator,
+                    cone: str = "uniform") -> np.ndarray:
     """Unit directions inside the friction cone around each inward normal.
 
     inward : (n, 3) float  unit cone axes
@@ -106,8 +107,8 @@ def dedup(centers: np.ndarray, axes: np.ndarray, distance: float, angle: float) 
     return np.flatnonzero(~removed)
 
 
-def _draw(caster: RayCaster, count: int, per_point: int, mu: float, max_width: float, min_width: float,
-          cone: str, rng: np.random.Generator, stats: dict) -> dict:
+def _draw(caster: RayCaster, count: int, per_point: int, mu: float, max_width: float,
+          min_width: float, cone: str, rng: np.random.Generator, stats: dict) -> dict:
     """One round: `count` surface points x `per_point` axes -> the antipodal candidates."""
     p1, face = sample_surface(caster, count, rng)
     p1 = np.repeat(p1, per_point, axis=0)
@@ -128,14 +129,15 @@ def _draw(caster: RayCaster, count: int, per_point: int, mu: float, max_width: f
     stats["narrower_than_min_width"] += int((fc & ~wide).sum())
     k = wide
     centers = 0.5 * (ca[k] + cb[k])
-    return dict(center=centers, axis=ax[k], contact_a=ca[k], contact_b=cb[k], normal_a=na[k], normal_b=nb[k],
-                width=w[k])
+    return dict(center=centers, axis=ax[k], contact_a=ca[k], contact_b=cb[k], normal_a=na[k],
+                normal_b=nb[k], width=w[k])
 
 
-def sample_antipodal(caster: RayCaster, rng: np.random.Generator, *, mu: float = 0.5, max_width: float = 0.05,
-                     min_width: float = 0.0025, num_points: int = 500, samples_per_point: int = 2,
-                     target: int = 400, max_rounds: int = 4, cone: str = "uniform",
-                     dedup_distance: float = 0.0025, dedup_angle: float = np.deg2rad(10.0)):
+def sample_antipodal(caster: RayCaster, rng: np.random.Generator, *, mu: float = 0.5,
+                     max_width: float = 0.05, min_width: float = 0.0025, num_points: int = 500,
+                     samples_per_point: int = 2, target: int = 400, max_rounds: int = 4,
+                     cone: str = "uniform", dedup_distance: float = 0.0025,
+                     dedup_angle: float = np.deg2rad(10.0)):
     """Antipodal candidates, drawn in rounds of `num_points` surface points until `target`
     distinct ones are found or `max_rounds` rounds are done.
 
@@ -144,7 +146,7 @@ def sample_antipodal(caster: RayCaster, rng: np.random.Generator, *, mu: float =
     caster : RayCaster          the watertight mesh
     rng : numpy Generator       the only randomness
     mu : float                  friction coefficient (Dex-Net 0.5)
-    max_width, min_width : float  gripper opening and minimum contact distance (Dex-Net 0.05, 0.0025 m)
+    max_width, min_width : float  opening and minimum contact distance (Dex-Net 0.05, 0.0025 m)
     num_points : int            surface points per round
     samples_per_point : int     axes per surface point (Dex-Net 2)
     target : int                stop once this many distinct candidates exist
@@ -167,7 +169,8 @@ def sample_antipodal(caster: RayCaster, rng: np.random.Generator, *, mu: float =
     keep = np.zeros(0, np.int64)
     allc: dict = {}
     for _ in range(max_rounds):
-        parts.append(_draw(caster, num_points, samples_per_point, mu, max_width, min_width, cone, rng, stats))
+        parts.append(_draw(caster, num_points, samples_per_point, mu, max_width, min_width, cone,
+                           rng, stats))
         stats["rounds"] += 1
         allc = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         keep = dedup(allc["center"], allc["axis"], dedup_distance, dedup_angle)
@@ -175,5 +178,6 @@ def sample_antipodal(caster: RayCaster, rng: np.random.Generator, *, mu: float =
             break
     stats["duplicates"] = len(allc["center"]) - len(keep)
     out = {k: v[keep] for k, v in allc.items()}
-    out["angles"] = contact_angles(out["contact_a"], out["contact_b"], out["normal_a"], out["normal_b"])
+    out["angles"] = contact_angles(out["contact_a"], out["contact_b"], out["normal_a"],
+                                   out["normal_b"])
     return out, stats

@@ -1,4 +1,4 @@
-"""Analytic quality of two-contact (parallel-jaw) grasps: force closure, its robust version, Ferrari-Canny.
+"""Quality of two-contact (parallel-jaw) grasps: force closure, its robust version, Ferrari-Canny.
 
 Owns: the metrics. Does not own: finding contacts (`raycast.contacts_along_axis`) or
 sampling grasps (`antipodal`).
@@ -134,7 +134,7 @@ def robust_force_closure(caster: RayCaster, centers: np.ndarray, axes: np.ndarra
     if n == 0 or S == 0:
         return np.zeros(n)
     # One draw for everything, in a fixed layout, so results depend only on the seed.
-    z = rng.standard_normal((n, S, 13))
+    z = rng.standard_normal((n, S, 13), dtype=np.float32)  # float32: 2x faster, ample for noise
     s = sigmas
     # Gripper noise: translate the centre, rotate the axis about the centre.
     c = c0[:, None, :] + s.gripper_trans * z[..., 0:3]
@@ -178,7 +178,8 @@ def grasp_wrenches(c_a, c_b, n_a, n_b, mu: float, n_cone: int = 8, finger_radius
     com = np.asarray(center_of_mass, dtype=np.float64)
     cols = []
     theta = 2 * np.pi * np.arange(n_cone) / n_cone
-    for p, nrm in ((np.asarray(c_a, float), np.asarray(n_a, float)), (np.asarray(c_b, float), np.asarray(n_b, float))):
+    for p, nrm in ((c_a, n_a), (c_b, n_b)):
+        p, nrm = np.asarray(p, dtype=np.float64), np.asarray(nrm, dtype=np.float64)
         inward = -nrm
         t1, t2 = _tangents(inward)
         f = inward[:, None, :] + mu * (np.cos(theta)[None, :, None] * t1[:, None, :]
@@ -186,7 +187,8 @@ def grasp_wrenches(c_a, c_b, n_a, n_b, mu: float, n_cone: int = 8, finger_radius
         tau = torque_scaling * np.cross((p - com)[:, None, :], f)
         torsion = torque_scaling * np.pi * finger_radius ** 2 * mu * inward
         zeros = np.zeros_like(inward)
-        soft = np.stack([np.concatenate([zeros, torsion], 1), np.concatenate([zeros, -torsion], 1)], axis=1)
+        soft = np.stack([np.concatenate([zeros, torsion], 1),
+                         np.concatenate([zeros, -torsion], 1)], axis=1)
         cols.append(np.concatenate([np.concatenate([f, tau], axis=2), soft], axis=1))
     return np.concatenate(cols, axis=1)
 
@@ -215,7 +217,8 @@ def ferrari_canny(c_a, c_b, n_a, n_b, mu: float, n_cone: int = 8, finger_radius:
     """
     from scipy.spatial import ConvexHull, QhullError
 
-    G = grasp_wrenches(c_a, c_b, n_a, n_b, mu, n_cone, finger_radius, torque_scaling, center_of_mass)
+    G = grasp_wrenches(c_a, c_b, n_a, n_b, mu, n_cone, finger_radius, torque_scaling,
+                       center_of_mass)
     eps = np.zeros(len(G))
     for i, w in enumerate(G):
         if not np.isfinite(w).all():

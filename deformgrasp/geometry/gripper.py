@@ -54,7 +54,7 @@ class ParallelJaw:
     palm_thickness: float = 0.01
 
     def local_boxes(self, width: float | None = None):
-        """Boxes in the gripper frame: (3, 2, 3) float [finger a, finger b, palm] x [min, max] corners."""
+        """Boxes in the gripper frame: (3, 2, 3) float, [finger a, finger b, palm] x [min, max]."""
         w = self.max_width if width is None else float(width)
         t, fw, L, tip, p = (self.finger_thickness, self.finger_width, self.finger_length,
                             self.tip_past_center, self.palm_thickness)
@@ -70,7 +70,8 @@ def grasp_pose(centers: np.ndarray, axes: np.ndarray, approaches: np.ndarray) ->
     """Gripper frames in the object frame.
 
     centers, axes, approaches : (n, 3) float  (axes ⊥ approaches, both unit)
-    returns : (n, 4, 4) float64   columns x = axis, y = approach × axis, z = approach, origin = centre
+    returns : (n, 4, 4) float64  columns x = axis, y = approach × axis, z = approach,
+              origin = centre
     """
     x = np.asarray(axes, dtype=np.float64)
     z = np.asarray(approaches, dtype=np.float64)
@@ -81,7 +82,8 @@ def grasp_pose(centers: np.ndarray, axes: np.ndarray, approaches: np.ndarray) ->
     return T
 
 
-def gripper_boxes(pose: np.ndarray, width: float | None = None, gripper: ParallelJaw = ParallelJaw()):
+def gripper_boxes(pose: np.ndarray, width: float | None = None,
+                  gripper: ParallelJaw = ParallelJaw()):
     """The gripper's three boxes at each pose, trimesh-style (a transform and extents per box).
 
     pose : (n, 4, 4) or (4, 4) float   gripper frames in the object frame
@@ -129,12 +131,14 @@ def _sweep_grid(gripper: ParallelJaw, spacing: float):
     def seg(lo, hi):
         return np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / spacing)) + 1))
 
-    xs = np.unique(np.concatenate([seg(-w / 2 - t, -w / 2), seg(-w / 2, w / 2), seg(w / 2, w / 2 + t)]))
+    xs = np.unique(np.concatenate([seg(-w / 2 - t, -w / 2), seg(-w / 2, w / 2),
+                                   seg(w / 2, w / 2 + t)]))
     ys = seg(-fw / 2, fw / 2)
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     xy = np.stack([X.ravel(), Y.ravel()], axis=1)
     in_finger = np.abs(xy[:, 0]) >= w / 2 - 1e-12
-    front = np.where(in_finger, gripper.tip_past_center, gripper.tip_past_center - gripper.finger_length)
+    tip = gripper.tip_past_center
+    front = np.where(in_finger, tip, tip - gripper.finger_length)
     return xy, front
 
 
@@ -146,7 +150,7 @@ def _front_edges(gripper: ParallelJaw):
     for x0, x1 in ((-w / 2 - t, -w / 2), (w / 2, w / 2 + t)):  # fingertip front rectangles
         segs += [((x0, -y, tip), (x1, -y, tip)), ((x0, y, tip), (x1, y, tip)),
                  ((x0, -y, tip), (x0, y, tip)), ((x1, -y, tip), (x1, y, tip))]
-    segs += [((-w / 2, -y, root), (w / 2, -y, root)), ((-w / 2, y, root), (w / 2, y, root)),  # palm front
+    segs += [((-w / 2, -y, root), (w / 2, -y, root)), ((-w / 2, y, root), (w / 2, y, root)),
              ((-w / 2, -y, root), (-w / 2, y, root)), ((w / 2, -y, root), (w / 2, y, root))]
     s = np.array(segs, dtype=np.float64)
     return s[:, 0], s[:, 1]
@@ -168,8 +172,8 @@ def swept_collision(caster: RayCaster, poses: np.ndarray, gripper: ParallelJaw =
     # Start behind the object's bounding sphere: |c·z + z_far| > radius for any centre c.
     z_far = -(np.linalg.norm(P[:, :3, 3], axis=1) + radius + 1e-3)  # (n,)
     R, c = P[:, :3, :3], P[:, :3, 3]
-    origins = (c[:, None] + xy[None, :, 0, None] * R[:, None, :, 0] + xy[None, :, 1, None] * R[:, None, :, 1]
-               + z_far[:, None, None] * R[:, None, :, 2])
+    origins = (c[:, None] + xy[None, :, 0, None] * R[:, None, :, 0]
+               + xy[None, :, 1, None] * R[:, None, :, 1] + z_far[:, None, None] * R[:, None, :, 2])
     dirs = np.broadcast_to(R[:, None, :, 2], origins.shape)
     length = front[None, :] - z_far[:, None]
     # The front edges of the fingertips and the palm, as segments: a surface crossing a box
@@ -192,27 +196,34 @@ def swept_collision(caster: RayCaster, poses: np.ndarray, gripper: ParallelJaw =
     return collide
 
 
-def _vertices_in_sweep(vertices: np.ndarray, P: np.ndarray, gripper: ParallelJaw, budget: int = 1 << 21) -> np.ndarray:
+def _vertices_in_sweep(vertices: np.ndarray, P: np.ndarray, gripper: ParallelJaw,
+                       budget: int = 1 << 22) -> np.ndarray:
     """(n,) bool: some vertex lies in the open gripper's column swept from z = -inf to its front."""
     w, t, fw = gripper.max_width, gripper.finger_thickness, gripper.finger_width
     tip, root = gripper.tip_past_center, gripper.tip_past_center - gripper.finger_length
     out = np.zeros(len(P), bool)
-    step = max(1, budget // max(1, len(vertices)))
+    v32 = np.asarray(vertices, dtype=np.float32)
+    step = max(1, budget // (3 * max(1, len(vertices))))
     for lo in range(0, len(P), step):
         Q = P[lo:lo + step]
-        # vertices in each gripper frame: (k, V, 3) = R^T (v - c)
-        local = np.einsum("kji,kvj->kvi", Q[:, :3, :3], vertices[None] - Q[:, None, :3, 3])
-        x, y, z = local[..., 0], local[..., 1], local[..., 2]
-        ax = np.abs(x)
-        front = np.where(ax >= w / 2, tip, root)
-        inside = (ax <= w / 2 + t) & (np.abs(y) <= fw / 2) & (z <= front)
-        out[lo:lo + step] = inside.any(axis=1)
+        k = len(Q)
+        # Every vertex in every gripper frame with one GEMM: (V, 3) @ (3, 3k) -> x, y, z of (V, k).
+        # float32 is ample for this sub-micrometre test and halves the memory traffic.
+        # Column j*k + i holds frame axis j of pose i; the offsets are c_i . axis_j.
+        axes = Q[:, :3, :3].transpose(1, 2, 0).reshape(3, 3 * k).astype(np.float32)
+        local = v32 @ axes
+        offset = np.einsum("ki,kij->jk", Q[:, :3, 3], Q[:, :3, :3]).reshape(1, 3 * k)
+        local -= offset.astype(np.float32)
+        x, y, z = np.abs(local[:, :k]), np.abs(local[:, k:2 * k]), local[:, 2 * k:]
+        near = (y <= fw / 2) & (x <= w / 2 + t)
+        inside = near & ((z <= root) | ((z <= tip) & (x >= w / 2)))
+        out[lo:lo + step] = inside.any(axis=0)
     return out
 
 
-def find_approach(caster: RayCaster, centers: np.ndarray, axes: np.ndarray, gripper: ParallelJaw = ParallelJaw(),
-                  n_approaches: int = 16, spacing: float = 0.0025, toward: np.ndarray = np.zeros(3),
-                  first_round: int = 1):
+def find_approach(caster: RayCaster, centers: np.ndarray, axes: np.ndarray,
+                  gripper: ParallelJaw = ParallelJaw(), n_approaches: int = 16,
+                  spacing: float = 0.0025, toward: np.ndarray = np.zeros(3), first_round: int = 1):
     """The first collision-free approach of each grasp, in `approach_candidates` order.
 
     Approaches are tested in rounds of 1, 1, 2, 4, ... (one Embree call per round, only

@@ -40,7 +40,8 @@ def _require_embree() -> None:
     if _rtcore_scene is None:
         raise ImportError(
             "deformgrasp ray casting needs Embree: `pip install embreex` (trimesh's pure-Python "
-            f"ray engine is ~10,000x slower and is never used as a fallback); import failed: {_EMBREE_ERROR}")
+            "ray engine is ~10,000x slower and is never used as a fallback); "
+            f"import failed: {_EMBREE_ERROR}")
 
 
 class RayCaster:
@@ -86,7 +87,8 @@ class RayCaster:
                             indices=f.astype(np.int32))
         self.rays_cast = 0
 
-    def first_hit(self, origins: np.ndarray, dirs: np.ndarray, max_dist: float | np.ndarray | None = None):
+    def first_hit(self, origins: np.ndarray, dirs: np.ndarray,
+                  max_dist: float | np.ndarray | None = None):
         """The first surface each ray meets.
 
         Parameters
@@ -114,17 +116,26 @@ class RayCaster:
         n = len(o)
         if n == 0:
             return np.zeros(0, bool), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 3))
-        o32 = ((o - self._origin) * self._k).astype(np.float32)
+        o32 = np.subtract(o, self._origin, dtype=np.float32)
+        o32 *= np.float32(self._k)
         kw = {}
         if max_dist is not None:
-            kw["dists"] = np.broadcast_to(np.asarray(max_dist, dtype=np.float64) * self._k, (n,)).astype(np.float32)
+            dist = np.empty(n, np.float32)
+            dist[:] = np.asarray(max_dist, dtype=np.float64) * self._k
+            kw["dists"] = dist
         res = self._scene.run(o32, d.astype(np.float32), output=1, **kw)
         self.rays_cast += n
         tri = res["primID"].astype(np.int64)
         hit = tri >= 0
-        t = res["tfar"].astype(np.float64) / self._k
-        points = np.where(hit[:, None], o + t[:, None] * d, np.nan)
-        normals = np.where(hit[:, None], self.face_normals[np.where(hit, tri, 0)], 0.0)
+        t = res["tfar"].astype(np.float64)
+        t /= self._k
+        points = d * t[:, None]
+        points += o
+        normals = self.face_normals[tri]  # -1 picks the last face; overwritten just below
+        miss = ~hit
+        if miss.any():
+            points[miss] = np.nan
+            normals[miss] = 0.0
         return hit, points, tri, normals
 
 

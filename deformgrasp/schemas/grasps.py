@@ -1,42 +1,49 @@
-"""`grasps`: Dex-Net 1.0 antipodal parallel-jaw grasps per object, scored by robust force closure."""
+"""`grasps`: Dex-Net 1.0 antipodal parallel-jaw grasps ranked by robust force closure."""
 import pyarrow as pa
 
 from .arrow import f64, i32, i64, mat4, string, vec3
 from .table import TableSchema, column
 
+OBJ = "object frame"
+M_OBJ = "m, object frame"
+
 SCHEMA = TableSchema(
     name="grasps",
     version=1,
-    doc="One row per grasp: the best `num_grasps` distinct antipodal grasps of the watertight mesh, ranked "
-        "by robust force closure (rfc). grasp_id is the rank (0 = best).",
+    doc="One row per grasp: the best `num_grasps` distinct antipodal grasps of the watertight "
+        "mesh, ranked by robust force closure (rfc). grasp_id is the rank (0 = best).",
     key=("object_id", "grasp_id"),
     columns=[
         column("object_id", string, "the object"),
-        column("grasp_id", i64, "rank by rfc descending (ties: smaller worst friction-cone angle first), from 0"),
-        column("contact_a", vec3, "(3,) contact of jaw a, on the surface of meshes.vertices/faces", "m, object frame"),
-        column("contact_b", vec3, "(3,) contact of jaw b", "m, object frame"),
-        column("center", vec3, "(3,) grasp centre, the midpoint of the contacts", "m, object frame"),
-        column("axis", vec3, "(3,) unit closing axis, from contact_a toward contact_b", "object frame"),
-        column("approach", vec3, "(3,) unit approach direction, perpendicular to axis, from the palm toward "
-               "the object", "object frame"),
-        column("pose", mat4, "(4, 4) gripper frame in the object frame: columns x = axis, y = approach x axis, "
-               "z = approach, origin = center", "m, object frame"),
+        column("grasp_id", i64, "rank by rfc descending (ties: smaller worst friction-cone angle "
+               "first, then sampling order), from 0"),
+        column("contact_a", vec3, "(3,) contact of jaw a, on the meshes row's surface", M_OBJ),
+        column("contact_b", vec3, "(3,) contact of jaw b", M_OBJ),
+        column("center", vec3, "(3,) grasp centre, the midpoint of the contacts", M_OBJ),
+        column("axis", vec3, "(3,) unit closing axis, from contact_a toward contact_b", OBJ),
+        column("approach", vec3, "(3,) unit approach direction, perpendicular to axis, from the "
+               "palm toward the object", OBJ),
+        column("pose", mat4, "(4, 4) gripper frame in the object frame: columns x = axis, "
+               "y = approach x axis, z = approach, origin = center", M_OBJ),
         column("width", f64, "distance between the contacts (<= the gripper's max_width)", "m"),
-        column("force_closure", pa.bool_(), "both contacts in their friction cones at the nominal friction "
-               "(Nguyen's test); true for every sampled antipodal grasp"),
-        column("rfc", f64, "robust force closure: fraction of rfc_samples Monte Carlo samples (gripper pose, "
-               "object pose and friction noise) in force closure, in [0, 1]"),
-        column("ferrari_canny", f64, "Ferrari-Canny L1 epsilon of the nominal grasp (8-edge cones, soft-finger "
-               "torsion, torques scaled by 1/median bbox extent); NaN when grasps.ferrari_canny is off"),
-        column("collision_free", pa.bool_(), "the open gripper moved along `approach` to `pose` does not touch "
-               "the object; false when none of the tried approaches is free (the grasp is kept)"),
-        column("normal_a", vec3, "(3,) outward unit surface normal at contact_a", "object frame"),
-        column("normal_b", vec3, "(3,) outward unit surface normal at contact_b", "object frame"),
-        column("friction", f64, "nominal friction coefficient the grasp was sampled and scored with"),
-        column("rfc_samples", i32, "number of Monte Carlo samples behind rfc (rfc is a multiple of 1/rfc_samples)"),
+        column("force_closure", pa.bool_(), "both contacts in their friction cones at the nominal "
+               "friction (Nguyen's test); true for every sampled antipodal grasp"),
+        column("rfc", f64, "robust force closure: fraction of the rfc_samples Monte Carlo samples "
+               "(gripper pose, object pose and friction noise) in force closure, in [0, 1]"),
+        column("ferrari_canny", f64, "Ferrari-Canny L1 epsilon of the nominal grasp (8-edge "
+               "cones, soft-finger torsion, torques scaled by 1/median bbox extent, about the "
+               "centre of mass); NaN when grasps.ferrari_canny is off"),
+        column("collision_free", pa.bool_(), "the open gripper moved along `approach` to `pose` "
+               "does not touch the object; false when no tried approach is free (kept anyway)"),
+        column("normal_a", vec3, "(3,) outward unit surface normal at contact_a", OBJ),
+        column("normal_b", vec3, "(3,) outward unit surface normal at contact_b", OBJ),
+        column("friction", f64, "nominal friction coefficient used to sample and score the grasp"),
+        column("rfc_samples", i32, "Monte Carlo samples behind rfc (rfc is a multiple of "
+               "1/rfc_samples)"),
     ],
-    notes="Gripper frame: x = closing axis (contact_a -> contact_b), z = approach (palm -> object), y = z x x, "
-          "origin = grasp centre. All geometry is in the object frame and metres of the `meshes` row. "
-          "Contacts are where the open jaws, closing along the axis from outside, first touch the surface "
-          "(deformgrasp.geometry.raycast.contacts_along_axis), the same rule rfc's samples use.",
+    notes="Gripper frame: x = closing axis (contact_a -> contact_b), z = approach (palm -> "
+          "object), y = z x x, origin = grasp centre. All geometry is in the object frame and "
+          "metres of the `meshes` row. Contacts are where the open jaws, closing along the axis "
+          "from outside, first touch the surface (geometry.raycast.contacts_along_axis), the "
+          "same rule every rfc sample uses.",
 )

@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 from .base import BadInput, ObjectInput, Params, Stage, run_one
-from . import ingest
+from . import ingest, watertight
 
 REGISTRY: list[Stage] = [
     ingest.STAGE,
+    watertight.STAGE,
 ]
 
 __all__ = ["BadInput", "ObjectInput", "Params", "Stage", "run_one", "REGISTRY", "get", "by_table"]

@@ -6,10 +6,17 @@ Per object: refuse meshes that are not closed volumes; draw antipodal candidates
 then find a collision-free approach for each (`geometry.gripper`) and their
 Ferrari-Canny epsilon. Grasps with no free approach are kept, flagged.
 
-Cost (F faces, C candidate axes, G distinct candidates, K kept, S samples, A approaches
-tried, R ≈ 260 rays per gripper sweep): Embree BVH O(F log F) once, then
-3·C + 2·G·S + K·A·R rays at O(log F) each, all in a handful of Embree calls; plus
-Ferrari-Canny, one 6-D qhull per kept grasp (~1-2 ms each, often the largest share).
+Cost (F faces, V vertices, C sampled axes, G distinct candidates, K kept, S samples,
+A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
+- Embree BVH build O(F log F) once (1 ms at 1k faces, 13 ms at 20k, 80 ms at 80k);
+- 3·C + 2·G·S + K·A·R rays, O(log F) each, in about ten Embree calls (defaults on a
+  20k-face blob: 6k + 29k + 29k rays); RFC runs at ~1/3 of raw Embree speed, about
+  30k RFC-scored grasps per second on one core;
+- O(K·A·V) for the vertex half of the collision test (vectorised, one GEMM per round);
+- Ferrari-Canny: one 6-D qhull per kept grasp (~0.3 ms each, 25-30 ms per object, often
+  the largest single share; `ferrari_canny: false` skips it);
+- mesh checks (watertight, volume, centre of mass) O(F).
+Measured on one core: 60-120 ms per object with defaults (benchmarks/bench_grasps.py).
 Every random choice comes from `obj.rng`, so a seed gives identical rows.
 """
 from __future__ import annotations
@@ -27,43 +34,66 @@ from .base import BadInput, ObjectInput, Params, Stage
 
 
 class GraspsParams(Params):
-    num_grasps: int = Field(100, ge=1, description="grasps kept per object, best rfc first (the paper averages the top 50)")
-    friction_coef: float = Field(0.5, ge=0, description="nominal friction coefficient mu (Dex-Net 0.5)")
+    num_grasps: int = Field(
+        100, ge=1,
+        description="grasps kept per object, best rfc first (the paper averages the top 50)")
+    friction_coef: float = Field(
+        0.5, ge=0, description="nominal friction coefficient mu (Dex-Net 0.5)")
     # Gripper: Dex-Net yumi_metal_spline max width 0.05 m, finger radius 0.01 m; the rest chosen.
-    max_width: float = Field(0.05, gt=0, description="gripper opening (Dex-Net yumi_metal_spline: 0.05 m)")
-    min_width: float = Field(0.0025, ge=0, description="minimum contact distance (Dex-Net 0.0025 m)")
-    finger_thickness: float = Field(0.01, gt=0, description="finger size along the closing axis (= Dex-Net finger radius), m")
-    finger_width: float = Field(0.02, gt=0, description="finger size across the closing axis (2 x finger radius), m")
-    finger_length: float = Field(0.04, gt=0, description="finger length along the approach, m (not in Dex-Net's config)")
-    tip_past_center: float = Field(0.01, ge=0, description="how far the fingertips reach past the contact line, m")
+    max_width: float = Field(
+        0.05, gt=0, description="gripper opening (Dex-Net yumi_metal_spline: 0.05 m)")
+    min_width: float = Field(
+        0.0025, ge=0, description="minimum contact distance (Dex-Net 0.0025 m)")
+    finger_thickness: float = Field(
+        0.01, gt=0, description="finger size along the closing axis (= Dex-Net finger radius), m")
+    finger_width: float = Field(
+        0.02, gt=0, description="finger size across the closing axis (2 x finger radius), m")
+    finger_length: float = Field(
+        0.04, gt=0, description="finger length along the approach, m (not in Dex-Net's config)")
+    tip_past_center: float = Field(
+        0.01, ge=0, description="how far the fingertips reach past the contact line, m")
     palm_thickness: float = Field(0.01, gt=0, description="palm size along the approach, m")
     # Sampler (Dex-Net antipodal sampler defaults where it has them).
     num_surface_points: int = Field(500, ge=1, description="surface points per sampling round")
     samples_per_point: int = Field(2, ge=1, description="axes drawn per surface point (Dex-Net 2)")
-    num_candidates: int = Field(400, ge=1, description="stop sampling once this many distinct candidates exist; all are rfc-scored")
+    num_candidates: int = Field(
+        400, ge=1,
+        description="stop sampling once this many distinct candidates exist; all are rfc-scored")
     max_rounds: int = Field(4, ge=1, description="at most this many sampling rounds")
     cone_sampling: Literal["uniform", "dexnet"] = Field(
-        "uniform", description="axis in the friction cone: uniform over its solid angle, or Dex-Net's r = mu*U(0,1)")
-    dedup_distance: float = Field(0.0025, ge=0, description="near-duplicates: centres closer than this, m (Dex-Net grasp_dist_thresh)")
-    dedup_angle_deg: float = Field(10.0, ge=0, description="near-duplicates: and axes within this angle, degrees")
+        "uniform",
+        description="axis in the friction cone: uniform over its solid angle, or Dex-Net's "
+                    "r = mu*U(0,1)")
+    dedup_distance: float = Field(
+        0.0025, ge=0,
+        description="near-duplicates: centres closer than this, m (Dex-Net grasp_dist_thresh)")
+    dedup_angle_deg: float = Field(
+        10.0, ge=0, description="near-duplicates: and axes within this angle, degrees")
     # Robust force closure (Dex-Net robust_ferrari_canny config).
     rfc_samples: int = Field(25, ge=1, description="Monte Carlo samples per grasp (Dex-Net 25)")
     sigma_gripper_trans: float = Field(0.005, ge=0, description="gripper translation noise std, m")
     sigma_gripper_rot: float = Field(0.001, ge=0, description="gripper rotation noise std, rad")
     sigma_object_trans: float = Field(0.01, ge=0, description="object translation noise std, m")
     sigma_object_rot: float = Field(0.01, ge=0, description="object rotation noise std, rad")
-    sigma_friction: float = Field(0.1, ge=0, description="friction noise std (Dex-Net passes 0.1 as a variance: std 0.32)")
+    sigma_friction: float = Field(
+        0.1, ge=0, description="friction noise std (Dex-Net passes 0.1 as a variance: std 0.32)")
     # Collision and Ferrari-Canny.
-    n_approaches: int = Field(16, ge=1, description="approach directions tried around the axis, 22.5 deg apart "
+    n_approaches: int = Field(
+        16, ge=1, description="approach directions tried around the axis, 22.5 deg apart "
                               "(Dex-Net tries 32 rotations; 16 halves the worst-case rays)")
-    collision_spacing: float = Field(0.0025, gt=0, description="ray grid spacing of the swept-gripper collision test, m")
-    ferrari_canny: bool = Field(True, description="compute Ferrari-Canny epsilon of kept grasps (one qhull each); NaN when off")
-    num_cone_faces: int = Field(8, ge=3, description="friction-cone edges for Ferrari-Canny (Dex-Net 8)")
-    soft_finger_radius: float = Field(0.01, ge=0, description="soft-finger contact radius for torsion, m (Dex-Net 0.01)")
+    collision_spacing: float = Field(
+        0.0025, gt=0, description="ray grid spacing of the swept-gripper collision test, m")
+    ferrari_canny: bool = Field(
+        True,
+        description="compute Ferrari-Canny epsilon of kept grasps (one qhull each); NaN when off")
+    num_cone_faces: int = Field(
+        8, ge=3, description="friction-cone edges for Ferrari-Canny (Dex-Net 8)")
+    soft_finger_radius: float = Field(
+        0.01, ge=0, description="soft-finger contact radius for torsion, m (Dex-Net 0.01)")
 
     def gripper(self) -> ParallelJaw:
-        return ParallelJaw(self.max_width, self.finger_thickness, self.finger_width, self.finger_length,
-                           self.tip_past_center, self.palm_thickness)
+        return ParallelJaw(self.max_width, self.finger_thickness, self.finger_width,
+                           self.finger_length, self.tip_past_center, self.palm_thickness)
 
     def sigmas(self) -> Sigmas:
         return Sigmas(self.sigma_gripper_trans, self.sigma_gripper_rot, self.sigma_object_trans,
@@ -71,7 +101,7 @@ class GraspsParams(Params):
 
 
 def checked_mesh(vertices, faces, warn=lambda m: None):
-    """The meshes row as a trimesh that is a closed, outward-wound volume, or BadInput naming why not."""
+    """The meshes row as a closed, outward-wound trimesh volume, or BadInput naming why not."""
     import trimesh
 
     v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
@@ -87,11 +117,9 @@ def checked_mesh(vertices, faces, warn=lambda m: None):
         merged = mesh.copy()
         merged.merge_vertices()
         if not merged.is_watertight:
-            from collections import Counter
-
-            open_edges = sum(1 for c in Counter(map(tuple, merged.edges_sorted)).values() if c != 2)
-            raise BadInput(f"mesh is not watertight: {open_edges} edges are not shared by exactly two faces; "
-                           "antipodal contacts need a closed surface")
+            _, counts = np.unique(merged.edges_sorted, axis=0, return_counts=True)
+            raise BadInput(f"mesh is not watertight: {int((counts != 2).sum())} edges are not "
+                           "shared by exactly two faces; antipodal contacts need a closed surface")
         warn("mesh is watertight only after merging duplicate vertices")
         mesh = merged
     area = mesh.area_faces
@@ -99,29 +127,29 @@ def checked_mesh(vertices, faces, warn=lambda m: None):
         raise BadInput("mesh has zero surface area: its face normals are undefined")
     if not mesh.is_volume:
         vol = mesh.volume
-        why = f"its volume is {vol:.3g} m^3 (inside out?)" if vol <= 0 else "its faces are not consistently wound"
+        why = (f"its volume is {vol:.3g} m^3 (inside out?)" if vol <= 0
+               else "its faces are not consistently wound")
         raise BadInput(f"mesh is watertight but not a volume: {why}; outward normals are undefined")
     degenerate = int((area <= 1e-12 * area.sum()).sum())
     if degenerate > 0.01 * len(area):
-        warn(f"{degenerate} of {len(area)} faces have ~zero area (ignored: never sampled, hits on them rejected)")
+        warn(f"{degenerate} of {len(area)} faces have ~zero area "
+             "(ignored: never sampled, ray hits on them rejected)")
     return mesh
 
 
 def _no_grasps_reason(mesh, stats: dict, p: GraspsParams) -> str:
     """Why no antipodal pair was found, in words a user can act on."""
-    from scipy.spatial import ConvexHull
-
-    hv = mesh.vertices[ConvexHull(mesh.vertices).vertices]
-    # Width across each hull facet's normal; the minimum is (about) the object's smallest width.
-    normals = mesh.convex_hull.face_normals
-    proj = hv @ normals.T
+    hull = mesh.convex_hull
+    # Width across each hull facet's normal; the smallest is (about) the object's smallest width.
+    proj = hull.vertices @ hull.face_normals.T
     smallest = float((proj.max(0) - proj.min(0)).min())
     if smallest > p.max_width:
-        return (f"no antipodal pair fits the {p.max_width:g} m opening: the object's smallest width is "
-                f"{smallest:.3g} m")
-    counts = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in stats.items() if k not in ("axes", "rounds") and v)
-    return (f"no antipodal grasp found (opening {p.max_width:g} m, mu={p.friction_coef:g}, smallest width "
-            f"{smallest:.3g} m): of {stats['axes']} sampled axes, {counts}")
+        return (f"no antipodal pair fits the {p.max_width:g} m opening: the object's smallest "
+                f"width is {smallest:.3g} m")
+    why = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in stats.items()
+                    if k not in ("axes", "rounds") and v)
+    return (f"no antipodal grasp found (opening {p.max_width:g} m, mu={p.friction_coef:g}, "
+            f"smallest width {smallest:.3g} m): of {stats['axes']} sampled axes, {why}")
 
 
 def grasps(obj: ObjectInput, p: GraspsParams) -> list[dict]:
@@ -129,18 +157,21 @@ def grasps(obj: ObjectInput, p: GraspsParams) -> list[dict]:
     mesh = checked_mesh(row["vertices"], row["faces"], obj.warn)
     extent = float(mesh.extents.max())
     if extent < p.min_width:
-        raise BadInput(f"object is {extent:.3g} m across, smaller than grasps.min_width={p.min_width:g} m")
+        raise BadInput(f"object is {extent:.3g} m across, smaller than "
+                       f"grasps.min_width={p.min_width:g} m")
     caster = RayCaster(mesh.vertices, mesh.faces)
     rng, mu = obj.rng, p.friction_coef
 
     cand, stats = sample_antipodal(
-        caster, rng, mu=mu, max_width=p.max_width, min_width=p.min_width, num_points=p.num_surface_points,
-        samples_per_point=p.samples_per_point, target=p.num_candidates, max_rounds=p.max_rounds,
-        cone=p.cone_sampling, dedup_distance=p.dedup_distance, dedup_angle=np.deg2rad(p.dedup_angle_deg))
+        caster, rng, mu=mu, max_width=p.max_width, min_width=p.min_width,
+        num_points=p.num_surface_points, samples_per_point=p.samples_per_point,
+        target=p.num_candidates, max_rounds=p.max_rounds, cone=p.cone_sampling,
+        dedup_distance=p.dedup_distance, dedup_angle=np.deg2rad(p.dedup_angle_deg))
     if len(cand["center"]) == 0:
         raise BadInput(_no_grasps_reason(mesh, stats, p))
 
-    rfc = robust_force_closure(caster, cand["center"], cand["axis"], mu, p.sigmas(), p.rfc_samples, rng, p.max_width)
+    rfc = robust_force_closure(caster, cand["center"], cand["axis"], mu, p.sigmas(),
+                               p.rfc_samples, rng, p.max_width)
     # Rank: rfc, then the more antipodal grasp (smaller worst cone angle), then sampling order.
     worst = np.nanmax(cand["angles"], axis=1)
     order = np.lexsort((np.arange(len(rfc)), worst, -rfc))[:p.num_grasps]
@@ -153,20 +184,24 @@ def grasps(obj: ObjectInput, p: GraspsParams) -> list[dict]:
     approach, free, _ = find_approach(caster, g["center"], g["axis"], p.gripper(), p.n_approaches,
                                       p.collision_spacing, toward=com)
     pose = grasp_pose(g["center"], g["axis"], approach)
-    fc = force_closure(g["contact_a"], g["contact_b"], g["normal_a"], g["normal_b"], mu)
+    contacts = (g["contact_a"], g["contact_b"], g["normal_a"], g["normal_b"])
+    fc = force_closure(*contacts, mu)
     if p.ferrari_canny:
-        eps = ferrari_canny(g["contact_a"], g["contact_b"], g["normal_a"], g["normal_b"], mu, p.num_cone_faces,
-                            p.soft_finger_radius, 1.0 / float(np.median(mesh.extents)), com)
+        eps = ferrari_canny(*contacts, mu, p.num_cone_faces, p.soft_finger_radius,
+                            1.0 / float(np.median(mesh.extents)), com)
     else:
         eps = np.full(len(order), np.nan)
 
-    return [dict(object_id=obj.object_id, grasp_id=i, contact_a=g["contact_a"][i], contact_b=g["contact_b"][i],
-                 center=g["center"][i], axis=g["axis"][i], approach=approach[i], pose=pose[i],
-                 width=float(g["width"][i]), force_closure=bool(fc[i]), rfc=float(rfc[i]),
-                 ferrari_canny=float(eps[i]), collision_free=bool(free[i]), normal_a=g["normal_a"][i],
-                 normal_b=g["normal_b"][i], friction=float(mu), rfc_samples=int(p.rfc_samples))
+    return [dict(object_id=obj.object_id, grasp_id=i, contact_a=g["contact_a"][i],
+                 contact_b=g["contact_b"][i], center=g["center"][i], axis=g["axis"][i],
+                 approach=approach[i], pose=pose[i], width=float(g["width"][i]),
+                 force_closure=bool(fc[i]), rfc=float(rfc[i]), ferrari_canny=float(eps[i]),
+                 collision_free=bool(free[i]), normal_a=g["normal_a"][i], normal_b=g["normal_b"][i],
+                 friction=float(mu), rfc_samples=int(p.rfc_samples))
             for i in range(len(order))]
 
 
-STAGE = Stage(name="grasps", table="grasps", reads=("meshes",), params=GraspsParams, process=grasps, version=1,
-              doc="Dex-Net 1.0 antipodal grasps on the watertight mesh, scored by robust force closure")
+STAGE = Stage(name="grasps", table="grasps", reads=("meshes",), params=GraspsParams,
+              process=grasps, version=1,
+              doc="Dex-Net 1.0 antipodal grasps on the watertight mesh, ranked by robust force "
+                  "closure")

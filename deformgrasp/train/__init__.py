@@ -22,12 +22,12 @@ def require_torch():
     return torch
 
 
-def train(dataset_dir, out_dir, config=None):
+def train(dataset_dir, out_dir, config=None, **kw):
     """Train retrieval + DeformNet on a dataset folder; returns the checkpoint path. See train.cli.train."""
     require_torch()
     from .cli import train as _train
 
-    return _train(dataset_dir, out_dir, config)
+    return _train(dataset_dir, out_dir, config, **kw)
 
 
 def transfer(checkpoint, dataset_dir, query):
@@ -38,9 +38,9 @@ def transfer(checkpoint, dataset_dir, query):
     return _transfer(checkpoint, dataset_dir, query)
 
 
-def evaluate(checkpoint, dataset_dir, out_dir):
+def evaluate(checkpoint, dataset_dir, out_dir, **kw):
     """Table 1 figures on the test split, results.md/.parquet and plots in out_dir. See train.cli.evaluate."""
     require_torch()
     from .cli import evaluate as _evaluate
 
-    return _evaluate(checkpoint, dataset_dir, out_dir)
+    return _evaluate(checkpoint, dataset_dir, out_dir, **kw)

@@ -38,7 +38,7 @@ def manifest_sha256(dataset_dir) -> str:
 
 
 def grasp_settings(dataset_dir) -> dict:
-    """mu, max_width, rfc_samples of the grasps stage that made the dataset (from its manifest)."""
+    """mu, max_width, rfc_samples, sigmas (dict of Sigmas fields) of the grasps stage that made the dataset (from its manifest)."""
     import yaml
 
     f = Path(dataset_dir) / "data_manifest.yaml"
@@ -46,9 +46,10 @@ def grasp_settings(dataset_dir) -> dict:
     g = {}
     for section in (m.get("recipe", {}) or {}).get("stages", {}), m.get("stages", {}) or {}:
         g.update((section or {}).get("grasps", {}) or {})
-    return dict(mu=float(g.get("friction", g.get("mu", 0.5))),
-                max_width=float(g.get("max_width", g.get("gripper_max_width", 0.085))),
-                rfc_samples=int(g.get("rfc_samples", g.get("n_samples", 25))))
+    sig = {k: float(g[f"sigma_{k}"]) for k in ("gripper_trans", "gripper_rot", "object_trans", "object_rot", "friction")
+           if f"sigma_{k}" in g}
+    return dict(mu=float(g.get("friction_coef", g.get("friction", 0.5))), max_width=float(g.get("max_width", 0.085)),
+                rfc_samples=int(g.get("rfc_samples", 25)), sigmas=sig)
 
 
 def _by_object(table, columns) -> dict[str, dict]:

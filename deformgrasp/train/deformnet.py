@@ -10,7 +10,8 @@ object and the image alone does not give its size); a 3D CNN encodes the templat
 voxels down to a 4^3 grid of features, one cell per control point of the default lattice
 (the "vector field in grid" of the paper); the image code is tiled onto that grid and 3D
 convolutions decode one 3-vector per control point (resampled trilinearly for other lattice
-sizes). The last layer starts at zero, so training starts from the undeformed template.
+sizes), added to a global per-axis scaling of the lattice predicted from the same code. Both
+last layers start at zero, so training starts from the undeformed template.
 
 Training pairs: each training shape is a target; its template is drawn at random among the
 `train_template_k` other training shapes nearest to it by Chamfer distance (what retrieval
@@ -45,8 +46,14 @@ class DeformNet(nn.Module):
         self.head = nn.Sequential(
             nn.Conv3d(4 * w + img_dim + 32, 64, 3, padding=1), nn.ReLU(inplace=True),
             nn.Conv3d(64, 64, 3, padding=1), nn.ReLU(inplace=True), nn.Conv3d(64, 3, 1))
-        nn.init.zeros_(self.head[-1].weight)
-        nn.init.zeros_(self.head[-1].bias)
+        # A global per-axis scale about the box centre: exact under FFD (an affine lattice), and the
+        # main way members of a family differ, so the network has an easy path to it.
+        self.scale = nn.Linear(img_dim + 32, 3)
+        for layer in (self.head[-1], self.scale):
+            nn.init.zeros_(layer.weight)
+            nn.init.zeros_(layer.bias)
+        u = [torch.linspace(0, 1, n) for n in self.lattice]
+        self.register_buffer("unit", torch.stack(torch.meshgrid(*u, indexing="ij"), -1) - 0.5, persistent=False)
 
     def forward(self, image, voxels, cam):
         """image (B, 3, H, W), voxels (B, 1, n, n, n) float, cam (B, 5) -> (B, l, m, n, 3) offsets in box units."""
@@ -54,9 +61,10 @@ class DeformNet(nn.Module):
         if tuple(v.shape[2:]) != self.lattice:
             v = F.interpolate(v, size=self.lattice, mode="trilinear", align_corners=True)
         code = torch.cat([self.img(image), self.cam(cam)], 1)
-        code = code[:, :, None, None, None].expand(-1, -1, *self.lattice)
-        out = self.head(torch.cat([v, code], 1))  # (B, 3, l, m, n)
-        return out.permute(0, 2, 3, 4, 1)
+        affine = self.unit[None] * torch.expm1(self.scale(code))[:, None, None, None, :]
+        grid = code[:, :, None, None, None].expand(-1, -1, *self.lattice)
+        out = self.head(torch.cat([v, grid], 1))  # (B, 3, l, m, n)
+        return affine + out.permute(0, 2, 3, 4, 1)
 
 
 def template_box(obj, pad: float) -> np.ndarray:

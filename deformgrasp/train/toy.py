@@ -118,6 +118,6 @@ def build_toy_dataset(out, per_family: int = 5, seed: int = 0, views: int = 4, i
         typed = {k: (vals, (A.i32 if (table == "renders" and k == "width") else types[k])) for k, vals in cols.items()}
         _write(out, table, typed)
     (out / "data_manifest.yaml").write_text(
-        f"# toy dataset (deformgrasp.train.toy)\nstages:\n  grasps: {{friction: {MU}, max_width: {MAX_WIDTH}, "
+        f"# toy dataset (deformgrasp.train.toy)\nstages:\n  grasps: {{friction_coef: {MU}, max_width: {MAX_WIDTH}, "
         f"rfc_samples: {RFC_SAMPLES}}}\n")
     return out

@@ -69,12 +69,13 @@ def contact_parts(vertices, faces, face_part, names, c_a, c_b, ok) -> np.ndarray
 
 def close_on_target(target_vertices, target_faces, centers, axes, settings: dict, rng) -> dict:
     """Close the jaws along each line on the target mesh and score the grasps there."""
-    from ..geometry.grasp_quality import robust_force_closure
+    from ..geometry.grasp_quality import Sigmas, robust_force_closure
     from ..geometry.raycast import RayCaster, contacts_along_axis
 
     caster = RayCaster(target_vertices, target_faces)
     ok, c_a, c_b, _, _, width = contacts_along_axis(caster, centers, axes, settings["max_width"])
-    rfc = robust_force_closure(caster, centers, axes, settings["mu"], n_samples=settings["rfc_samples"], rng=rng,
+    rfc = robust_force_closure(caster, centers, axes, settings["mu"], Sigmas(**settings.get("sigmas", {})),
+                               n_samples=settings["rfc_samples"], rng=rng,
                                max_width=settings["max_width"]) if len(centers) else np.zeros(0)
     return dict(ok=ok, contact_a=c_a, contact_b=c_b, width=width, rfc=np.where(ok, rfc, 0.0))
 

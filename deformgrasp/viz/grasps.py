@@ -1,4 +1,4 @@
-"""Draw an object's best grasps as line-drawn parallel-jaw grippers on its mesh (the paper's Figure 1).
+"""Draw an object's best grasps as line-drawn parallel-jaw grippers on its mesh (paper Figure 1).
 
 Owns: `draw_grasps`, a PNG of the mesh (light, translucent) with the top grasps as
 grippers closed to their width, coloured by rfc, with a colour bar. Matplotlib's Agg
@@ -14,6 +14,9 @@ import numpy as np
 from ..geometry.gripper import ParallelJaw
 
 
+_COLUMNS = ("pose", "width", "rfc", "contact_a", "contact_b")
+
+
 def _as_arrays(grasps: Any) -> dict[str, np.ndarray]:
     """A grasps pa.Table, a list of row dicts or a dict of arrays -> dict of stacked arrays."""
     try:
@@ -22,15 +25,16 @@ def _as_arrays(grasps: Any) -> dict[str, np.ndarray]:
         if isinstance(grasps, pa.Table):
             from ..schemas.arrow import to_numpy
 
-            return {c: np.asarray(to_numpy(grasps.column(c))) for c in ("pose", "width", "rfc", "contact_a", "contact_b")}
+            return {c: np.asarray(to_numpy(grasps.column(c))) for c in _COLUMNS}
     except ImportError:  # pragma: no cover
         pass
     if isinstance(grasps, (list, tuple)):
-        return {c: np.stack([np.asarray(r[c]) for r in grasps]) for c in ("pose", "width", "rfc", "contact_a", "contact_b")}
-    return {c: np.asarray(grasps[c]) for c in ("pose", "width", "rfc", "contact_a", "contact_b")}
+        return {c: np.stack([np.asarray(r[c]) for r in grasps]) for c in _COLUMNS}
+    return {c: np.asarray(grasps[c]) for c in _COLUMNS}
 
 
-def gripper_lines(pose: np.ndarray, width: np.ndarray, gripper: ParallelJaw = ParallelJaw()) -> np.ndarray:
+def gripper_lines(pose: np.ndarray, width: np.ndarray,
+                  gripper: ParallelJaw = ParallelJaw()) -> np.ndarray:
     """Line segments of closed grippers: two fingers, the palm bar and a stem.
 
     pose : (n, 4, 4) float, width : (n,) float
@@ -43,19 +47,22 @@ def gripper_lines(pose: np.ndarray, width: np.ndarray, gripper: ParallelJaw = Pa
         np.hstack([-w / 2, zero, zero + tip]), np.hstack([-w / 2, zero, zero + root]),
         np.hstack([w / 2, zero, zero + tip]), np.hstack([w / 2, zero, zero + root]),
         np.hstack([-w / 2, zero, zero + root]), np.hstack([w / 2, zero, zero + root]),
-        np.hstack([zero, zero, zero + root]), np.hstack([zero, zero, zero + root - gripper.finger_length / 2]),
+        np.hstack([zero, zero, zero + root]),
+        np.hstack([zero, zero, zero + root - gripper.finger_length / 2]),
     ], axis=1)
     P = np.asarray(pose, dtype=np.float64)
     world = np.einsum("nij,nkj->nki", P[:, :3, :3], pts) + P[:, None, :3, 3]
     return world.reshape(-1, 4, 2, 3)
 
 
-def draw_grasps(vertices: np.ndarray, faces: np.ndarray, grasps: Any, path: str | Path, top: int = 20,
-                gripper: ParallelJaw = ParallelJaw(), title: str | None = None, max_faces: int = 6000) -> Path:
+def draw_grasps(vertices: np.ndarray, faces: np.ndarray, grasps: Any, path: str | Path,
+                top: int = 20, gripper: ParallelJaw = ParallelJaw(), title: str | None = None,
+                max_faces: int = 6000) -> Path:
     """Write a PNG of the mesh with its `top` best grasps.
 
     vertices : (V, 3) float, faces : (F, 3) int   the object's mesh (object frame, metres)
-    grasps : grasps rows (pa.Table, list of dicts or dict of arrays with pose, width, rfc, contact_a, contact_b)
+    grasps : grasps rows: a pa.Table, a list of row dicts or a dict of arrays, with at least
+             pose, width, rfc, contact_a, contact_b
     path : output PNG; returns it
     """
     import matplotlib
@@ -66,11 +73,13 @@ def draw_grasps(vertices: np.ndarray, faces: np.ndarray, grasps: Any, path: str 
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    if len(f) > max_faces:  # matplotlib draws polygons one by one: decimate big meshes for the picture only
+    # matplotlib draws polygons one by one: decimate big meshes, for the picture only.
+    if len(f) > max_faces:
         try:
             import fast_simplification
 
-            v, f = fast_simplification.simplify(v.astype(np.float32), f.astype(np.int32), 1 - max_faces / len(f))
+            v, f = fast_simplification.simplify(v.astype(np.float32), f.astype(np.int32),
+                                                1 - max_faces / len(f))
         except Exception:
             f = f[np.linspace(0, len(f) - 1, max_faces).astype(int)]
     g = _as_arrays(grasps)
@@ -82,7 +91,8 @@ def draw_grasps(vertices: np.ndarray, faces: np.ndarray, grasps: Any, path: str 
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
     # Lambert shading from one light so the shape reads without hiding the grippers.
-    shade = 0.55 + 0.45 * np.clip(nrm @ np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8]), 0, 1)
+    light = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    shade = 0.55 + 0.45 * np.clip(nrm @ light, 0, 1)
     face_rgba = np.column_stack([0.80 * shade, 0.82 * shade, 0.86 * shade, np.full(len(f), 0.45)])
     ax.add_collection3d(Poly3DCollection(tri, facecolors=face_rgba, edgecolor="none"))
     cmap, norm = plt.get_cmap("viridis"), matplotlib.colors.Normalize(0.0, 1.0)
@@ -91,7 +101,8 @@ def draw_grasps(vertices: np.ndarray, faces: np.ndarray, grasps: Any, path: str 
         colors = np.repeat(cmap(norm(g["rfc"][order])), 4, axis=0)
         ax.add_collection3d(Line3DCollection(segs.reshape(-1, 2, 3), colors=colors, linewidths=1.6))
         c = np.concatenate([g["contact_a"][order], g["contact_b"][order]])
-        ax.scatter(*c.T, c=np.tile(g["rfc"][order], 2), cmap=cmap, norm=norm, s=10, depthshade=False)
+        ax.scatter(*c.T, c=np.tile(g["rfc"][order], 2), cmap=cmap, norm=norm, s=10,
+                   depthshade=False)
         pts = np.concatenate([v, segs.reshape(-1, 3)])
     else:
         pts = v

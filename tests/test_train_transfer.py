@@ -1,0 +1,48 @@
+"""Transfer and evaluation run end to end on a tiny dataset; the pipeline itself never needs torch."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+
+def test_pipeline_imports_no_torch_and_train_says_what_to_install():
+    code = ("import sys; sys.modules['torch'] = None\n"
+            "import deformgrasp.stages, deformgrasp.recipe, deformgrasp.train\n"
+            "from deformgrasp.train import TorchMissing, train\n"
+            "try:\n    train('x', 'y')\nexcept TorchMissing as e:\n    print('MSG', e)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(__import__("pathlib").Path(__file__).parent.parent))
+    assert r.returncode == 0, r.stderr
+    assert "pip install 'deformgrasp[train]'" in r.stdout
+
+
+def test_train_transfer_evaluate_end_to_end(tmp_path):
+    pytest.importorskip("torch")
+    import pyarrow.parquet as pq
+
+    from deformgrasp.train import evaluate, train, transfer
+    from deformgrasp.train.toy import build_toy_dataset
+
+    ds = build_toy_dataset(tmp_path / "ds", per_family=5, views=3, n_points=1024, n_grasps=20, families=["mug", "hammer"])
+    ck = train(ds, tmp_path / "run", dict(retrieval_epochs=2, deform_epochs=2, batch_size=4, train_points=256,
+                                          eval_points=512, max_template_grasps=20), log_fn=lambda s: None)
+    import torch
+
+    meta = torch.load(ck, weights_only=False)
+    assert meta["config"]["lattice"] == [4, 4, 4] and len(meta["dataset_manifest_sha256"]) == 64
+    g = transfer(ck, ds, "parametric-mug-0005")
+    assert g.num_rows == 20 and {"contact_a", "contact_b", "rfc", "template_id", "part"} <= set(g.column_names)
+    rfc = np.asarray(g.column("rfc").to_pylist())
+    assert ((rfc >= 0) & (rfc <= 1)).all()
+    s = evaluate(ck, ds, tmp_path / "eval", log_fn=lambda s: None)
+    assert s["objects"] == 2
+    for src in ("generated", "deformed", "rigid"):
+        assert 0 <= s[f"{src}_top50"] <= s[f"{src}_top5"] <= s[f"{src}_best"] <= 1
+    assert 0 <= s["deformed_semantic_retention"] <= 1 and s["deformed_semantic_counted"] > 0
+    md = (tmp_path / "eval" / "results.md").read_text()
+    assert "| generated on the true shape |" in md and "semantic retention" in md
+    assert pq.read_table(tmp_path / "eval" / "results.parquet").num_rows == 2
+    assert (tmp_path / "eval" / "rfc_hist.png").stat().st_size > 1000
+    assert (tmp_path / "eval" / "transfer_example.png").stat().st_size > 1000

@@ -1,0 +1,157 @@
+"""The watertight stage and its algorithm: every messy input becomes a valid, faithful solid."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from deformgrasp.geometry.watertight import MeshInputError, check_volume, make_watertight, surface_fidelity
+from deformgrasp.pipeline.rows import rows_to_table
+from deformgrasp.schemas import get as get_schema
+from deformgrasp.stages import BadInput, run_one
+from deformgrasp.stages.ingest import load_mesh
+from deformgrasp.stages.watertight import STAGE, WatertightParams
+
+# Fixtures that take long at 128 (a 100-triangle soup spanning the box, a 43k-face assembly) run coarser here.
+RESOLUTION = {"soup.stl": 32, "cycloidal.ply": 64}
+USABLE = ["bunny.ply", "cycloidal.ply", "fuze.obj", "joined_tetrahedra.obj", "monkey.glb", "multibody.stl",
+          "notenoughindices.obj", "plane.ply", "rabbit.obj", "soup.stl", "teapot.stl", "tube.obj", "two_objects.obj"]
+# Their source surface lies partly inside the solid (internal faces, a part inside a part, overlapping
+# triangles), which the conversion drops on purpose: for them the bound applies to the visible part.
+HIDDEN_INSIDE = {"cycloidal.ply", "joined_tetrahedra.obj", "rabbit.obj", "soup.stl", "two_objects.obj"}
+
+
+def _solid(v, f, **kw):
+    out_v, out_f, info = make_watertight(v, f, **kw)
+    assert check_volume(out_v, out_f) == [], info
+    return out_v, out_f, info
+
+
+@pytest.mark.parametrize("name", USABLE)
+def test_fixture_becomes_faithful_solid(fixtures_dir, name):
+    src = load_mesh(fixtures_dir / name)
+    v, f, info = _solid(src.vertices, src.faces, resolution=RESOLUTION.get(name, 128))
+    assert len(f) <= 20000 * 1.05
+    fid = surface_fidelity(src.vertices, src.faces, v, f)
+    assert fid["reverse"] <= 0.005 + (0.002 if name == "soup.stl" else 0), fid
+    assert fid["visible"] <= 0.005, fid
+    if name not in HIDDEN_INSIDE:
+        assert fid["forward"] <= 0.005, fid
+
+
+def test_empty_fixture_is_refused_clearly(fixtures_dir):
+    with pytest.raises(BadInput, match="no triangle mesh|no vertices"):
+        load_mesh(fixtures_dir / "empty.obj")
+    row = dict(object_id="x", category="thing", source_path="empty.obj", source_scale=1.0)
+    with pytest.raises(BadInput, match="empty"):
+        run_one(STAGE, row, source_root=fixtures_dir)
+
+
+def test_single_sheet_becomes_thin_solid():
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    out_v, out_f, info = _solid(v, f)
+    m = trimesh.Trimesh(out_v, out_f)
+    thickness = m.volume / 1.0
+    assert 0 < thickness < 2 * 0.5 / 128 * 1.01  # 2 * half_thickness cells
+    assert np.allclose(m.bounds[:, :2], [[0, 0], [1, 1]], atol=0.01)
+
+
+def test_open_box_is_closed_faithfully():
+    box = trimesh.creation.box()
+    keep = np.abs(box.face_normals[:, 2] - 1) > 1e-6  # drop the top face
+    v, f, info = _solid(box.vertices, box.faces[keep])
+    assert info["method"].startswith("flood_fill")
+    assert surface_fidelity(box.vertices, box.faces[keep], v, f)["forward"] < 0.005
+
+
+def test_inverted_winding_is_turned_outward():
+    box = trimesh.creation.box()
+    v, f, info = _solid(box.vertices, box.faces[:, ::-1])
+    assert info["method"] == "already_closed"
+    assert trimesh.Trimesh(v, f).volume == pytest.approx(1.0)
+
+
+def test_overlapping_boxes_become_their_union():
+    a = trimesh.creation.box()
+    b = trimesh.creation.box()
+    b.apply_translation([0.5, 0, 0])
+    both = trimesh.util.concatenate([a, b])
+    v, f, info = _solid(both.vertices, both.faces)
+    assert trimesh.Trimesh(v, f).volume == pytest.approx(1.5, rel=0.02)
+
+
+def test_many_loose_open_parts():
+    rng = np.random.default_rng(0)
+    parts = []
+    for c in rng.uniform(-1, 1, (200, 3)):
+        s = trimesh.creation.icosphere(subdivisions=1, radius=0.1)
+        s.apply_translation(c)
+        parts.append(trimesh.Trimesh(s.vertices, s.faces[::2]))  # every other face: open, loose
+    m = trimesh.util.concatenate(parts)
+    v, f, info = _solid(m.vertices, m.faces, resolution=64)
+    assert info["num_components"] > 100
+    assert surface_fidelity(m.vertices, m.faces, v, f)["reverse"] < 0.01
+
+
+def test_nan_vertices_are_refused():
+    box = trimesh.creation.box()
+    v = box.vertices.copy()
+    v[0] = np.nan
+    with pytest.raises(MeshInputError, match="NaN"):
+        make_watertight(v, box.faces)
+
+
+def test_zero_area_faces_are_dropped_and_rest_survives():
+    box = trimesh.creation.box()
+    f = np.concatenate([box.faces, [[0, 0, 1], [2, 2, 2]]])
+    v, f2, info = _solid(box.vertices, f)
+    assert info["method"] == "already_closed" and len(f2) == 12
+    with pytest.raises(MeshInputError, match="zero area"):
+        make_watertight(box.vertices, np.array([[0, 0, 1], [3, 3, 3]]))
+
+
+def test_points_only_and_too_many_faces_are_refused():
+    with pytest.raises(MeshInputError, match="point cloud"):
+        make_watertight(np.zeros((5, 3)), np.zeros((0, 3), int))
+    box = trimesh.creation.box()
+    with pytest.raises(MeshInputError, match="max_input_faces"):
+        make_watertight(box.vertices, box.faces, max_input_faces=11)
+
+
+def _bundled(oid):
+    from deformgrasp.sources.bundled import candidates, data_root
+
+    row = {c["object_id"]: c for c in candidates(data_root())}[oid]
+    return row, data_root()
+
+
+@pytest.mark.parametrize("oid", ["bundled-mug", "bundled-duck", "bundled-random-000", "bundled-random-123",
+                                 "bundled-random-777"])
+def test_bundled_object_row_is_metric_centred_solid(oid):
+    row, root = _bundled(oid)
+    rows = run_one(STAGE, row, source_root=root)
+    rows_to_table(get_schema("meshes"), rows)  # fits the declared schema
+    r = rows[0]
+    assert check_volume(r["vertices"], r["faces"]) == []
+    lo, hi = r["vertices"].min(0), r["vertices"].max(0)
+    assert np.allclose((lo + hi) / 2, 0, atol=1e-6)  # frame: bbox centre at the origin
+    want = WatertightParams().size_rules.get(row["category"], 0.15)
+    assert (hi - lo).max() == pytest.approx(want, rel=1e-5)  # size rule: longest side
+    assert r["fidelity"] <= 0.005 and r["fidelity_reverse"] <= 0.005
+    src = load_mesh(root / row["source_path"])
+    back = (r["vertices"].astype(np.float64) - r["offset"]) / r["scale"]  # object = source * scale + offset
+    assert np.allclose(back.min(0), src.vertices.min(0), atol=0.01 * np.ptp(src.vertices, 0).max())
+
+
+def test_source_size_mode_uses_urdf_scale():
+    row, root = _bundled("bundled-random-000")
+    r = run_one(STAGE, row, source_root=root, params=WatertightParams(size_mode="source"))[0]
+    assert r["scale"] == pytest.approx(row["source_scale"])
+
+
+def test_rows_are_deterministic():
+    row, root = _bundled("bundled-mug")
+    a = rows_to_table(get_schema("meshes"), run_one(STAGE, row, source_root=root, params=WatertightParams(resolution=64)))
+    b = rows_to_table(get_schema("meshes"), run_one(STAGE, row, source_root=root, params=WatertightParams(resolution=64)))
+    assert a.equals(b)
