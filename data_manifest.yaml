@@ -50,7 +50,56 @@ stages:
     max_input_faces: 2000000
     barrier: 0.55         # cells; gaps narrower than ~1.1 cells are closed
     half_thickness: 0.25  # cells; a single-sided sheet becomes a 0.5-cell-thick solid
-    size_mode: longest    # longest: size rules below; source: the URDF mesh scale
+    size_mode: auto       # rules: size_rules / default_min_side; source: the source's own scale; auto: source for parametric
     size_rules: {remote: 0.20, mug: 0.12, knife: 0.25, hammer: 0.30}   # longest side, m
-    default_size: 0.15    # m; keeps the smallest side of most objects inside a 0.085 m gripper
+    default_min_side: 0.04  # m, smallest side of any other object (Dex-Net obj_target_scale)
     fidelity_samples: 20000
+  voxels:
+    resolutions: [32]       # grid sizes n; one row per (object, n)
+    padding: 0.05           # cube side = longest bbox side x (1 + padding)
+  points:
+    surface_points: 16384
+    uniform_points: 25000
+    near_surface_points: 25000
+    box_padding: 0.1        # uniform cube side = longest bbox side x 1.1 (Occupancy Networks)
+    sigma: 0.01             # near-surface std, x longest bbox side
+  render:               # multi-view RGB/depth/mask of the textured source mesh (3D-R2N2 defaults)
+    num_views: 24
+    width: 137
+    height: 137
+    view_mode: random     # random (uniform in the ranges) | grid (even azimuths on grid_rings elevations)
+    azimuth_deg: [0.0, 360.0]
+    elevation_deg: [25.0, 30.0]
+    distance_ratio: [0.65, 0.95]   # x max_distance_diagonals x bbox diagonal
+    max_distance_diagonals: 1.75
+    fov_deg: 49.13434264120263   # 2 atan(16/35): 35 mm lens, 32 mm sensor, over the longer image side
+    grid_rings: 1
+    up_axis: auto         # auto: y for shapenet sources, z otherwise
+    renderer: auto        # auto | tiny (CPU) | egl (GPU plugin; auto uses it only when it really renders)
+    textures: true
+    background_rgb: [255, 255, 255]
+    light_direction: [-0.4, -0.8, -1.0]   # towards the light; camera frame: above-left, behind the camera
+    light_frame: camera   # camera | world (object frame)
+    light_color: [1.0, 1.0, 1.0]
+    ambient: 0.6
+    diffuse: 0.35
+    specular: 0.05
+    shadow: false
+    max_total_vertices: 2000000
+  parts:
+    warn_distance: 0.005    # m; a watertight face farther than this from every labelled source face is warned about
+  grasp_parts:
+    prefer: {mug: handle}   # category -> part whose grasps are marked preferred ("grasp the mug by its handle")
+    keep_only_preferred: false
+  collision:              # CoACD convex decomposition, run in a child process
+    threshold: 0.08         # CoACD's own defaults (0.05, -1, 2000, 20, 150) are ~4x slower
+    max_convex_hull: 16
+    resolution: 1000
+    mcts_nodes: 10
+    mcts_iterations: 60
+    mcts_max_depth: 3
+    max_ch_vertex: 256
+    timeout_s: 120
+    threads: 1
+    coverage_points: 4096
+    coverage_tol_m: 0.001

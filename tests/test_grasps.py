@@ -9,7 +9,7 @@ import trimesh
 from deformgrasp.geometry.antipodal import sample_antipodal
 from deformgrasp.geometry.grasp_quality import (Sigmas, ferrari_canny, force_closure,
                                                robust_force_closure)
-from deformgrasp.geometry.gripper import ParallelJaw, gripper_boxes
+from deformgrasp.geometry.gripper import gripper_boxes
 from deformgrasp.geometry.raycast import RayCaster, contacts_along_axis
 from deformgrasp.pipeline.rows import rows_to_table
 from deformgrasp.schemas import get

@@ -136,8 +136,11 @@ def test_bundled_object_row_is_metric_centred_solid(oid):
     assert check_volume(r["vertices"], r["faces"]) == []
     lo, hi = r["vertices"].min(0), r["vertices"].max(0)
     assert np.allclose((lo + hi) / 2, 0, atol=1e-6)  # frame: bbox centre at the origin
-    want = WatertightParams().size_rules.get(row["category"], 0.15)
-    assert (hi - lo).max() == pytest.approx(want, rel=1e-5)  # size rule: longest side
+    rules = WatertightParams().size_rules
+    if row["category"] in rules:  # size rule: the category's longest side
+        assert (hi - lo).max() == pytest.approx(rules[row["category"]], rel=1e-5)
+    else:  # otherwise Dex-Net's: the smallest side is 0.04 m
+        assert (hi - lo).min() == pytest.approx(WatertightParams().default_min_side, rel=1e-4)
     assert r["fidelity"] <= 0.005 and r["fidelity_reverse"] <= 0.005
     src = load_mesh(root / row["source_path"])
     back = (r["vertices"].astype(np.float64) - r["offset"]) / r["scale"]  # object = source * scale + offset

@@ -138,6 +138,11 @@ class RayCaster:
             normals[miss] = 0.0
         return hit, points, tri, normals
 
+    def contacts_along_axis(self, centers: np.ndarray, axes: np.ndarray, max_width: float,
+                            margin: float = JAW_MARGIN):
+        """Method form of the module's `contacts_along_axis(self, ...)`."""
+        return contacts_along_axis(self, centers, axes, max_width, margin)
+
 
 def contacts_along_axis(caster: RayCaster, centers: np.ndarray, axes: np.ndarray, max_width: float,
                         margin: float = JAW_MARGIN):

@@ -398,9 +398,15 @@ def _as_closed(mesh):
         return None
     man = manifold3d.Manifold(manifold3d.Mesh(vert_properties=v.astype(np.float32), tri_verts=f.astype(np.uint32)))
     parts = man.decompose()
-    if len(parts) > 1 and all(p.volume() > 0 for p in parts) and _bboxes_overlap(parts):
+    tol = 1e-3 * float(np.linalg.norm(np.ptp(v, axis=0)))
+    if len(parts) > 1 and all(p.volume() > 0 for p in parts) and _bboxes_overlap(parts, tol):
         # Overlapping closed bodies are a self-intersecting solid; their union is not.
         u = manifold3d.Manifold.batch_boolean(parts, manifold3d.OpType.Add)
+        if len(u.decompose()) > 1 and _bboxes_overlap(u.decompose(), tol):
+            # Bodies a hair apart (stacked parts with micrometre gaps) survive a union as
+            # separate shells, and a ray through the gap sees two faces at one place, which
+            # breaks every parity-based inside test downstream: close them by flood fill.
+            return None
         out = u.to_mesh()
         uv = np.asarray(out.vert_properties, np.float64)[:, :3]
         uf = np.asarray(out.tri_verts, np.int64)
@@ -410,9 +416,10 @@ def _as_closed(mesh):
     return v, f, "already_closed"
 
 
-def _bboxes_overlap(parts) -> bool:
+def _bboxes_overlap(parts, tol: float = 0.0) -> bool:
+    """Whether any two bodies' bounding boxes overlap or come within `tol` of each other."""
     b = np.array([p.bounding_box() for p in parts], dtype=np.float64)  # (k, 6): min xyz, max xyz
-    lo, hi = b[:, :3], b[:, 3:]
+    lo, hi = b[:, :3] - tol, b[:, 3:] + tol
     ov = (lo[:, None] < hi[None]).all(-1) & (lo[None] < hi[:, None]).all(-1)
     np.fill_diagonal(ov, False)
     return bool(ov.any())

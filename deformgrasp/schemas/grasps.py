@@ -34,7 +34,8 @@ SCHEMA = TableSchema(
                "cones, soft-finger torsion, torques scaled by 1/median bbox extent, about the "
                "centre of mass); NaN when grasps.ferrari_canny is off"),
         column("collision_free", pa.bool_(), "the open gripper moved along `approach` to `pose` "
-               "does not touch the object; false when no tried approach is free (kept anyway)"),
+               "does not touch the object; false when no tried approach is free (the grasp is "
+               "kept, with the first approach tried)"),
         column("normal_a", vec3, "(3,) outward unit surface normal at contact_a", OBJ),
         column("normal_b", vec3, "(3,) outward unit surface normal at contact_b", OBJ),
         column("friction", f64, "nominal friction coefficient used to sample and score the grasp"),

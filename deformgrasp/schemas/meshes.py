@@ -1,5 +1,5 @@
 """`meshes`: one watertight, metric, object-frame mesh per object (written by the watertight stage)."""
-from .arrow import f32, f64, i32, i64, ragged, string, vec3
+from .arrow import f32, f64, fixed, i32, i64, ragged, string, vec3
 from .table import TableSchema, column
 
 SCHEMA = TableSchema(
@@ -15,7 +15,7 @@ SCHEMA = TableSchema(
         column("area", f64, "surface area", "m^2"),
         column("extents", vec3, "(3,) axis-aligned bbox side lengths, object frame", "m"),
         column("scale", f64, "metres per source unit: object = source * scale + offset", "m/source unit"),
-        column("offset", vec3, "(3,) translation of that map; puts the bbox centre at the origin", "m"),
+        column("offset", fixed(f64, 3), "(3,) translation of that map; puts the bbox centre at the origin", "m"),
         column("method", string, "already_closed | closed_union | *_decimated | flood_fill_<resolution>"),
         column("resolution", i32, "flood-fill grid cells along the longest side; 0 when the input was kept"),
         column("fidelity", f64, "mean distance from source-surface samples to this surface, over the source bbox "

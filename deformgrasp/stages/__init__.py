@@ -2,11 +2,18 @@
 from __future__ import annotations
 
 from .base import BadInput, ObjectInput, Params, Stage, run_one
-from . import ingest, watertight
+from . import collision, grasp_parts, grasps, ingest, parts, points, render, voxels, watertight
 
 REGISTRY: list[Stage] = [
     ingest.STAGE,
     watertight.STAGE,
+    voxels.STAGE,
+    points.STAGE,
+    render.STAGE,
+    grasps.STAGE,
+    parts.STAGE,
+    grasp_parts.STAGE,
+    collision.STAGE,
 ]
 
 __all__ = ["BadInput", "ObjectInput", "Params", "Stage", "run_one", "REGISTRY", "get", "by_table"]

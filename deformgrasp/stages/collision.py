@@ -17,11 +17,13 @@ from .base import BadInput, ObjectInput, Params, Stage
 
 
 class CollisionParams(Params):
-    threshold: float = Field(0.05, gt=0, le=1, description="CoACD concavity threshold (smaller: more, tighter hulls)")
-    max_convex_hull: int = Field(-1, description="cap on hull count after merging; -1: no cap")
-    resolution: int = Field(2000, ge=100, description="CoACD surface sampling resolution")
-    mcts_nodes: int = Field(20, ge=1, description="CoACD MCTS child nodes")
-    mcts_iterations: int = Field(150, ge=1, description="CoACD MCTS iterations")
+    # Defaults trade some hull tightness for ~4x speed against CoACD's own (0.05, -1, 2000, 20, 150):
+    # at those, CoACD alone took 5-25 s per bundled object here, more than every other stage together.
+    threshold: float = Field(0.08, gt=0, le=1, description="CoACD concavity threshold (smaller: more, tighter hulls)")
+    max_convex_hull: int = Field(16, description="cap on hull count after merging; -1: no cap")
+    resolution: int = Field(1000, ge=100, description="CoACD surface sampling resolution")
+    mcts_nodes: int = Field(10, ge=1, description="CoACD MCTS child nodes")
+    mcts_iterations: int = Field(60, ge=1, description="CoACD MCTS iterations")
     mcts_max_depth: int = Field(3, ge=1, description="CoACD MCTS depth")
     max_ch_vertex: int = Field(256, ge=4, description="max vertices per hull")
     timeout_s: float = Field(120, gt=0, description="wall-clock limit of one CoACD run; over it is an errors row")

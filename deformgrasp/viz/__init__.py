@@ -1,1 +1,1 @@
-"""Pictures of pipeline outputs for people (PNG files); nothing here is read back by the pipeline."""
+"""Pictures of pipeline outputs for people (PNG files); the pipeline never reads them back."""
