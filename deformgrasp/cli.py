@@ -259,12 +259,35 @@ def errors(out: Path = _OUT, stage_name: Optional[str] = typer.Option(None, "--s
     out_console.print(f"{len(rows)} error row(s)")
 
 
+def schema_markdown() -> str:
+    """Every table's columns as Markdown (the README's table reference is made from this)."""
+    from .schemas import TABLES
+    from .schemas.arrow import leaf_type, shape_of
+
+    out = []
+    for name, s in TABLES.items():
+        out += [f"### `{name}` (schema v{s.version}, key: {', '.join(s.key)})", "", s.doc, ""]
+        if s.notes:
+            out += [s.notes, ""]
+        out += ["| column | shape | unit | meaning |", "|---|---|---|---|"]
+        for c in s.columns:
+            shape = "×".join("n" if d is None else str(d) for d in shape_of(c.type)) or "scalar"
+            doc = c.doc.replace("|", "\\|")
+            out.append(f"| `{c.name}` | {shape} {leaf_type(c.type)} | {c.unit} | {doc} |")
+        out.append("")
+    return "\n".join(out)
+
+
 @app.command()
-def schema(table: Optional[str] = typer.Argument(None, help="table name (default: list them)")):
+def schema(table: Optional[str] = typer.Argument(None, help="table name (default: list them)"),
+           markdown: bool = typer.Option(False, "--markdown", help="every table as Markdown")):
     """Print a table's columns with shapes, units and docs."""
     from .schemas import TABLES
     from .schemas.arrow import shape_of
 
+    if markdown:
+        print(schema_markdown())
+        return
     if table is None:
         for name, s in TABLES.items():
             out_console.print(f"[bold]{name}[/] (v{s.version}): {s.doc}", highlight=False)

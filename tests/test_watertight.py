@@ -141,7 +141,8 @@ def test_bundled_object_row_is_metric_centred_solid(oid):
         assert (hi - lo).max() == pytest.approx(rules[row["category"]], rel=1e-5)
     else:  # otherwise Dex-Net's: the smallest side is 0.04 m
         assert (hi - lo).min() == pytest.approx(WatertightParams().default_min_side, rel=1e-4)
-    assert r["fidelity"] <= 0.005 and r["fidelity_reverse"] <= 0.005
+    # Stacked random_urdfs parts bury some source surface inside the solid: the bound holds on what stays visible.
+    assert r["fidelity_visible"] <= 0.005 and r["fidelity_reverse"] <= 0.005
     src = load_mesh(root / row["source_path"])
     back = (r["vertices"].astype(np.float64) - r["offset"]) / r["scale"]  # object = source * scale + offset
     assert np.allclose(back.min(0), src.vertices.min(0), atol=0.01 * np.ptp(src.vertices, 0).max())

@@ -212,6 +212,7 @@ def _finalize_locked(store: Store, recipe, plans, source) -> bool:
         "seeds": {"recipe_seed": recipe.seed,
                   "rule": "object seed = int(sha256(json(['seed', recipe_seed, stage, object_id]))[:15], 16)"},
         "recipe": recipe.model_dump(mode="json"),
+        "selection": _selection(store),
         "stages": stages_state,
         "tables": tables,
         "versions": _versions(),
@@ -220,6 +221,12 @@ def _finalize_locked(store: Store, recipe, plans, source) -> bool:
     atomic_write_text(store.root / "README.md", dataset_card(tables))
     log.info("finalized %s: %s", store.root, ", ".join(f"{t}={d['rows']}" for t, d in tables.items()))
     return True
+
+
+def _selection(store: Store) -> dict | None:
+    """Which objects the last run covered (--category, --limit, shards), as the runner recorded it."""
+    f = store.state / "selection.json"
+    return json.loads(f.read_text()) if f.is_file() else None
 
 
 def _describe(parts: list[Path], table: str, param_hash: str | None) -> dict:

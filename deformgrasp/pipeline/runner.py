@@ -287,6 +287,10 @@ def run(out: str | Path, recipe, *, stages: list[str] | None = None, sel: Select
             if n:
                 log.info("%s: retrying failed objects (%d error files/rows dropped)", name, n)
     atomic_write_text(store.state / "source.txt", source.spec + "\n")
+    import json
+
+    atomic_write_text(store.state / "selection.json", json.dumps(
+        {"categories": list(sel.categories), "limit": sel.limit, "num_shards": sel.num_shards, "stages": selected}))
 
     summary = RunSummary()
     for name in selected:
