@@ -122,19 +122,24 @@ class Scene:
                 p.changeVisualShape(body, -1, rgbaColor=list(part.rgba), physicsClientId=self.cid)
             self.bodies.append(body)
 
+    def camera_args(self, K: np.ndarray, T: np.ndarray, width: int, height: int, near: float, far: float,
+                    light: Lighting) -> dict:
+        """The keyword arguments of one view's getCameraImage call (also what a bare benchmark loop replays)."""
+        p = self.p
+        P = camera.gl_projection(K, width, height, near, far, PIXEL_SHIFT[self.renderer])
+        return dict(width=width, height=height, viewMatrix=camera.gl_matrix_list(camera.gl_view(T)),
+                    projectionMatrix=camera.gl_matrix_list(P), lightDirection=list(light.direction),
+                    lightColor=list(light.color), lightDistance=light.distance, shadow=int(light.shadow),
+                    lightAmbientCoeff=light.ambient, lightDiffuseCoeff=light.diffuse,
+                    lightSpecularCoeff=light.specular,
+                    renderer=p.ER_BULLET_HARDWARE_OPENGL if self.renderer == "egl" else p.ER_TINY_RENDERER,
+                    physicsClientId=self.cid)
+
     def render(self, K: np.ndarray, T: np.ndarray, width: int, height: int, near: float, far: float,
                light: Lighting) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One view: (rgba (H, W, 4) uint8, zbuf (H, W) float32 OpenGL depth in [0, 1], seg (H, W) int32)."""
-        p = self.p
-        P = camera.gl_projection(K, width, height, near, far, PIXEL_SHIFT[self.renderer])
-        r = p.getCameraImage(width, height, camera.gl_matrix_list(camera.gl_view(T)), camera.gl_matrix_list(P),
-                             lightDirection=list(light.direction), lightColor=list(light.color),
-                             lightDistance=light.distance, shadow=int(light.shadow),
-                             lightAmbientCoeff=light.ambient, lightDiffuseCoeff=light.diffuse,
-                             lightSpecularCoeff=light.specular,
-                             renderer=p.ER_BULLET_HARDWARE_OPENGL if self.renderer == "egl" else p.ER_TINY_RENDERER,
-                             physicsClientId=self.cid)
-        # numpy-enabled pybullet returns arrays; older builds return flat tuples
+        r = self.p.getCameraImage(**self.camera_args(K, T, width, height, near, far, light))
+        # numpy-enabled pybullet returns arrays of these dtypes already (no copy); older builds flat tuples
         rgba = np.asarray(r[2], dtype=np.uint8).reshape(height, width, 4)
         zbuf = np.asarray(r[3], dtype=np.float32).reshape(height, width)
         seg = np.asarray(r[4], dtype=np.int32).reshape(height, width)

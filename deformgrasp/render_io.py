@@ -33,23 +33,54 @@ def encode_png(a: np.ndarray, level: int = PNG_LEVEL) -> bytes:
     if a.dtype not in (np.uint8, np.uint16) or a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
         raise ValueError(f"encode_png: unsupported array {a.dtype} {a.shape}")
     h, w = a.shape[:2]
-    colour = 2 if a.ndim == 3 else 0
     rows = a.astype(">u2" if a.dtype == np.uint16 else np.uint8, copy=False).view(np.uint8).reshape(h, -1)
     raw = np.empty((h, rows.shape[1] + 1), np.uint8)
-    raw[:, 0] = 2  # filter type Up: each byte minus the byte above (mod 256)
     raw[0, 1:] = rows[0]
     np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])
+    return _png(w, h, 16 if a.dtype == np.uint16 else 8, 2 if a.ndim == 3 else 0, raw, level)
+
+
+def encode_rgb_png(rgba: np.ndarray, mask: np.ndarray, background, level: int = PNG_LEVEL) -> bytes:
+    """Renderer output -> RGB PNG: rgba (H, W, 4) uint8, mask (H, W) bool, background (3,) uint8.
+
+    Pixels outside `mask` get `background`; alpha is dropped. The bytes are exactly those of
+    `encode_png(np.where(mask[..., None], rgba[..., :3], background))`, at a fraction of the cost:
+    the composite is one select on whole 4-byte pixels and the Up filter runs on contiguous rows
+    (both per byte, so alpha never leaks into RGB); only the final alpha drop is strided.
+    """
+    mask = np.asarray(mask, bool)
+    h, w = mask.shape
+    px = np.ascontiguousarray(rgba, dtype=np.uint8).reshape(h, w, 4).view(np.uint32).reshape(h, w)
+    bg = np.zeros(4, np.uint8)
+    bg[:3] = background
+    comp = np.where(mask, px, bg.view(np.uint32)[0]).view(np.uint8).reshape(h, 4 * w)
+    filt = np.empty_like(comp)
+    filt[0] = comp[0]
+    np.subtract(comp[1:], comp[:-1], out=filt[1:])
+    raw = np.empty((h, 3 * w + 1), np.uint8)
+    body = raw[:, 1:].view()
+    body.shape = (h, w, 3)  # a view into raw (raises rather than copy)
+    f4 = filt.reshape(h, w, 4)
+    for c in range(3):
+        body[..., c] = f4[..., c]
+    return _png(w, h, 8, 2, raw, level)
+
+
+def _png(w: int, h: int, bit_depth: int, colour: int, raw: np.ndarray, level: int) -> bytes:
+    """PNG bytes from raw (h, 1 + row bytes) uint8 scanlines; column 0 is set to filter type Up (2)."""
+    raw[:, 0] = 2  # filter type Up: each byte minus the byte above (mod 256); row 0 holds the plain bytes
 
     def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)))
 
-    ihdr = struct.pack(">IIBBBBB", w, h, 16 if a.dtype == np.uint16 else 8, colour, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", _deflate(raw.tobytes(), level))
+    ihdr = struct.pack(">IIBBBBB", w, h, bit_depth, colour, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", _deflate(raw, level))
             + chunk(b"IEND", b""))
 
 
-def _deflate(data: bytes, level: int) -> bytes:
-    # Z_RLE: after the Up filter renders are mostly runs of zeros; as small as the default, faster
+def _deflate(data, level: int) -> bytes:
+    # Z_RLE: after the Up filter renders are mostly runs of zeros; as small as the default, faster.
+    # `data` is any C-contiguous buffer (no bytes copy of the scanlines).
     c = zlib.compressobj(level, zlib.DEFLATED, 15, 9, zlib.Z_RLE)
     return c.compress(data) + c.flush()
 
@@ -65,11 +96,23 @@ def decode_png(b: bytes) -> np.ndarray:
 
 
 def depth_to_png(depth_m: np.ndarray, valid: np.ndarray) -> tuple[bytes, bool]:
-    """depth_m (H, W) float metres, valid (H, W) bool -> (16-bit PNG bytes, True if any depth was clipped)."""
-    q = np.rint(depth_m / DEPTH_UNIT_M)
-    clipped = bool(valid.any() and q[valid].max() > 65535)
-    q = np.where(valid, np.clip(q, 1, 65535), 0).astype(np.uint16)
-    return encode_png(q), clipped
+    """depth_m (H, W) float metres, valid (H, W) bool -> (16-bit PNG bytes, True if any depth was clipped).
+
+    Valid pixels: rint(depth / DEPTH_UNIT_M) clipped to [1, 65535]; others 0.
+    """
+    valid = np.asarray(valid, bool)
+    q = np.asarray(depth_m) / DEPTH_UNIT_M  # a fresh array, rounded and clipped in place
+    np.rint(q, out=q)
+    clipped = bool(np.max(q, where=valid, initial=0) > 65535)
+    np.clip(q, 1, 65535, out=q)
+    np.copyto(q, 0, where=~valid)
+    q16 = q.astype(">u2")  # PNG is big-endian
+    h, w = q16.shape
+    rows = q16.view(np.uint8).reshape(h, 2 * w)
+    raw = np.empty((h, 2 * w + 1), np.uint8)
+    raw[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])
+    return _png(w, h, 16, 0, raw, PNG_LEVEL), clipped
 
 
 def decode_view(row: dict) -> dict:

@@ -211,14 +211,17 @@ def load_visual(path: Path, root: Path, scale: float, offset: np.ndarray, warn: 
 
 
 def texture_files(parts: list[VisualPart], folder: Path) -> dict[int, str]:
-    """Write each distinct texture image once as PNG under `folder` (pybullet loads textures by file).
+    """Write each distinct texture image once under `folder` (pybullet loads textures by file).
 
-    Returns {id(image): file path}. compress_level=1: these files are read once and deleted.
+    Returns {id(image): file path}. The files are uncompressed 24-bit BMP: lossless like PNG (the
+    renderer gets the very same RGB pixels), but writing and reading them is ~6x cheaper than a
+    re-encoded PNG (duck 512^2: 3 ms instead of 20 ms); they are read once and deleted.
     """
     out: dict[int, str] = {}
     for p in parts:
         if p.texture is not None and id(p.texture) not in out:
-            f = os.path.join(folder, f"tex{len(out)}.png")
-            p.texture.save(f, format="PNG", compress_level=1)
+            f = os.path.join(folder, f"tex{len(out)}.bmp")
+            img = p.texture if p.texture.mode == "RGB" else p.texture.convert("RGB")
+            img.save(f, format="BMP")
             out[id(p.texture)] = f
     return out

@@ -258,3 +258,16 @@ def test_status_counts_done_failed_pending(tmp_path):
     p = cli("status", "--out", str(out))
     line = next(l for l in p.stdout.splitlines() if l.strip().startswith("ingest"))
     assert line.split()[2:4] == ["4", "1"]
+
+
+def test_concurrent_array_tasks_into_one_folder_equal_one_run(tmp_path):
+    one, shared = tmp_path / "one", tmp_path / "shared"
+    args = ["run", "--stages", "ingest", "--limit", "90", "--chunk-size", "3", "--no-progress"]
+    cli(*args, "--out", str(one))
+    procs = [subprocess.Popen([*CLI, *args, "--out", str(shared), "--shard-index", str(i), "--num-shards", "3"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(3)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    assert sum("; finalized;" in err for _, err in outs) >= 1  # the last task to finish merged
+    assert_same_tables(one, shared)
+    assert validate(shared) == []

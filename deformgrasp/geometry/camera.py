@@ -54,16 +54,23 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
     eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
     z = target - eye
     z /= np.linalg.norm(z)
-    x = np.cross(z, up)
+    x = _cross(z, up)
     nx = np.linalg.norm(x)
     if nx < 1e-9:
         raise ValueError("look_at: viewing direction is parallel to the up vector")
     x /= nx
-    y = np.cross(z, x)  # image down = -up projected onto the image plane
+    y = _cross(z, x)  # image down = -up projected onto the image plane
     T = np.eye(4)
     T[:3, :3] = np.stack([x, y, z])
     T[:3, 3] = -T[:3, :3] @ eye
     return T
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for (3,) float64 vectors: np.cross's arithmetic (same bits) without its per-call overhead."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def gl_projection(K: np.ndarray, width: int, height: int, near: float, far: float,

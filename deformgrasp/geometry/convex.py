@@ -20,7 +20,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +57,6 @@ def decompose(vertices: np.ndarray, faces: np.ndarray, options: dict, timeout_s:
         np.savez(src, vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces, np.int32),
                  options=np.array(json.dumps(options)))
         child_env = dict(os.environ, OMP_NUM_THREADS=str(threads), **(env or {}))
-        t0 = time.monotonic()
         proc = subprocess.Popen([sys.executable, "-m", "deformgrasp.geometry.convex", str(src), str(dst)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=child_env,
                                 start_new_session=True)
@@ -71,8 +69,8 @@ def decompose(vertices: np.ndarray, faces: np.ndarray, options: dict, timeout_s:
             tail = err.decode(errors="replace").strip().splitlines()[-1:] if err else []
             how = (f"exit code {proc.returncode} / {_signal_name(proc.returncode)}" if proc.returncode < 0
                    else f"exit code {proc.returncode}")
-            raise CoacdFailed(f"CoACD crashed ({how}) after {time.monotonic() - t0:.1f} s"
-                              + (f": {tail[0][:200]}" if tail else ""))
+            # No elapsed time in the message: errors rows must be the same on every run.
+            raise CoacdFailed(f"CoACD crashed ({how})" + (f": {tail[0][:200]}" if tail else ""))
         with np.load(dst) as out:
             verts, fcs, voff, foff = out["vertices"], out["faces"], out["voff"], out["foff"]
     parts = [(verts[voff[i]:voff[i + 1]], fcs[foff[i]:foff[i + 1]]) for i in range(len(voff) - 1)]

@@ -42,12 +42,16 @@ def run_signature(plans: dict[str, StagePlan], selected: list[str], sel) -> str:
     return digest([plans[s].param_hash for s in selected], sorted(sel.categories), sel.limit, sel.num_shards, n=12)
 
 
+def shard_marker(store: Store, plans, selected, sel) -> Path:
+    d = store.state / "shards" / run_signature(plans, selected, sel)
+    return d / f"shard-{sel.shard_index:05d}-of-{sel.num_shards:05d}.json"
+
+
 def mark_shard_done(store: Store, plans, selected, sel) -> bool:
     """Record this task's shard as complete; True when every shard of the run is."""
-    d = store.state / "shards" / run_signature(plans, selected, sel)
-    atomic_write_text(d / f"shard-{sel.shard_index:05d}-of-{sel.num_shards:05d}.json",
-                      json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "time": time.time()}))
-    return len(list(d.glob("shard-*.json"))) >= sel.num_shards
+    path = shard_marker(store, plans, selected, sel)
+    atomic_write_text(path, json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "time": time.time()}))
+    return len(list(path.parent.glob("shard-*.json"))) >= sel.num_shards
 
 
 # -- lock ------------------------------------------------------------------------------
@@ -166,7 +170,10 @@ def _finalize_locked(store: Store, recipe, plans, source) -> bool:
         stages_state[name] = {"param_hash": p.param_hash, "version": p.version, "table": p.table, "params": p.params}
         files = store.files(p.table, p.param_hash)
         meta = {"deformgrasp.param_hash": p.param_hash, "deformgrasp.stage": name, "deformgrasp.version": __version__}
-        chunks = store.chunks(p.table, p.param_hash)
+        # Only the chunks listed here are merged, so only they may be removed: a task still
+        # running may add chunks meanwhile, and those wait for the next merge.
+        chunk_dir = store.chunk_dir(p.table, p.param_hash)
+        chunks = [c for c in files if c.parent == chunk_dir]
         parts = merge_table(store, p.table, p.param_hash, files, target, meta) if files else []
         for c in chunks:
             c.unlink(missing_ok=True)

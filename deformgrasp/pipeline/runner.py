@@ -275,6 +275,10 @@ def run(out: str | Path, recipe, *, stages: list[str] | None = None, sel: Select
 
         sel = replace(sel, categories=tuple(canonical_categories(candidates(source), list(sel.categories))))
 
+    # This task's completion marker from an earlier attempt no longer holds.
+    from .finalize import shard_marker
+
+    shard_marker(store, plans, selected, sel).unlink(missing_ok=True)
     for name in check_conflicts(store, plans, selected, set(force)):
         purge_stage(store, plans[name])
     store.root.mkdir(parents=True, exist_ok=True)

@@ -130,11 +130,17 @@ class Store:
         atomic_write_text(self.stage_file(stage), json.dumps(state, indent=2, sort_keys=True))
 
     # -- reading -----------------------------------------------------------------
-    def ids_in(self, files: Iterable[Path]) -> list[set[str]]:
-        return [set(pq.read_table(f, columns=["object_id"]).column(0).to_pylist()) for f in files]
-
     def done_ids(self, table: str, stage: str, param_hash: str) -> tuple[set[str], set[str]]:
         """(objects with rows, objects with an errors row) for this stage at this hash."""
+        for attempt in range(5):
+            try:
+                return self._done_ids(table, stage, param_hash)
+            except FileNotFoundError:  # another task merged chunks meanwhile: list again
+                if attempt == 4:
+                    raise
+        raise AssertionError("unreachable")
+
+    def _done_ids(self, table: str, stage: str, param_hash: str) -> tuple[set[str], set[str]]:
         have: set[str] = set()
         for s in self.ids_in(self.files(table, param_hash)):
             have |= s
@@ -156,8 +162,21 @@ class Store:
 
     def read_rows(self, table: str, param_hash: str, ids: Iterable[str], columns: list[str] | None = None) -> pa.Table:
         """Rows of `table` for `ids`. An object found in two files (a merge cut short) is taken
-        from the first file only, so readers never see it twice."""
+        from the first file only, so readers never see it twice. A chunk that vanishes while
+        being read was merged into a part by another task: list again and read from there."""
         ids = list(ids)
+        for attempt in range(5):
+            try:
+                return self._read_rows(table, param_hash, ids, columns)
+            except FileNotFoundError:
+                if attempt == 4 or not self.files(table, param_hash):
+                    raise
+        raise AssertionError("unreachable")
+
+    def ids_in(self, files: Iterable[Path]) -> list[set[str]]:
+        return [set(pq.read_table(f, columns=["object_id"]).column(0).to_pylist()) for f in files]
+
+    def _read_rows(self, table: str, param_hash: str, ids: list[str], columns: list[str] | None) -> pa.Table:
         files = self.files(table, param_hash)
         if not files:
             raise FileNotFoundError(f"table {table!r} has no rows made with parameters {param_hash}")

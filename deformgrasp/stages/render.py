@@ -19,6 +19,7 @@ mask are set to background_rgb (white), so the renderer's own clear colour never
 from __future__ import annotations
 
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -107,22 +108,49 @@ def _visual(obj: ObjectInput, params: RenderParams, mesh: dict, warn):
     return parts
 
 
-def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
-    from ..render_bullet import ZBUF_HIT, Lighting, Scene
-    from ..render_visual import texture_files
+@dataclass
+class ViewCamera:
+    """One view's camera: OpenCV extrinsics T (4, 4) world(object)-to-camera, clip planes and light."""
 
+    azimuth_deg: float
+    elevation_deg: float
+    distance: float
+    T: np.ndarray
+    near: float
+    far: float
+    light: object  # render_bullet.Lighting
+
+
+def plan_views(views: np.ndarray, centre: np.ndarray, diag: float, radius: float, axis: str, up: np.ndarray,
+               params: RenderParams) -> list[ViewCamera]:
+    """Cameras for the (n, 3) (azimuth_deg, elevation_deg, distance_ratio) rows of camera.sample_views.
+
+    Clip planes hug the sphere of `radius` about `centre` that holds everything drawn.
+    """
+    from ..render_bullet import Lighting
+
+    ldir = np.asarray(params.light_direction, np.float64)
+    ldir = ldir / np.linalg.norm(ldir)
+    cams = []
+    for az, el, ratio in views:
+        dist = ratio * params.max_distance_diagonals * diag
+        eye = centre + camera.spherical_eye(az, el, dist, axis)
+        T = camera.look_at(eye, centre, up)
+        near, far = max(dist - radius, 0.01 * dist), dist + radius
+        world_light = T[:3, :3].T @ ldir if params.light_frame == "camera" else ldir
+        light = Lighting(tuple(world_light.tolist()), params.light_color, 2.0 * dist, params.ambient,
+                         params.diffuse, params.specular, params.shadow)
+        cams.append(ViewCamera(float(az), float(el), float(dist), T, near, far, light))
+    return cams
+
+
+def _prepare(obj: ObjectInput, params: RenderParams, warn):
+    """(parts, cameras, K) of one object: its visual, and every view's camera."""
     mesh = obj.row("meshes")
     scale = float(mesh["scale"])
     verts = np.asarray(mesh["vertices"], np.float64).reshape(-1, 3)
     if not (np.isfinite(scale) and scale > 0) or len(verts) == 0 or not np.isfinite(verts).all():
         raise BadInput(f"meshes row unusable for rendering (scale={scale}, {len(verts)} vertices)")
-    warnings: list[str] = []
-
-    def warn(msg: str) -> None:
-        if msg not in warnings:
-            warnings.append(msg)
-            obj.warn(msg)
-
     parts = _visual(obj, params, mesh, warn)
     lo, hi = verts.min(0), verts.max(0)
     centre, diag = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
@@ -141,34 +169,48 @@ def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
     axis, up = _up(obj, params)
     views = camera.sample_views(obj.rng, params.num_views, params.view_mode, params.azimuth_deg,
                                 params.elevation_deg, params.distance_ratio, params.grid_rings)
-    W, H = params.width, params.height
-    K = camera.intrinsics_from_fov(W, H, params.fov_deg)
-    bg = np.asarray(params.background_rgb, np.uint8)
-    ldir = np.asarray(params.light_direction, np.float64)
-    ldir /= np.linalg.norm(ldir)
+    K = camera.intrinsics_from_fov(params.width, params.height, params.fov_deg)
+    return parts, plan_views(views, centre, diag, radius, axis, up, params), K
 
-    with tempfile.TemporaryDirectory(dir=obj.scratch) as tmp:
-        scene = Scene(parts, texture_files(parts, Path(tmp)), params.renderer)
+
+def load_scene(parts, params: RenderParams, scratch=None):
+    """The parts as bodies in this process's pybullet client (textures go through a temporary file)."""
+    from ..render_bullet import Scene
+    from ..render_visual import texture_files
+
+    if not any(p.texture is not None for p in parts):
+        return Scene(parts, {}, params.renderer)
+    with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+        return Scene(parts, texture_files(parts, Path(tmp)), params.renderer)
+
+
+def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
+    from ..render_bullet import ZBUF_HIT
+
+    warnings: list[str] = []
+
+    def warn(msg: str) -> None:
+        if msg not in warnings:
+            warnings.append(msg)
+            obj.warn(msg)
+
+    parts, cams, K = _prepare(obj, params, warn)
+    W, H = params.width, params.height
+    bg = np.asarray(params.background_rgb, np.uint8)
+    scene = load_scene(parts, params, obj.scratch)
     rows = []
     clipped = False
-    for i, (az, el, ratio) in enumerate(views):
-        dist = ratio * params.max_distance_diagonals * diag
-        eye = centre + camera.spherical_eye(az, el, dist, axis)
-        T = camera.look_at(eye, centre, up)
-        near, far = max(dist - radius, 0.01 * dist), dist + radius
-        world_light = T[:3, :3].T @ ldir if params.light_frame == "camera" else ldir
-        light = Lighting(tuple(world_light), params.light_color, 2.0 * dist, params.ambient, params.diffuse,
-                         params.specular, params.shadow)
-        rgba, zbuf, seg = scene.render(K, T, W, H, near, far, light)
+    for i, cam in enumerate(cams):
+        rgba, zbuf, seg = scene.render(K, cam.T, W, H, cam.near, cam.far, cam.light)
         mask = seg >= 0
-        hit = zbuf < ZBUF_HIT
-        rgb = np.where(mask[..., None], rgba[..., :3], bg)  # the renderer's clear colour never shows
-        depth_png, c = render_io.depth_to_png(camera.linear_depth(zbuf, near, far), hit)
+        depth_png, c = render_io.depth_to_png(camera.linear_depth(zbuf, cam.near, cam.far), zbuf < ZBUF_HIT)
         clipped |= c
-        rows.append(dict(object_id=obj.object_id, view=i, rgb=render_io.encode_png(rgb), depth=depth_png,
-                         mask=render_io.encode_png(mask.view(np.uint8) * np.uint8(255)), intrinsics=K,
-                         extrinsics=T, azimuth_deg=float(az), elevation_deg=float(el), distance=float(dist),
-                         width=W, height=H, renderer=scene.renderer, warnings=None))
+        rows.append(dict(object_id=obj.object_id, view=i,
+                         rgb=render_io.encode_rgb_png(rgba, mask, bg),  # the renderer's clear colour never shows
+                         depth=depth_png, mask=render_io.encode_png(mask.view(np.uint8) * np.uint8(255)),
+                         intrinsics=K, extrinsics=cam.T, azimuth_deg=cam.azimuth_deg,
+                         elevation_deg=cam.elevation_deg, distance=cam.distance, width=W, height=H,
+                         renderer=scene.renderer, warnings=None))
     if clipped:
         warn("depth beyond 6.5535 m was clipped to 65535 in the 16-bit depth PNG")
     for r in rows:

@@ -47,10 +47,11 @@ def train(dataset_dir, out_dir, config=None, log_fn=_say) -> Path:
     t0 = time.perf_counter()
     retr, rlosses = train_embedding(np.stack([objects[i].images[:views] for i in train_ids]), cfg, log_fn)
     t1 = time.perf_counter()
-    # Held-out pairs for the DeformNet log: val/test objects with the template retrieval gives them.
+    # Held-out pairs for DeformNet's model selection: validation objects (never test ones) with the
+    # template retrieval gives them.
     index = TemplateIndex.build(retr, {i: objects[i] for i in train_ids}, cfg.torch_device())
     held = {}
-    for i in sorted(o for o in objects if objects[o].split != "train"):
+    for i in sorted(o for o in objects if objects[o].split == "val"):
         q = embed(retr, objects[i].images[:1], cfg.torch_device())[0]
         held[i] = index.pick(q, cfg.k, cfg.pick, seed_key=i)
     deform, history = train_deformnet(objects, cfg, log_fn, held_out=held or None)
@@ -74,7 +75,7 @@ def load_checkpoint(checkpoint, dataset_dir=None):
     """(models dict, cfg, ckpt) on the config's device; warns when dataset_dir's manifest is not the training one."""
     from .config import load_config
     from .data import manifest_sha256
-    from .deformnet import DeformNet
+    from .deformnet import build_model
     from .retrieval import ImageEncoder
 
     ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
@@ -82,7 +83,7 @@ def load_checkpoint(checkpoint, dataset_dir=None):
     dev = cfg.torch_device()
     retr = ImageEncoder(cfg.embed_dim)
     retr.load_state_dict(ckpt["retrieval"])
-    net = DeformNet(cfg.lattice)
+    net = build_model(cfg)
     net.load_state_dict(ckpt["deformnet"])
     if dataset_dir is not None and manifest_sha256(dataset_dir) != ckpt["dataset_manifest_sha256"]:
         warnings.warn(f"{dataset_dir}/data_manifest.yaml differs from the dataset the checkpoint was trained on")
@@ -129,7 +130,8 @@ def transfer(checkpoint, dataset_dir, query):
         camera = target.cameras[v]
     else:  # no camera given with a bare image: the training views' typical distance for a shape of the template's size
         camera = np.array([ckpt["camera_distance_ratio"] * float(np.ptp(S.points, 0).max()), 0.0, np.radians(30.0)])
-    offsets, box = deform(models["deformnet"], S, image, camera, cfg)
+    sil = target.silhouettes[v] if target is not None and target.silhouettes is not None else None
+    offsets, box = deform(models["deformnet"], S, image, camera, cfg, sil)
     rng = np.random.default_rng(object_seed(cfg.seed, "transfer", qid))
     if target is not None:
         parts = (target.face_part, target.part_names) if target.face_part is not None else None

@@ -13,7 +13,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"  # auto: cuda when available, else cpu
     image_size: int = 64  # renders are resized to image_size x image_size
-    max_views: int = 8  # views per object used (the first ones by view index)
+    max_views: int = 24  # views per object used (the first ones by view index)
     # retrieval (lifted structured embedding)
     embed_dim: int = 64
     margin: float = 1.0
@@ -25,15 +25,17 @@ class TrainConfig:
     # DeformNet
     lattice: tuple = (4, 4, 4)  # control points per axis (4 = cubic Bernstein, the paper's poster)
     box_pad: float = 0.15  # lattice box = bbox of template points and grasp contacts, grown by this x extent per side
-    lam: float = 0.05  # weight of the L1 offset regulariser (paper: 0.05)
-    deform_epochs: int = 60
+    lam: float = 0.05  # weight of the L1 regulariser of the local (non-affine) offsets (paper: 0.05, on all)
+    modes: int = 16  # dimension of the local deformation code (a learned basis of lattice modes)
+    dropout: float = 0.1
+    weight_decay: float = 1e-4
+    deform_epochs: int = 150
     batch_size: int = 16  # paper: 16
-    lr: float = 5e-4  # paper: 5e-4 ...
-    lr_final: float = 5e-5  # ... dropping to 5e-5
-    lr_drop_at: float = 0.7  # fraction of the epochs after which lr_final is used
+    lr: float = 1e-3  # Adam, cosine decay ...
+    lr_final: float = 5e-5  # ... to this
     train_points: int = 1024  # paper: 1024 points in training
     eval_points: int = 4096  # paper: 16384 at test time; capped by the points table
-    train_template_k: int = 3  # DeformNet trains on random picks among the k shapes nearest to the target (Chamfer)
+    train_template_k: int = 5  # DeformNet trains on random picks among the k shapes nearest to the target (Chamfer)
     # transfer / evaluation
     max_template_grasps: int = 100  # template grasps transferred, best by their template rfc first
     eval_view: int = 0  # the render of each test object used as the query image

@@ -26,6 +26,7 @@ class ObjectData:
     voxels: np.ndarray  # (n, n, n) bool [x, y, z]
     images: np.ndarray  # (views, H, W, 3) uint8, resized to image_size
     cameras: np.ndarray  # (views, 3) [distance m, azimuth rad, elevation rad]
+    silhouettes: np.ndarray | None = None  # (views, SIL_DIM) silhouette measures, see silhouette_features
     grasps: dict = field(default_factory=dict)  # center, axis, contact_a, contact_b (g, 3), width, rfc (g,), grasp_id
     face_part: np.ndarray | None = None  # (F,) int
     part_names: list = field(default_factory=list)
@@ -77,6 +78,45 @@ def _decode_resize(png: bytes, size: int) -> np.ndarray:
     return np.asarray(img, dtype=np.uint8)
 
 
+SIL_DIM = 5
+DEFAULT_FOV_DEG = 49.13434264120263  # the render stage's default (35 mm lens, 32 mm sensor)
+
+
+def mask_from_rgb(rgb: np.ndarray, background=None, tol: int = 12) -> np.ndarray:
+    """(H, W) bool: pixels that differ from the background colour (default: the median border colour)."""
+    rgb = np.asarray(rgb, np.int16)
+    if background is None:
+        border = np.concatenate([rgb[0], rgb[-1], rgb[:, 0], rgb[:, -1]])
+        background = np.median(border, axis=0)
+    return np.abs(rgb - np.asarray(background, np.int16)).max(-1) > tol
+
+
+def silhouette_features(mask: np.ndarray, focal_px: float, distance: float) -> np.ndarray:
+    """(SIL_DIM,) float32 silhouette measures of one view, in metres at the camera's distance.
+
+    [width, height, sqrt(area)] of the silhouette (pixels / focal length x distance: the object's
+    extent across the view at its distance, what image + camera give of its size) and the
+    silhouette centroid's offset from the image centre (x, y, same units). Zeros for an empty mask.
+    """
+    m = np.asarray(mask, bool)
+    if not m.any():
+        return np.zeros(SIL_DIM, np.float32)
+    v, u = np.nonzero(m)
+    h, w = m.shape
+    k = float(distance) / float(focal_px)
+    out = [(u.max() - u.min() + 1) * k, (v.max() - v.min() + 1) * k, np.sqrt(m.sum()) * k,
+           (u.mean() - (w - 1) / 2) * k, (v.mean() - (h - 1) / 2) * k]
+    return np.asarray(out, np.float32)
+
+
+def _decode_mask(png: bytes) -> np.ndarray:
+    import io
+
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("L")) > 127
+
+
 def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None = None) -> dict[str, ObjectData]:
     """Every object that has a row in each needed table, keyed by object_id (sorted).
 
@@ -105,7 +145,7 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
         if r["object_id"] not in vox or r["resolution"] == 32:
             vox[r["object_id"]] = unpack(r)[0]
     pts = _by_object(ds.to_table("points", columns=["object_id", "surface"], filter=flt), ["surface"])
-    rcols = ["object_id", "view", "rgb", "distance", "azimuth_deg", "elevation_deg"]
+    rcols = ["object_id", "view", "rgb", "mask", "intrinsics", "distance", "azimuth_deg", "elevation_deg"]
     rt = ds.to_table("renders", columns=[c for c in rcols if c in ds["renders"].schema.names], filter=flt)
     renders: dict[str, list] = {}
     for r in rt.to_pylist():
@@ -122,6 +162,7 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
         imgs = np.stack([_decode_resize(r["rgb"], image_size) for r in views])
         cams = np.array([[r.get("distance", 0.0) or 0.0, np.radians(r.get("azimuth_deg", 0.0) or 0.0),
                           np.radians(r.get("elevation_deg", 0.0) or 0.0)] for r in views], np.float32)
+        sils = np.stack([_view_silhouette(r) for r in views])
         g = {k: np.asarray(v) for k, v in grasps[oid].items()}
         if "center" not in g:
             g["center"] = (g["contact_a"] + g["contact_b"]) / 2
@@ -133,12 +174,28 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
         p = parts.get(oid)
         out[oid] = ObjectData(oid, o["category"], o["split"], np.asarray(meshes[oid]["vertices"][0], np.float32),
                               np.asarray(meshes[oid]["faces"][0], np.int32), np.asarray(pts[oid]["surface"][0], np.float32),
-                              vox[oid], imgs, cams, g,
+                              vox[oid], imgs, cams, sils, g,
                               None if p is None else np.asarray(p["face_part"][0]),
                               [] if p is None else [str(n) for n in p["part_names"][0]])
     if not out:
         raise ValueError(f"no object of {dataset_dir} has rows in all of {need}" + (f" in splits {sorted(splits)}" if splits else ""))
     return out
+
+
+def _view_silhouette(r: dict) -> np.ndarray:
+    """Silhouette features of one renders row: its mask (or the RGB against its background) and camera."""
+    import io
+
+    from PIL import Image
+
+    if r.get("mask"):
+        m = _decode_mask(r["mask"])
+    else:
+        m = mask_from_rgb(np.asarray(Image.open(io.BytesIO(r["rgb"])).convert("RGB")))
+    K = r.get("intrinsics")
+    f = float(np.asarray(K, np.float64).reshape(3, 3)[0, 0]) if K is not None else \
+        0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2)
+    return silhouette_features(m, f, r.get("distance", 0.0) or 0.0)
 
 
 def image_tensor(images: np.ndarray):

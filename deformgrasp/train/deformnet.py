@@ -33,38 +33,75 @@ CAM_DIM = 5
 
 
 class DeformNet(nn.Module):
-    def __init__(self, lattice=(4, 4, 4), img_dim: int = 128, width: int = 16):
+    """(image, view features, template voxels, template box) -> (B, l, m, n, 3) lattice offsets in box units.
+
+    offsets = unit_ijk * expm1(log_scale) + local_ijk: a per-axis scaling of the template about its
+    box centre (exact under FFD, and the main way members of a family differ) plus a residual
+    field over the control points. Both come from one low-dimensional code of the query view
+    (a 2D CNN on the image; an MLP on the camera and silhouette features, see `view_features`)
+    and of the template (a 3D CNN over its 32^3 voxels whose 4^3 grid of cells is flattened,
+    so it knows where the template's parts are, and its box's log extents). The residual is a
+    linear map of a `modes`-dimensional bottleneck: a learned basis of a few lattice
+    deformation modes (low-dimensional, so ~100 training shapes are enough). Both output
+    layers start at zero, so training starts from the undeformed template.
+    """
+
+    def __init__(self, lattice=(4, 4, 4), img_dim: int = 64, width: int = 16, hidden: int = 128, modes: int = 16,
+                 dropout: float = 0.1):
         super().__init__()
         self.lattice = tuple(lattice)
         self.img = ImageEncoder(img_dim, width)
-        self.cam = nn.Sequential(nn.Linear(CAM_DIM, 32), nn.ReLU(inplace=True))
+        self.view = nn.Sequential(nn.Linear(VIEW_DIM + 3, 64), nn.ReLU(inplace=True), nn.Linear(64, 64),
+                                  nn.ReLU(inplace=True))
         w = width
         self.vox = nn.Sequential(  # 32^3 -> 16^3 -> 8^3 -> 4^3
             nn.Conv3d(1, w, 4, 2, 1), nn.BatchNorm3d(w), nn.ReLU(inplace=True),
             nn.Conv3d(w, 2 * w, 4, 2, 1), nn.BatchNorm3d(2 * w), nn.ReLU(inplace=True),
-            nn.Conv3d(2 * w, 4 * w, 4, 2, 1), nn.BatchNorm3d(4 * w), nn.ReLU(inplace=True))
-        self.head = nn.Sequential(
-            nn.Conv3d(4 * w + img_dim + 32, 64, 3, padding=1), nn.ReLU(inplace=True),
-            nn.Conv3d(64, 64, 3, padding=1), nn.ReLU(inplace=True), nn.Conv3d(64, 3, 1))
-        # A global per-axis scale about the box centre: exact under FFD (an affine lattice), and the
-        # main way members of a family differ, so the network has an easy path to it.
-        self.scale = nn.Linear(img_dim + 32, 3)
-        for layer in (self.head[-1], self.scale):
+            nn.Conv3d(2 * w, 2 * w, 4, 2, 1), nn.BatchNorm3d(2 * w), nn.ReLU(inplace=True))
+        self.vox_fc = nn.Sequential(nn.Flatten(), nn.Linear(2 * w * 64, 64), nn.ReLU(inplace=True))
+        self.trunk = nn.Sequential(nn.Linear(img_dim + 64 + 64, hidden), nn.ReLU(inplace=True), nn.Dropout(dropout),
+                                   nn.Linear(hidden, hidden), nn.ReLU(inplace=True))
+        self.scale = nn.Linear(hidden, 3)
+        self.modes = nn.Linear(hidden, modes)
+        self.basis = nn.Linear(modes, int(np.prod(self.lattice)) * 3, bias=False)
+        for layer in (self.scale, self.modes):
             nn.init.zeros_(layer.weight)
             nn.init.zeros_(layer.bias)
         u = [torch.linspace(0, 1, n) for n in self.lattice]
         self.register_buffer("unit", torch.stack(torch.meshgrid(*u, indexing="ij"), -1) - 0.5, persistent=False)
 
-    def forward(self, image, voxels, cam):
-        """image (B, 3, H, W), voxels (B, 1, n, n, n) float, cam (B, 5) -> (B, l, m, n, 3) offsets in box units."""
-        v = self.vox(voxels)
-        if tuple(v.shape[2:]) != self.lattice:
-            v = F.interpolate(v, size=self.lattice, mode="trilinear", align_corners=True)
-        code = torch.cat([self.img(image), self.cam(cam)], 1)
-        affine = self.unit[None] * torch.expm1(self.scale(code))[:, None, None, None, :]
-        grid = code[:, :, None, None, None].expand(-1, -1, *self.lattice)
-        out = self.head(torch.cat([v, grid], 1))  # (B, 3, l, m, n)
-        return affine + out.permute(0, 2, 3, 4, 1)
+    def forward(self, image, voxels, view, box):
+        """image (B, 3, H, W), voxels (B, 1, 32, 32, 32), view (B, VIEW_DIM), box (B, 2, 3) metres.
+
+        Returns (offsets (B, l, m, n, 3) in box units, local part of them (same shape)).
+        """
+        if tuple(voxels.shape[2:]) != (32, 32, 32):
+            voxels = F.interpolate(voxels, size=(32, 32, 32), mode="trilinear", align_corners=False)
+        ext = torch.log((box[:, 1] - box[:, 0]).clamp_min(1e-6) / box_scale(box)[:, None])  # template aspect
+        h = self.trunk(torch.cat([self.img(image), self.view(torch.cat([view, ext], 1)),
+                                  self.vox_fc(self.vox(voxels))], 1))
+        affine = self.unit[None] * torch.expm1(self.scale(h).clamp(-1.5, 1.5))[:, None, None, None, :]
+        local = self.basis(self.modes(h)).view(-1, *self.lattice, 3)
+        return affine + local, local
+
+
+VIEW_DIM = CAM_DIM + 5
+
+
+def view_features(camera, silhouette, template_size):
+    """(..., 3) camera, (..., 5) silhouette (data.silhouette_features), template size (m) -> (..., VIEW_DIM).
+
+    Lengths are relative to the template's size: log(distance / size) and the view angles
+    (data.camera_features), log(silhouette width, height, sqrt(area) / size) and its centroid / size.
+    """
+    from .data import camera_features
+
+    cam = camera_features(camera, template_size)
+    sil = torch.as_tensor(np.asarray(silhouette, np.float32))
+    s = torch.as_tensor(np.asarray(template_size, np.float32))
+    rel = torch.log(sil[..., :3].clamp_min(1e-6) / s[..., None] if s.dim() else sil[..., :3].clamp_min(1e-6) / s)
+    cen = sil[..., 3:5] / (s[..., None] if s.dim() else s)
+    return torch.cat([cam, rel, cen], -1)
 
 
 def template_box(obj, pad: float) -> np.ndarray:
@@ -79,27 +116,30 @@ def box_scale(box):
     return (box[:, 1] - box[:, 0]).max(1).values
 
 
-def predict_offsets(model, image, voxels, cam, box):
-    """Offsets in metres (B, l, m, n, 3): the network's box-unit output times each box's extent per axis."""
-    out = model(image, voxels, cam)
-    return out * (box[:, 1] - box[:, 0])[:, None, None, None, :], out
+def predict_offsets(model, image, voxels, view, box):
+    """Offsets in metres (B, l, m, n, 3), and the local (non-affine) part, both the network's box-unit
+    output times each box's extent per axis."""
+    out, local = model(image, voxels, view, box)
+    ext = (box[:, 1] - box[:, 0])[:, None, None, None, :]
+    return out * ext, local * ext
 
 
 REF_POINTS = 1024  # the paper's training cloud size: the Chamfer term is a sum over this many points
 
 
-def loss_fn(model, image, voxels, cam, box, tpl_points, tgt_points, lam: float):
+def loss_fn(model, image, voxels, view, box, tpl_points, tgt_points, lam: float):
     """(total, chamfer) batch means, in template-box units (lengths / the box's longest side L).
 
     total = CD_sum + lam * sum_i |dP_i|_1, as in the paper: CD_sum is PSGN's Chamfer summed over
     points (the mean over the cloud x REF_POINTS, so lam keeps its meaning at any train_points),
-    and the L1 term is summed over all control points. `chamfer` is the per-point mean.
+    and the L1 term is summed over all control points of the LOCAL offsets (the per-axis scaling
+    is not penalised: it is the expected way a family's members differ). `chamfer` is the per-point mean.
     """
-    off, _ = predict_offsets(model, image, voxels, cam, box)
+    off, local = predict_offsets(model, image, voxels, view, box)
     deformed = ffd(tpl_points, off, box)
     L = box_scale(box)
     cd = chamfer(deformed / L[:, None, None], tgt_points / L[:, None, None])
-    reg = (off.abs() / L[:, None, None, None, None]).sum(dim=(1, 2, 3, 4))
+    reg = (local.abs() / L[:, None, None, None, None]).sum(dim=(1, 2, 3, 4))
     return (REF_POINTS * cd + lam * reg).mean(), cd.mean()
 
 
@@ -123,32 +163,63 @@ class PairBatcher:
         self.o, self.cfg, self.cand = objects, cfg, candidates
         self.boxes = {i: template_box(objects[i], cfg.box_pad) for i in objects}
 
-    def batch(self, targets: list[str], rng: np.random.Generator, n_points: int):
-        from .data import camera_features, image_tensor
+    def batch(self, targets: list[str], rng: np.random.Generator, n_points: int, view: int | None = None,
+              augment: bool = False):
+        """Tensors (image, voxels, view features, box, template points, target points) for `targets`.
 
-        imgs, vox, cams, boxes, tp, gp = [], [], [], [], [], []
+        view : the target's render used (None: one at random per target). augment: photometric jitter.
+        """
+        from .data import image_tensor
+
+        imgs, vox, views, boxes, tp, gp = [], [], [], [], [], []
         for t in targets:
             s = self.cand[t][int(rng.integers(len(self.cand[t])))]
             T, S = self.o[t], self.o[s]
-            v = int(rng.integers(len(T.images)))
+            v = int(rng.integers(len(T.images))) if view is None else min(view, len(T.images) - 1)
             box = self.boxes[s]
             imgs.append(T.images[v])
-            cams.append(camera_features(T.cameras[v], float((box[1] - box[0]).max())))
+            views.append(view_features(T.cameras[v], _sil(T, v), float((box[1] - box[0]).max())))
             vox.append(S.voxels)
             boxes.append(box)
             tp.append(S.points[rng.choice(len(S.points), n_points)])
             gp.append(T.points[rng.choice(len(T.points), n_points)])
         dev = self.cfg.torch_device()
-        return (image_tensor(np.stack(imgs)).to(dev), torch.as_tensor(np.stack(vox), dtype=torch.float32)[:, None].to(dev),
-                torch.stack(cams).to(dev), torch.as_tensor(np.stack(boxes)).to(dev),
+        x = image_tensor(np.stack(imgs))
+        if augment:
+            g = torch.Generator().manual_seed(int(rng.integers(1 << 31)))
+            gain = 1 + 0.2 * (torch.rand(len(x), 1, 1, 1, generator=g) - 0.5)
+            bias = 0.1 * (torch.rand(len(x), 3, 1, 1, generator=g) - 0.5)
+            x = (x * gain + bias).clamp(-1, 1)
+        return (x.to(dev), torch.as_tensor(np.stack(vox), dtype=torch.float32)[:, None].to(dev),
+                torch.stack(views).to(dev), torch.as_tensor(np.stack(boxes)).to(dev),
                 torch.as_tensor(np.stack(tp)).to(dev), torch.as_tensor(np.stack(gp)).to(dev))
 
 
-def train_deformnet(objects: dict, cfg, log=print, held_out: dict | None = None):
-    """Train on `objects` (the training split). Returns (model, history: list of dict(epoch, train, held_out)).
+def _sil(obj, v: int) -> np.ndarray:
+    """Silhouette features of view v of obj (from the RGB against its background when the table had no mask)."""
+    if obj.silhouettes is not None:
+        return obj.silhouettes[v]
+    from .data import DEFAULT_FOV_DEG, mask_from_rgb, silhouette_features
 
-    held_out : optional {target_id: template_id} pairs (objects must hold both) scored each epoch.
+    m = mask_from_rgb(obj.images[v])
+    return silhouette_features(m, 0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), obj.cameras[v][0])
+
+
+def build_model(cfg) -> "DeformNet":
+    return DeformNet(cfg.lattice, modes=cfg.modes, dropout=cfg.dropout)
+
+
+def train_deformnet(objects: dict, cfg, log=print, held_out: dict | None = None):
+    """Train on the training split of `objects`. Returns (model, history: list of dict(epoch, train, held_out)).
+
+    held_out : optional {target_id: template_id} pairs (objects must hold both; use validation
+    objects, never test ones) scored each epoch on the target's view 0; the returned model is
+    the epoch with the lowest held-out Chamfer (the last epoch when there is no held-out set).
+    Learning rate: Adam at cfg.lr, cosine decay to cfg.lr_final.
     """
+    import copy
+    import math
+
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     ids = sorted(objects)
@@ -158,16 +229,18 @@ def train_deformnet(objects: dict, cfg, log=print, held_out: dict | None = None)
         cand.update({t: [s] for t, s in held_out.items()})
     batcher = PairBatcher(objects, cfg, cand)
     dev = cfg.torch_device()
-    model = DeformNet(cfg.lattice).to(dev)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    drop = int(round(cfg.lr_drop_at * cfg.deform_epochs))
+    model = build_model(cfg).to(dev)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     history = []
-    if held_out:  # epoch 0: the undeformed templates (the last layer starts at zero)
-        history.append(dict(epoch=0, held_out_chamfer=held_out_chamfer(model, batcher, list(held_out), cfg)))
+    best = (float("inf"), None, 0)
+    if held_out:  # epoch 0: the undeformed templates (the output layers start at zero)
+        h0 = held_out_chamfer(model, batcher, list(held_out), cfg)
+        history.append(dict(epoch=0, held_out_chamfer=h0))
+    steps = max(1, cfg.deform_epochs)
     for epoch in range(cfg.deform_epochs):
-        if epoch == drop:
-            for gr in opt.param_groups:
-                gr["lr"] = cfg.lr_final
+        lr = cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * epoch / steps))
+        for gr in opt.param_groups:
+            gr["lr"] = lr
         model.train()
         order = rng.permutation(train_ids)
         tot, n = 0.0, 0
@@ -175,7 +248,7 @@ def train_deformnet(objects: dict, cfg, log=print, held_out: dict | None = None)
             chunk = list(order[lo:lo + cfg.batch_size])
             if len(chunk) < 2:  # BatchNorm needs two
                 continue
-            loss, cd = loss_fn(model, *batcher.batch(chunk, rng, cfg.train_points), cfg.lam)
+            loss, cd = loss_fn(model, *batcher.batch(chunk, rng, cfg.train_points, augment=True), cfg.lam)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -183,8 +256,13 @@ def train_deformnet(objects: dict, cfg, log=print, held_out: dict | None = None)
         rec = dict(epoch=epoch + 1, train_chamfer=tot / max(n, 1))
         if held_out:
             rec["held_out_chamfer"] = held_out_chamfer(model, batcher, list(held_out), cfg)
+            if rec["held_out_chamfer"] < best[0]:
+                best = (rec["held_out_chamfer"], copy.deepcopy(model.state_dict()), epoch + 1)
         history.append(rec)
         log(f"deformnet epoch {epoch + 1}/{cfg.deform_epochs}: " + ", ".join(f"{k} {v:.5f}" for k, v in rec.items() if k != "epoch"))
+    if best[1] is not None:
+        model.load_state_dict(best[1])
+        log(f"deformnet: keeping epoch {best[2]} (lowest held-out Chamfer {best[0]:.5f})")
     return model.eval(), history
 
 
@@ -193,6 +271,10 @@ def held_out_chamfer(model, batcher: PairBatcher, targets: list[str], cfg) -> fl
     """Mean Chamfer (box units) of deformed templates on the given targets, view 0, fixed points."""
     model.eval()
     rng = np.random.default_rng(1234)
-    _, cd = loss_fn(model, *batcher.batch(targets, rng, cfg.train_points), 0.0)
+    vals = []
+    for lo in range(0, len(targets), 64):
+        chunk = targets[lo:lo + 64]
+        _, cd = loss_fn(model, *batcher.batch(chunk, rng, cfg.train_points, view=0), 0.0)
+        vals.append(float(cd) * len(chunk))
     model.train()
-    return float(cd)
+    return sum(vals) / len(targets)

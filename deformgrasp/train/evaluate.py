@@ -165,7 +165,8 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
         S = templates[sid]
         cds = {t: chamfer_np(templates[t].points, T.points) for t in templates if t != oid}
         oracle = min(cds, key=cds.get)
-        offsets, box = deform(models["deformnet"], S, T.images[v], T.cameras[v], cfg)
+        offsets, box = deform(models["deformnet"], S, T.images[v], T.cameras[v], cfg,
+                              None if T.silhouettes is None else T.silhouettes[v])
         deformed_pts = ffd_np(S.points, offsets, box)
         rng = np.random.default_rng(object_seed(cfg.seed, "evaluate", oid))
         parts = (T.face_part, T.part_names) if T.face_part is not None else None

@@ -25,18 +25,25 @@ torch = require_torch()
 
 
 @torch.no_grad()
-def deform(model, template, image: np.ndarray, camera: np.ndarray, cfg):
-    """Offsets (l, m, n, 3) metres and the lattice box (2, 3) that deform `template` toward the imaged shape."""
-    from .data import camera_features, image_tensor
-    from .deformnet import predict_offsets, template_box
+def deform(model, template, image: np.ndarray, camera: np.ndarray, cfg, silhouette: np.ndarray | None = None):
+    """Offsets (l, m, n, 3) metres and the lattice box (2, 3) that deform `template` toward the imaged shape.
+
+    silhouette : (5,) data.silhouette_features of the view; None: measured on `image` against its
+    background with the render stage's default field of view.
+    """
+    from .data import DEFAULT_FOV_DEG, image_tensor, mask_from_rgb, silhouette_features
+    from .deformnet import predict_offsets, template_box, view_features
 
     dev = cfg.torch_device()
     box = template_box(template, cfg.box_pad)
-    cam = camera_features(camera, float((box[1] - box[0]).max()))[None].to(dev)
+    if silhouette is None:
+        m = mask_from_rgb(image)
+        silhouette = silhouette_features(m, 0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), camera[0])
+    view = view_features(camera, silhouette, float((box[1] - box[0]).max()))[None].to(dev)
     x = image_tensor(image[None]).to(dev)
     vox = torch.as_tensor(template.voxels, dtype=torch.float32)[None, None].to(dev)
     model.eval()
-    off, _ = predict_offsets(model, x, vox, cam, torch.as_tensor(box)[None].to(dev))
+    off, _ = predict_offsets(model, x, vox, view, torch.as_tensor(box)[None].to(dev))
     return off[0].cpu().numpy(), box
 
 
