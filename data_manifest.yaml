@@ -92,12 +92,13 @@ stages:
     prefer: {mug: handle}   # category -> part whose grasps are marked preferred ("grasp the mug by its handle")
     keep_only_preferred: false
   collision:              # CoACD convex decomposition, run in a child process
-    threshold: 0.08         # CoACD's own defaults (0.05, -1, 2000, 20, 150) are ~4x slower
+    input_faces: 2000       # decimate the watertight mesh for CoACD (coverage is measured on the full mesh)
+    threshold: 0.08         # CoACD's own defaults (0.05, -1, 2000, 20, 150, 3) are ~10x slower
     max_convex_hull: 16
-    resolution: 1000
-    mcts_nodes: 10
-    mcts_iterations: 60
-    mcts_max_depth: 3
+    resolution: 500
+    mcts_nodes: 8
+    mcts_iterations: 30
+    mcts_max_depth: 2
     max_ch_vertex: 256
     timeout_s: 120
     threads: 1

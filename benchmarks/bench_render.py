@@ -1,15 +1,25 @@
-"""Render stage throughput against a bare getCameraImage loop on the same meshes and image size.
+"""Render stage throughput against a bare getCameraImage loop on the same meshes, cameras and image size.
 
-stage : run_one(render) per object: loading the textured source visual, every view's
-        getCameraImage, depth linearisation, background compositing, three PNG encodes, row dicts.
-bare  : the same bodies and cameras, only `p.getCameraImage(...)` in a loop (the renderer's ceiling).
-ratio = stage images/s / bare images/s (target >= 0.8). Then both again at 137, 224 and 512 px.
+stage : run_one(render) per object, everything the stage does: reading the meshes row, loading the
+        textured source visual (trimesh), writing/loading its textures, creating the pybullet bodies,
+        every view's camera + getCameraImage, depth linearisation and quantisation, background
+        compositing, three PNG encodes (zlib) and the row dicts.
+bare  : the renderer's ceiling. The same bodies are loaded once (untimed), and the exact
+        getCameraImage calls the stage makes (same arguments: size, view/projection matrices, clip
+        planes, light; replayed from the stage's own camera plan) are timed alone, nothing else.
+ratio = bare time / stage time = stage images/s / bare images/s (target >= 0.8).
 
-    python benchmarks/bench_render.py [--quick]
+Both are timed per object as the best of --repeats runs, stage and bare alternating, so that a
+burst of load from other users of the (shared) cores hits both alike and is mostly filtered out;
+the load average is printed with the results. Default views per object = the stage default (24).
+Then the same at 137, 224 and 512 px, and the marginal per-view cost on one object.
+
+    python benchmarks/bench_render.py [--quick] [--repeats N]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -21,18 +31,18 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from deformgrasp.geometry import camera  # noqa: E402
+from deformgrasp.pipeline.hashing import object_seed  # noqa: E402
 from deformgrasp.pipeline.rows import rows_to_table  # noqa: E402
-from deformgrasp.render_bullet import PIXEL_SHIFT, Lighting, Scene  # noqa: E402
-from deformgrasp.render_visual import load_visual, texture_files  # noqa: E402
 from deformgrasp.schemas import get  # noqa: E402
 from deformgrasp.stages import run_one  # noqa: E402
-from deformgrasp.stages.render import STAGE, RenderParams  # noqa: E402
+from deformgrasp.stages.base import ObjectInput  # noqa: E402
+from deformgrasp.stages.render import STAGE, RenderParams, _prepare, load_scene  # noqa: E402
 
 DATA = Path(pybullet_data.getDataPath())
 
 
-def meshes_table(rel: str, oid: str):
+def meshes_table(rel: str, oid: str) -> pa.Table:
+    """A `meshes` row as the watertight stage writes it (here the source mesh itself, 0.1 m long side)."""
     m = trimesh.load(str(DATA / rel), force="mesh", process=False)
     lo, hi = m.bounds
     s = 0.1 / float((hi - lo).max())
@@ -40,93 +50,106 @@ def meshes_table(rel: str, oid: str):
     v = (m.vertices * s + off).astype(np.float32)
     return pa.table(dict(object_id=pa.array([oid]), vertices=pa.array([v.tolist()], pa.list_(pa.list_(pa.float32(), 3))),
                          faces=pa.array([m.faces.astype(np.int32).tolist()], pa.list_(pa.list_(pa.int32(), 3))),
-                         scale=pa.array([s]), offset=pa.array([off.tolist()], pa.list_(pa.float64(), 3)))), s, off
+                         scale=pa.array([s]), offset=pa.array([off.tolist()], pa.list_(pa.float64(), 3))))
 
 
-def bare_loop(rel, scale, off, rows, size):
-    """getCameraImage alone, same bodies and the cameras the stage used."""
-    import pybullet as p
+class Case:
+    """One object: the stage call, and the bare replay of exactly its getCameraImage calls."""
 
-    parts = load_visual(DATA / rel, DATA, scale, off, lambda m: None)
-    import tempfile
+    def __init__(self, rel: str, params: RenderParams, seed: int = 0):
+        import pybullet as p
 
-    with tempfile.TemporaryDirectory() as tmp:
-        scene = Scene(parts, texture_files(parts, Path(tmp)), "auto")
-    K = camera.intrinsics_from_fov(size, size, RenderParams().fov_deg)
-    mats = []
-    for r in rows:
-        d = r["distance"]
-        P = camera.gl_projection(K, size, size, 0.5 * d, 1.5 * d, PIXEL_SHIFT[scene.renderer])
-        mats.append((camera.gl_matrix_list(camera.gl_view(np.asarray(r["extrinsics"]))), camera.gl_matrix_list(P)))
-    light = Lighting((0.3, 0.3, 1.0))
-    t = time.perf_counter()
-    for V, P in mats:
-        p.getCameraImage(size, size, V, P, lightDirection=list(light.direction), lightColor=list(light.color),
-                         lightDistance=light.distance, shadow=0, lightAmbientCoeff=light.ambient,
-                         lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular,
-                         renderer=p.ER_TINY_RENDERER, physicsClientId=scene.cid)
-    return time.perf_counter() - t
+        self.p = p
+        self.oid = "bundled-" + rel.replace("/", "-")
+        self.row = dict(object_id=self.oid, source="bundled", source_path=rel)
+        self.tables = {"meshes": meshes_table(rel, self.oid)}
+        self.params, self.seed = params, seed
 
-
-def _time(fn):
-    t = time.perf_counter()
-    fn()
-    return time.perf_counter() - t
-
-
-def run(objects, views, size):
-    stage_t = bare_t = table_t = 0.0
-    n = 0
-    nbytes = 0
-    for rel in objects:
-        oid = "bundled-" + rel.replace("/", "-")
-        table, s, off = meshes_table(rel, oid)
-        params = RenderParams(num_views=views, width=size, height=size)
+    def stage(self) -> tuple[float, list[dict]]:
         t = time.perf_counter()
-        rows = run_one(STAGE, dict(object_id=oid, source="bundled", source_path=rel), {"meshes": table},
-                       params=params, source_root=DATA)
-        stage_t += time.perf_counter() - t
+        rows = run_one(STAGE, self.row, self.tables, params=self.params, seed=self.seed, source_root=DATA)
+        return time.perf_counter() - t, rows
+
+    def bare_setup(self) -> list[dict]:
+        """Load the bodies (untimed) and build the stage's own getCameraImage arguments for every view."""
+        s = object_seed(self.seed, STAGE.name, self.oid)  # the rng the stage gets: the same cameras
+        inp = ObjectInput(object_id=self.oid, object=dict(self.row), tables=self.tables,
+                          rng=np.random.default_rng(s), seed=s, source_root=DATA)
+        parts, cams, K = _prepare(inp, self.params, lambda m: None)
+        scene = load_scene(parts, self.params)
+        W, H = self.params.width, self.params.height
+        return [scene.camera_args(K, c.T, W, H, c.near, c.far, c.light) for c in cams]
+
+    def bare(self) -> float:
+        calls = self.bare_setup()
+        get_image = self.p.getCameraImage
         t = time.perf_counter()
-        tab = rows_to_table(get("renders"), rows)
-        table_t += time.perf_counter() - t
-        nbytes += tab.nbytes
-        bare_t += bare_loop(rel, s, off, rows, size)
-        n += len(rows)
-    return n, stage_t, bare_t, table_t, nbytes
+        for kw in calls:
+            get_image(**kw)
+        return time.perf_counter() - t
+
+
+def measure(rels, params: RenderParams, repeats: int):
+    """Per object best-of-`repeats` (stage s, bare s), alternating; plus one object's rows."""
+    out = []
+    for rel in rels:
+        case = Case(rel, params)
+        st, bt = [], []
+        for _ in range(repeats):
+            t, rows = case.stage()
+            st.append(t)
+            bt.append(case.bare())
+        out.append((rel, min(st), min(bt), rows))
+    return out
+
+
+def load() -> str:
+    return "load average %.2f %.2f %.2f on %d cores" % (*os.getloadavg(), os.cpu_count())
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--repeats", type=int, default=None, help="best of N (default 5, quick 2)")
     a = ap.parse_args()
+    rep = a.repeats or (2 if a.quick else 5)
     objs = ["duck.obj", "objects/mug.obj"] + [f"random_urdfs/{i:03d}/{i:03d}.obj" for i in range(2 if a.quick else 6)]
-    views = 8 if a.quick else 24
-    run(objs[:1], 2, 137)  # warm-up: imports, client connection
-    n, st, bt, tt, nb = run(objs, views, 137)
-    print(f"render stage 137x137: {len(objs)} objects x {views} views = {n} images")
+    views = 8 if a.quick else RenderParams().num_views
+    print(f"before: {load()}")
+    measure(objs[:1], RenderParams(num_views=2), 1)  # warm-up: imports, client connection
+
+    res = measure(objs, RenderParams(num_views=views), rep)
+    n = views * len(objs)
+    st, bt = sum(r[1] for r in res), sum(r[2] for r in res)
+    print(f"render stage 137x137: {len(objs)} objects x {views} views = {n} images, best of {rep} per object")
     print(f"  stage (load + render + PNG + rows): {n / st:7.1f} images/s")
     print(f"  bare getCameraImage loop          : {n / bt:7.1f} images/s")
     print(f"  ratio stage / bare                : {bt / st:7.2f}  (target >= 0.80)")
-    print(f"  rows_to_table (pipeline, not in stage time): {tt / n * 1e3:.2f} ms/image; {nb / n / 1024:.1f} KiB/row")
+    print("  per object (ms): " + ", ".join(f"{Path(r).stem} {s * 1e3:.0f}/{b * 1e3:.0f}" for r, s, b, _ in res)
+          + "  (stage/bare)")
+    rows = [row for r in res for row in r[3]]
+    t = time.perf_counter()
+    tab = rows_to_table(get("renders"), rows)
+    tt = time.perf_counter() - t
+    print(f"  rows_to_table (pipeline, not in stage time): {tt / len(rows) * 1e3:.2f} ms/image; "
+          f"{tab.nbytes / len(rows) / 1024:.1f} KiB/row")
+
     # per-view cost alone: the marginal time of extra views on one loaded object (no per-object load)
-    table, _, _ = meshes_table("objects/mug.obj", "m")
-    row = dict(object_id="m", source="bundled", source_path="objects/mug.obj")
-    t1 = min(_time(lambda: run_one(STAGE, row, {"meshes": table}, params=RenderParams(num_views=1),
-                                   source_root=DATA)) for _ in range(3))
     nv = 24 if a.quick else 96
-    tn = min(_time(lambda: run_one(STAGE, row, {"meshes": table}, params=RenderParams(num_views=nv),
-                                   source_root=DATA)) for _ in range(3))
-    rows = run_one(STAGE, row, {"meshes": table}, params=RenderParams(num_views=nv), source_root=DATA)
-    tb = min(bare_loop("objects/mug.obj", *meshes_table("objects/mug.obj", "m")[1:], rows, 137) for _ in range(3))
+    (_, t1, _, _), = measure(["objects/mug.obj"], RenderParams(num_views=1), rep)
+    (_, tn, tb, _), = measure(["objects/mug.obj"], RenderParams(num_views=nv), rep)
     per = (tn - t1) / (nv - 1)
     print(f"  per view, mug 137px: stage {per * 1e3:.2f} ms, bare {tb / nv * 1e3:.2f} ms, "
           f"per-view ratio {tb / nv / per:.2f}; per-object setup {max(t1 - per, 0) * 1e3:.1f} ms")
-    print("size   stage img/s   bare img/s   ratio")
+
+    o = objs[:2] if a.quick else objs[:4]
+    print(f"size   stage img/s   bare img/s   ratio   ({len(o)} objects x {views} views, best of {max(rep - 2, 1)})")
     for size in (137, 224, 512):
-        o = objs[:3] if a.quick else objs[:4]
-        v = 4 if a.quick else 12
-        n, st, bt, _, _ = run(o, v, size)
+        res = measure(o, RenderParams(num_views=views, width=size, height=size), max(rep - 2, 1))
+        n = views * len(o)
+        st, bt = sum(r[1] for r in res), sum(r[2] for r in res)
         print(f"{size:4d}   {n / st:11.1f}   {n / bt:10.1f}   {bt / st:5.2f}")
+    print(f"after: {load()}")
 
 
 if __name__ == "__main__":

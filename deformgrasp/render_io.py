@@ -13,7 +13,7 @@ import io
 import struct
 import zlib
 from pathlib import Path
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
@@ -23,28 +23,41 @@ DEPTH_UNIT_M = 1e-4
 PNG_LEVEL = 1
 
 
-def encode_png(a: np.ndarray, level: int = PNG_LEVEL) -> bytes:
-    """(H, W, 3) uint8 -> RGB PNG, (H, W) uint8 -> greyscale PNG, (H, W) uint16 -> 16-bit greyscale PNG.
+class Scanlines(NamedTuple):
+    """A PNG image before compression: raw (height, 1 + row bytes) uint8, column 0 = filter type."""
 
-    A minimal writer (one IDAT, the 'Up' filter on every row, zlib `level` with Z_RLE), because Pillow's
-    adaptive filtering costs as much as the render at 137 px; the output is standard PNG.
-    """
+    width: int
+    height: int
+    bit_depth: int
+    colour: int  # PNG colour type: 0 grey, 2 RGB
+    raw: np.ndarray
+
+
+def _up_filtered(rows: np.ndarray) -> np.ndarray:
+    """(h, n) uint8 rows -> (h, n + 1) scanlines with the 'Up' filter (each byte minus the one above)."""
+    h, n = rows.shape
+    raw = np.empty((h, n + 1), np.uint8)
+    raw[:, 0] = 2
+    raw[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])
+    return raw
+
+
+def scanlines(a: np.ndarray) -> Scanlines:
+    """(H, W, 3) uint8 RGB, (H, W) uint8 grey or (H, W) uint16 grey -> filtered scanlines (see encode_png)."""
     a = np.asarray(a)
     if a.dtype not in (np.uint8, np.uint16) or a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
         raise ValueError(f"encode_png: unsupported array {a.dtype} {a.shape}")
     h, w = a.shape[:2]
     rows = a.astype(">u2" if a.dtype == np.uint16 else np.uint8, copy=False).view(np.uint8).reshape(h, -1)
-    raw = np.empty((h, rows.shape[1] + 1), np.uint8)
-    raw[0, 1:] = rows[0]
-    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])
-    return _png(w, h, 16 if a.dtype == np.uint16 else 8, 2 if a.ndim == 3 else 0, raw, level)
+    return Scanlines(w, h, 16 if a.dtype == np.uint16 else 8, 2 if a.ndim == 3 else 0, _up_filtered(rows))
 
 
-def encode_rgb_png(rgba: np.ndarray, mask: np.ndarray, background, level: int = PNG_LEVEL) -> bytes:
-    """Renderer output -> RGB PNG: rgba (H, W, 4) uint8, mask (H, W) bool, background (3,) uint8.
+def rgb_scanlines(rgba: np.ndarray, mask: np.ndarray, background) -> Scanlines:
+    """Renderer output -> RGB scanlines: rgba (H, W, 4) uint8, mask (H, W) bool, background (3,) uint8.
 
-    Pixels outside `mask` get `background`; alpha is dropped. The bytes are exactly those of
-    `encode_png(np.where(mask[..., None], rgba[..., :3], background))`, at a fraction of the cost:
+    Pixels outside `mask` get `background`; alpha is dropped. Exactly
+    `scanlines(np.where(mask[..., None], rgba[..., :3], background))`, at a fraction of the cost:
     the composite is one select on whole 4-byte pixels and the Up filter runs on contiguous rows
     (both per byte, so alpha never leaks into RGB); only the final alpha drop is strided.
     """
@@ -58,31 +71,96 @@ def encode_rgb_png(rgba: np.ndarray, mask: np.ndarray, background, level: int = 
     filt[0] = comp[0]
     np.subtract(comp[1:], comp[:-1], out=filt[1:])
     raw = np.empty((h, 3 * w + 1), np.uint8)
+    raw[:, 0] = 2
     body = raw[:, 1:].view()
     body.shape = (h, w, 3)  # a view into raw (raises rather than copy)
     f4 = filt.reshape(h, w, 4)
     for c in range(3):
         body[..., c] = f4[..., c]
-    return _png(w, h, 8, 2, raw, level)
+    return Scanlines(w, h, 8, 2, raw)
 
 
-def _png(w: int, h: int, bit_depth: int, colour: int, raw: np.ndarray, level: int) -> bytes:
-    """PNG bytes from raw (h, 1 + row bytes) uint8 scanlines; column 0 is set to filter type Up (2)."""
-    raw[:, 0] = 2  # filter type Up: each byte minus the byte above (mod 256); row 0 holds the plain bytes
+def depth_scanlines(depth_m: np.ndarray, valid: np.ndarray) -> tuple[Scanlines, bool]:
+    """depth_m (H, W) float metres, valid (H, W) bool -> (16-bit scanlines, True if any depth was clipped).
 
+    Valid pixels: rint(depth / DEPTH_UNIT_M) clipped to [1, 65535]; others 0.
+    """
+    valid = np.asarray(valid, bool)
+    q = np.asarray(depth_m) / DEPTH_UNIT_M  # a fresh array, rounded and clipped in place
+    np.rint(q, out=q)
+    clipped = bool(np.max(q, where=valid, initial=0) > 65535)
+    np.clip(q, 1, 65535, out=q)
+    np.copyto(q, 0, where=~valid)
+    h, w = q.shape
+    rows = q.astype(">u2").view(np.uint8).reshape(h, 2 * w)  # PNG is big-endian
+    return Scanlines(w, h, 16, 0, _up_filtered(rows)), clipped
+
+
+def finish_png(s: Scanlines, level: int = PNG_LEVEL) -> bytes:
+    """Compress scanlines into PNG bytes (one IDAT). zlib releases the GIL while it works."""
     def chunk(tag: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)))
 
-    ihdr = struct.pack(">IIBBBBB", w, h, bit_depth, colour, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", _deflate(raw, level))
-            + chunk(b"IEND", b""))
-
-
-def _deflate(data, level: int) -> bytes:
-    # Z_RLE: after the Up filter renders are mostly runs of zeros; as small as the default, faster.
-    # `data` is any C-contiguous buffer (no bytes copy of the scanlines).
+    # Z_RLE: after the Up filter renders are mostly runs of zeros; as small as the default, faster
     c = zlib.compressobj(level, zlib.DEFLATED, 15, 9, zlib.Z_RLE)
-    return c.compress(data) + c.flush()
+    idat = c.compress(s.raw) + c.flush()  # raw is C-contiguous: no bytes copy
+    ihdr = struct.pack(">IIBBBBB", s.width, s.height, s.bit_depth, s.colour, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+
+
+def encode_png(a: np.ndarray, level: int = PNG_LEVEL) -> bytes:
+    """(H, W, 3) uint8 -> RGB PNG, (H, W) uint8 -> greyscale PNG, (H, W) uint16 -> 16-bit greyscale PNG.
+
+    A minimal writer (one IDAT, the 'Up' filter on every row, zlib `level` with Z_RLE), because Pillow's
+    adaptive filtering costs as much as the render at 137 px; the output is standard PNG.
+    """
+    return finish_png(scanlines(a), level)
+
+
+def encode_rgb_png(rgba: np.ndarray, mask: np.ndarray, background, level: int = PNG_LEVEL) -> bytes:
+    """encode_png of rgba[..., :3] with pixels outside `mask` set to `background` (see rgb_scanlines)."""
+    return finish_png(rgb_scanlines(rgba, mask, background), level)
+
+
+def depth_to_png(depth_m: np.ndarray, valid: np.ndarray) -> tuple[bytes, bool]:
+    """depth_m (H, W) float metres, valid (H, W) bool -> (16-bit PNG bytes, True if any depth was clipped)."""
+    s, clipped = depth_scanlines(depth_m, valid)
+    return finish_png(s), clipped
+
+
+class PngWriter:
+    """Compresses batches of Scanlines, on a background thread when `threaded`.
+
+    pybullet's getCameraImage keeps the GIL, but zlib releases it: a view's three PNGs are
+    compressed while the next view renders. Results come back in submission order; the bytes
+    are the same as finish_png's in the calling thread. One thread per process (made lazily,
+    remade after a fork).
+    """
+
+    _pools: dict = {}
+
+    def __init__(self, threaded: bool = True):
+        self.pool = None
+        if threaded:
+            import os
+            from concurrent.futures import ThreadPoolExecutor
+
+            pid = os.getpid()
+            if pid not in PngWriter._pools:
+                PngWriter._pools[pid] = ThreadPoolExecutor(1, thread_name_prefix="png")
+            self.pool = PngWriter._pools[pid]
+        self.jobs: list = []
+
+    def submit(self, images: Sequence[Scanlines]) -> None:
+        images = tuple(images)
+        if self.pool is None:
+            self.jobs.append([finish_png(s) for s in images])
+        else:
+            self.jobs.append(self.pool.submit(lambda: [finish_png(s) for s in images]))
+
+    def results(self) -> list[list[bytes]]:
+        """Per submitted batch, its PNG bytes (waits for the thread)."""
+        return [j if isinstance(j, list) else j.result() for j in self.jobs]
 
 
 def decode_png(b: bytes) -> np.ndarray:
@@ -93,26 +171,6 @@ def decode_png(b: bytes) -> np.ndarray:
     if img.mode in ("I;16", "I;16B", "I"):
         return np.asarray(img, dtype=np.uint16)
     return np.asarray(img)
-
-
-def depth_to_png(depth_m: np.ndarray, valid: np.ndarray) -> tuple[bytes, bool]:
-    """depth_m (H, W) float metres, valid (H, W) bool -> (16-bit PNG bytes, True if any depth was clipped).
-
-    Valid pixels: rint(depth / DEPTH_UNIT_M) clipped to [1, 65535]; others 0.
-    """
-    valid = np.asarray(valid, bool)
-    q = np.asarray(depth_m) / DEPTH_UNIT_M  # a fresh array, rounded and clipped in place
-    np.rint(q, out=q)
-    clipped = bool(np.max(q, where=valid, initial=0) > 65535)
-    np.clip(q, 1, 65535, out=q)
-    np.copyto(q, 0, where=~valid)
-    q16 = q.astype(">u2")  # PNG is big-endian
-    h, w = q16.shape
-    rows = q16.view(np.uint8).reshape(h, 2 * w)
-    raw = np.empty((h, 2 * w + 1), np.uint8)
-    raw[0, 1:] = rows[0]
-    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])
-    return _png(w, h, 16, 0, raw, PNG_LEVEL), clipped
 
 
 def decode_view(row: dict) -> dict:

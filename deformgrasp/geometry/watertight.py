@@ -213,49 +213,316 @@ class SurfaceDistance:
         return best_p, best_d, best_t
 
 
+class VoxelTriangles:
+    """Exact unsigned distance near a triangle mesh through the grid voxels each triangle touches.
+
+    triangles : (m, 3, 3) float in the input's units; origin (3,), pitch : the grid
+    (node (i, j, k) is at origin + (i, j, k) * pitch, voxel (i, j, k) spans nodes i..i+1);
+    vox_shape : voxels per axis. Every voxel a triangle meets is listed for it
+    (conservatively: its plane crosses the voxel within the triangle's bbox, after long
+    triangles are cut to pieces of at most `max_piece` cells), so a point whose closest
+    surface point lies within the voxels searched gets its exact distance. Best for
+    meshes with few triangles per voxel (`per_voxel`), i.e. most CAD-like sources.
+    """
+
+    def __init__(self, triangles: np.ndarray, origin: np.ndarray, pitch: float, vox_shape, max_piece: float = 4.0):
+        self.origin, self.pitch = np.asarray(origin, np.float64), float(pitch)
+        self.vox_shape = tuple(int(s) for s in vox_shape)
+        self.tri = (np.asarray(triangles, np.float64) - self.origin) / self.pitch  # grid units
+        self.n_tri = len(self.tri)
+        flat, tid = _voxel_pairs(self.tri, self.vox_shape, max_piece)
+        key = _unique(flat * self.n_tri + tid)  # sorted by voxel, then triangle
+        self.pair_vox, self.pair_tri = key // self.n_tri, key % self.n_tri
+        first = np.r_[True, self.pair_vox[1:] != self.pair_vox[:-1]] if len(key) else np.zeros(0, bool)
+        self.voxels, self.starts = self.pair_vox[first], np.flatnonzero(first)
+        self.ends = np.append(self.starts[1:], len(self.pair_vox))
+
+    @property
+    def per_voxel(self) -> float:
+        """Mean number of triangles per touched voxel."""
+        return len(self.pair_vox) / max(1, len(self.voxels))
+
+    def node_distances(self, shape):
+        """Distances (input units) and nearest triangles on the node grid `shape`.
+
+        Returns d (shape) float64, exact at every corner of a touched voxel and inf elsewhere
+        (those nodes are at least one pitch from the surface), and tri (shape) int64, the
+        nearest triangle there (-1 elsewhere).
+        """
+        corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        vx = np.stack(np.unravel_index(self.pair_vox, self.vox_shape), 1)
+        nflat = np.ravel_multi_index((vx[:, None, :] + corners[None]).reshape(-1, 3).T, shape)
+        key = _unique(nflat * self.n_tri + np.repeat(self.pair_tri, 8))
+        nflat, tid = key // self.n_tri, key % self.n_tri
+        p = np.stack(np.unravel_index(nflat, shape), 1).astype(np.float64)
+        d = np.linalg.norm(p - closest_on_triangles(p, self.tri[tid]), axis=1) * self.pitch
+        grid = np.full(int(np.prod(shape)), np.inf)
+        np.minimum.at(grid, nflat, d)
+        tri = np.full(len(grid), -1, np.int64)
+        win = d == grid[nflat]
+        tri[nflat[win][::-1]] = tid[win][::-1]  # ties: the lowest triangle id (first write of the reversed order is last)
+        return grid.reshape(shape), tri.reshape(shape)
+
+    def distance_to(self, points: np.ndarray, tri: np.ndarray) -> np.ndarray:
+        """Exact distances (input units) from points (n, 3) to given triangles (n,) int."""
+        g = (np.asarray(points, np.float64) - self.origin) / self.pitch
+        return np.linalg.norm(g - closest_on_triangles(g, self.tri[tri]), axis=1) * self.pitch
+
+    def _closest_within(self, g: np.ndarray, reach: int):
+        """Grid-unit points (n, 3) -> closest points, distances, triangles; exact where d < reach cells."""
+        n = len(g)
+        r = np.arange(-reach, reach + 1)
+        off = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+        c = np.floor(g).astype(np.int64)[:, None, :] + off[None]
+        ok = ((c >= 0) & (c < np.array(self.vox_shape))).all(-1)
+        pid = np.broadcast_to(np.arange(n)[:, None], ok.shape)[ok]
+        flat = np.ravel_multi_index(c[ok].T, self.vox_shape)
+        pos = np.minimum(np.searchsorted(self.voxels, flat), len(self.voxels) - 1)
+        hit = self.voxels[pos] == flat
+        pid, pos = pid[hit], pos[hit]
+        cnt = self.ends[pos] - self.starts[pos]
+        rep = np.repeat(np.arange(len(pos)), cnt)
+        idx = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt) + self.starts[pos][rep]
+        key = _unique(pid[rep] * self.n_tri + self.pair_tri[idx])
+        pid, tid = key // self.n_tri, key % self.n_tri
+        q = closest_on_triangles(g[pid], self.tri[tid])
+        d = np.linalg.norm(g[pid] - q, axis=1)
+        order = np.lexsort((d, pid))  # per point, nearest first (ties: lower triangle id)
+        first = order[np.r_[True, pid[order][1:] != pid[order][:-1]]] if len(order) else order
+        out_q, out_d, out_t = np.full((n, 3), np.nan), np.full(n, np.inf), np.full(n, -1, np.int64)
+        out_q[pid[first]], out_d[pid[first]], out_t[pid[first]] = q[first], d[first], tid[first]
+        far = out_d >= reach
+        out_q[far], out_d[far], out_t[far] = np.nan, np.inf, -1
+        return out_q, out_d, out_t
+
+    def closest(self, points: np.ndarray, bound: float = np.inf):
+        """points (n, 3) -> closest points (n, 3), distances (n,), triangle ids (n,), input units.
+
+        Exact for every point whose distance is under `bound` (searched in growing voxel
+        blocks up to it); points beyond get distance inf, triangle -1 and NaN points.
+        """
+        g = (np.asarray(points, np.float64) - self.origin) / self.pitch
+        n = len(g)
+        q, d, t = np.full((n, 3), np.nan), np.full(n, np.inf), np.full(n, -1, np.int64)
+        todo = np.arange(n)
+        limit = bound / self.pitch
+        reach = 1
+        while len(todo) and len(self.voxels):
+            qq, dd, tt = self._closest_within(g[todo], reach)
+            done = np.isfinite(dd)
+            q[todo[done]], d[todo[done]], t[todo[done]] = qq[done], dd[done], tt[done]
+            todo = todo[~done]
+            if reach >= limit:
+                break
+            reach = int(min(2 * reach, np.ceil(limit)))
+        far = d * self.pitch >= bound
+        q[far], d[far], t[far] = np.nan, np.inf, -1
+        return q * self.pitch + self.origin, d * self.pitch, t
+
+
+def _unique(x: np.ndarray) -> np.ndarray:
+    """Sorted distinct values of a 1-D int array (a sort and a mask: numpy's hash-based
+    `unique` is several times slower on these arrays)."""
+    x = np.sort(x)
+    return x[np.r_[True, x[1:] != x[:-1]]] if len(x) else x
+
+
+def _voxel_pairs(tri: np.ndarray, vox_shape, max_piece: float):
+    """(voxel flat ids, triangle ids), with repeats, of the voxels each triangle may touch.
+
+    tri : (m, 3, 3) in grid units. Conservative: a voxel the triangle meets is always listed.
+    """
+    pieces, ids = [], []
+    t, i = tri, np.arange(len(tri))
+    while len(t):  # halve at the longest edge until every piece is short (bbox of a few voxels)
+        e = t[:, [1, 2, 0]] - t
+        e2 = np.einsum("ijk,ijk->ij", e, e)
+        k = e2.argmax(axis=1)
+        long = e2[np.arange(len(t)), k] > max_piece * max_piece
+        pieces.append(t[~long]), ids.append(i[~long])
+        t, k, i = t[long], k[long], i[long]
+        rows = np.arange(len(t))
+        a, b, c = t[rows, k], t[rows, (k + 1) % 3], t[rows, (k + 2) % 3]
+        mid = 0.5 * (a + b)
+        t = np.concatenate([np.stack([a, mid, c], 1), np.stack([mid, b, c], 1)])
+        i = np.concatenate([i, i])
+    t, i = np.concatenate(pieces), np.concatenate(ids)
+    top = np.array(vox_shape) - 1
+    lo = np.clip(np.floor(t.min(axis=1)).astype(np.int64), 0, top)
+    hi = np.clip(np.floor(t.max(axis=1)).astype(np.int64), 0, top)
+    s = hi - lo + 1
+    cnt = s.prod(axis=1)
+    rep = np.repeat(np.arange(len(t)), cnt)
+    local = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    sy, sz = s[rep, 1], s[rep, 2]
+    vox = lo[rep] + np.stack([local // (sy * sz), (local // sz) % sy, local % sz], 1)
+    # The plane must cross the voxel: |n . (centre - a)| <= half the voxel's extent along n.
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    nn = np.linalg.norm(n, axis=1, keepdims=True)
+    n = n / np.where(nn > 0, nn, 1.0)
+    reach = 0.5 * np.abs(n).sum(axis=1) * (1 + 1e-9) + 1e-9
+    keep = np.abs(np.einsum("ij,ij->i", vox + 0.5 - t[rep, 0], n[rep])) <= reach[rep]
+    vox = vox[keep]
+    return np.ravel_multi_index(vox.T, vox_shape), i[rep[keep]]
+
+
+def closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Closest point of each triangle to each point (Ericson's Voronoi regions), exact.
+
+    p : (n, 3) float, tri : (n, 3, 3) float -> (n, 3) float64
+    """
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, ac = b - a, c - a
+    ap, bp, cp = p - a, p - b, p - c
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        den = va + vb + vc
+        q = a + ab * (vb / den)[:, None] + ac * (vc / den)[:, None]  # inside the face
+        t_ab, t_ac = d1 / (d1 - d3), d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+    # Later regions win; vertex regions last (they take precedence, as in Ericson's cascade).
+    q = np.where(((va <= 0) & (d4 >= d3) & (d5 >= d6))[:, None], b + (c - b) * t_bc[:, None], q)
+    q = np.where(((vb <= 0) & (d2 >= 0) & (d6 <= 0))[:, None], a + ac * t_ac[:, None], q)
+    q = np.where(((vc <= 0) & (d1 >= 0) & (d3 <= 0))[:, None], a + ab * t_ab[:, None], q)
+    q = np.where(((d6 >= 0) & (d5 <= d6))[:, None], c, q)
+    q = np.where(((d3 >= 0) & (d4 <= d3))[:, None], b, q)
+    q = np.where(((d1 <= 0) & (d2 <= 0))[:, None], a, q)
+    bad = ~np.isfinite(q).all(axis=1)
+    if bad.any():  # a (near-)degenerate triangle: the nearest point of its three edges
+        best = np.full(int(bad.sum()), np.inf)
+        pb, out = p[bad], q[bad]
+        for u, v in ((a, b), (b, c), (c, a)):
+            u, e = u[bad], v[bad] - u[bad]
+            ee = np.einsum("ij,ij->i", e, e)
+            s = np.clip(np.einsum("ij,ij->i", pb - u, e) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
+            x = u + e * s[:, None]
+            dx = np.linalg.norm(pb - x, axis=1)
+            better = dx < best
+            out[better], best[better] = x[better], dx[better]
+        q[bad] = out
+    return q
+
+
 # --------------------------------------------------------------------- the conversion
 
-def offset_surface(dist: SurfaceDistance, lo: np.ndarray, hi: np.ndarray, pitch: float, barrier: float):
+def _grid(lo: np.ndarray, hi: np.ndarray, pitch: float, pad: int = 3):
+    """Node grid around the bbox: origin (3,) and node counts (3,); `pad` free nodes beyond it."""
+    origin = np.asarray(lo, np.float64) - pad * pitch
+    shape = tuple(int(s) for s in np.ceil((np.asarray(hi) - lo) / pitch).astype(int) + 2 * pad + 1)
+    return origin, shape
+
+
+def surface_distance(vertices: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray, pitch: float,
+                     sample_spacing: float = 0.7, dense: float = 2.0):
+    """The distance structure for the grid of `pitch` over (lo, hi).
+
+    `VoxelTriangles` (exact, no samples) when the mesh has at most `dense` triangles per
+    cell² of surface; else `SurfaceDistance` on lattice samples `sample_spacing` cells apart,
+    whose k-d tree is cheaper when many small triangles share each voxel.
+    """
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    if len(f) * pitch * pitch <= dense * area:
+        origin, shape = _grid(lo, hi, pitch)
+        return VoxelTriangles(tri, origin, pitch, tuple(s - 1 for s in shape))
+    return SurfaceDistance(v, f, sample_spacing * pitch)
+
+
+def _closest(dist, points: np.ndarray, bound: float):
+    """closest points, distances, triangles from either distance structure (inf beyond `bound`)."""
+    if isinstance(dist, VoxelTriangles):
+        return dist.closest(points, bound=bound)
+    return dist.closest(points, k=2, bound=bound)
+
+
+def offset_surface(dist, lo: np.ndarray, hi: np.ndarray, pitch: float, barrier: float):
     """Closed surface at distance barrier * pitch outside the input, by flood fill.
 
-    dist : distance to the input; lo, hi : (3,) its bounds; pitch : grid cell size.
+    dist : `VoxelTriangles` on this grid or `SurfaceDistance` (see `surface_distance`);
+    lo, hi : (3,) the input's bounds; pitch : grid cell size.
     Returns vertices (n, 3) float64, faces (m, 3) int64 (marching cubes, wound outward).
     """
     from scipy import ndimage
     from skimage.measure import marching_cubes
 
     r = barrier * pitch
-    pad = 3  # nodes beyond the bbox, so the border is free space all round
-    origin = lo - pad * pitch
-    shape = tuple(int(s) for s in np.ceil((hi - lo) / pitch).astype(int) + 2 * pad + 1)
-    # Band: the 8 corner nodes of every voxel holding a sample. A node off the band is
-    # over one pitch from every sample along some axis, so (samples being within
-    # 0.58 * spacing < (1 - barrier) * pitch of the surface) it is farther than r: free.
-    cell = np.floor((dist.samples - origin) / pitch).astype(np.int64)
-    band = np.zeros(shape, dtype=bool)
-    band[cell[:, 0], cell[:, 1], cell[:, 2]] = True
-    band[1:] |= band[:-1]
-    band[:, 1:] |= band[:, :-1]
-    band[:, :, 1:] |= band[:, :, :-1]
-    d = np.full(shape, np.inf)
-    d[band] = dist.closest(origin + np.argwhere(band) * pitch, k=2, bound=2 * pitch)[1]
+    origin, shape = _grid(lo, hi, pitch)
+    if isinstance(dist, VoxelTriangles):
+        # Band: the corners of every voxel a triangle meets, with exact distances. A node
+        # off it has no surface in its 8 voxels, so it is over one pitch > r away: free.
+        d, nearest = dist.node_distances(shape)
+        band = np.isfinite(d)
+    else:
+        # Band: the 8 corner nodes of every voxel holding a sample. A node off the band is
+        # over one pitch from every sample along some axis, so (samples being within
+        # 0.58 * spacing < (1 - barrier) * pitch of the surface) it is farther than r: free.
+        cell = np.floor((dist.samples - origin) / pitch).astype(np.int64)
+        band = np.zeros(shape, dtype=bool)
+        band[cell[:, 0], cell[:, 1], cell[:, 2]] = True
+        band[1:] |= band[:-1]
+        band[:, 1:] |= band[:, :-1]
+        band[:, :, 1:] |= band[:, :, :-1]
+        d = np.full(shape, np.inf)
+        d[band] = dist.closest(origin + np.argwhere(band) * pitch, k=2, bound=2 * pitch)[1]
     # 6-connected flood of the free nodes from the border: what it reaches is outside.
     labels, _ = ndimage.label(d > r)
     outside = labels == labels[0, 0, 0]
     inside = ~outside
     # Outside nodes next to the inside carry the surface; they need true distances too.
-    near_inside = inside.copy()
-    for ax in range(3):
-        near_inside |= np.roll(inside, 1, ax) | np.roll(inside, -1, ax)  # the pad keeps rolls from wrapping anything
+    near_inside = ndimage.binary_dilation(inside)  # 6-neighbours; the pad keeps the border free
     front = outside & ~band & near_inside
-    if front.any():
-        d[front] = dist.closest(origin + np.argwhere(front) * pitch, k=2, bound=3 * pitch)[1]
+    if front.any() and isinstance(dist, VoxelTriangles):
+        # Off the band, so at least one pitch away; the nearest triangles of its (band)
+        # neighbours give the distance (exact unless the nearest is none of theirs, then
+        # over by less than the neighbour's; clipped at 2 pitch below anyway).
+        idx = np.argwhere(front)
+        best = np.full(len(idx), np.inf)
+        for ax in range(3):
+            for step in (-1, 1):
+                nb = idx.copy()
+                nb[:, ax] += step
+                t = nearest[nb[:, 0], nb[:, 1], nb[:, 2]]
+                ok = t >= 0
+                if ok.any():
+                    dd = dist.distance_to(origin + idx[ok] * pitch, t[ok])
+                    best[ok] = np.minimum(best[ok], dd)
+        d[front] = np.maximum(best, pitch)
+    elif front.any():
+        d[front] = _closest(dist, origin + np.argwhere(front) * pitch, 3 * pitch)[1]
     d = np.minimum(d, 2.0 * pitch)
     # Outside: d - r > 0. Everywhere else strictly negative, so no value sits on the level.
     phi = np.where(outside, d - r, -np.abs(d - r) - 1e-3 * pitch).astype(np.float32)
     verts, faces, _, _ = marching_cubes(phi, level=0.0, spacing=(pitch, pitch, pitch),
                                         gradient_direction="descent", allow_degenerate=False)
     return verts.astype(np.float64) + origin, faces.astype(np.int64)
+
+
+def _quadric(vertices, faces, max_faces: int):
+    """fast_simplification to ~max_faces, unchecked (it does not promise a closed result)."""
+    import fast_simplification
+
+    dv, df = fast_simplification.simplify(np.ascontiguousarray(vertices, dtype=np.float64),
+                                          np.ascontiguousarray(faces, dtype=np.int32),
+                                          target_count=int(max_faces), agg=7.0)
+    return np.asarray(dv, np.float64), np.asarray(df, np.int64)
+
+
+def _manifold_simplify(vertices, faces, max_faces: int, pitch: float):
+    """manifold3d's topology-safe simplify with a growing tolerance (cells); unchecked, or None."""
+    man = _manifold_ok(vertices, faces)
+    if man is None:
+        return None
+    for tol in (0.25, 0.5, 1.0):  # in cells: manifold3d keeps topology, so only the count can fail
+        s = man.simplify(tol * pitch)
+        if s.num_tri() <= max_faces * 1.05:
+            out = s.to_mesh()  # not _tidy: manifold3d may keep distinct vertices at one point
+            return np.asarray(out.vert_properties, np.float64)[:, :3], np.asarray(out.tri_verts, np.int64)
+    return None
 
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int, pitch: float):
@@ -266,23 +533,11 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int, pitch: flo
     growing tolerance (pitch: the grid cell size, the scale of detail worth keeping).
     None when all fail.
     """
-    import fast_simplification
-
-    v = np.ascontiguousarray(vertices, dtype=np.float64)
-    f32 = np.ascontiguousarray(faces, dtype=np.int32)
-    dv, df = fast_simplification.simplify(v, f32, target_count=int(max_faces), agg=7.0)
+    dv, df = _quadric(vertices, faces, max_faces)
     if len(df) <= max_faces * 1.05 and not check_volume(dv, df):
-        return np.asarray(dv, np.float64), np.asarray(df, np.int64)
-    man = _manifold_ok(v, f32)
-    if man is None:
-        return None
-    for tol in (0.25, 0.5, 1.0):  # in cells: manifold3d keeps topology, so only the count can fail
-        s = man.simplify(tol * pitch)
-        if s.num_tri() <= max_faces * 1.05:
-            out = s.to_mesh()  # not _tidy: manifold3d may keep distinct vertices at one point
-            dv, df = np.asarray(out.vert_properties, np.float64)[:, :3], np.asarray(out.tri_verts, np.int64)
-            return (dv, df) if not check_volume(dv, df) else None
-    return None
+        return dv, df
+    out = _manifold_simplify(vertices, faces, max_faces, pitch)
+    return out if out is not None and not check_volume(*out) else None
 
 
 def _face_normals(v, f):
@@ -290,12 +545,12 @@ def _face_normals(v, f):
     return n
 
 
-def project_back(vertices: np.ndarray, faces: np.ndarray, dist: SurfaceDistance, offset: float, rounds: int = 3):
+def project_back(vertices: np.ndarray, faces: np.ndarray, dist, offset: float, rounds: int = 3):
     """Move offset-surface vertices to closest surface point + `offset` along their way back.
 
-    vertices : (n, 3) on the offset surface; faces : (m, 3).
-    Returns (n, 3) float64 and the number of vertices that had to stay partly out
-    because moving them fully would flip a face (folds at sharp concave features).
+    vertices : (n, 3) on the offset surface; faces : (m, 3); dist : `VoxelTriangles` or
+    `SurfaceDistance`. Returns (n, 3) float64 and the number of vertices that had to stay
+    partly out because moving them fully would flip a face (folds at sharp concave features).
     """
     p, d, _ = dist.closest(vertices, bound=8 * offset + 4 * np.ptp(vertices, axis=0).max() / 128)
     found = np.isfinite(d) & (d > 0)
@@ -313,6 +568,37 @@ def project_back(vertices: np.ndarray, faces: np.ndarray, dist: SurfaceDistance,
     return vertices + alpha[:, None] * (target - vertices), int((alpha < 1).sum())
 
 
+def _finish(ov: np.ndarray, of: np.ndarray, dist, pitch: float, max_faces: int, half_thickness: float):
+    """The offset surface within the face budget and moved back, or (None, problems).
+
+    Tries, in order and only as far as needed: the marching-cubes mesh itself (when within
+    budget), else quadric decimation, else manifold3d's simplify. Each is moved back
+    (`project_back`) and checked once with `check_volume`; if the moved mesh fails, the
+    unmoved one is checked (moving keeps topology; this guards float32 rounding).
+    Returns ((vertices, faces, moved_back_partly) or None, problems).
+    """
+    def candidates():
+        if len(of) <= max_faces:
+            yield ov, of
+            return
+        dv, df = _quadric(ov, of, max_faces)
+        if len(df) <= max_faces * 1.05:
+            yield dv, df
+        out = _manifold_simplify(ov, of, max_faces, pitch)
+        if out is not None:
+            yield out
+
+    problems = ["marching cubes output is not manifold" if len(of) <= max_faces else "decimation broke the solid"]
+    for dv, df in candidates():
+        pv, moved = project_back(dv, df, dist, half_thickness * pitch)
+        problems = check_volume(pv, df)
+        if not problems:
+            return (pv, df, moved), []
+        if not check_volume(dv, df):
+            return (dv, df, len(dv)), []
+    return None, problems
+
+
 def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 128, max_faces: int = 20000,
                     barrier: float = 0.55, half_thickness: float = 0.25, sample_spacing: float = 0.7,
                     max_input_faces: int | None = 2_000_000, min_resolution: int = 32):
@@ -323,7 +609,7 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 1
     max_faces : the result has at most about this many faces (decimated when over).
     barrier : flood-fill barrier radius in cells; gaps narrower than 2 * barrier cells close.
     half_thickness : cells kept between the result and the input; a sheet ends up twice as thick.
-    sample_spacing : surface sample spacing in cells for the distance queries.
+    sample_spacing : surface sample spacing in cells for the distance queries on dense meshes.
     Returns vertices (n', 3) float64, faces (m', 3) int64 in the input's units and frame,
     and info: dict(method, resolution, num_input_faces, num_components, moved_back_partly).
     Raises MeshInputError when the input cannot be used; RuntimeError if nothing valid came out.
@@ -353,26 +639,14 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 1
         res //= 2
     while True:
         pitch = float((hi - lo).max()) / res
-        dist = SurfaceDistance(v, f, sample_spacing * pitch)
+        dist = surface_distance(v, f, lo, hi, pitch, sample_spacing)
         ov, of = offset_surface(dist, lo, hi, pitch, barrier)
         if _volume(ov, of) < 0:
             of = of[:, ::-1].copy()  # a winding convention of marching cubes, not a defect
-        # Marching cubes output is large and has no duplicate vertices: the cheap check here,
-        # the full one on the (small) final mesh.
-        problems = [] if _manifold_ok(ov, of) is not None else ["marching cubes output is not manifold"]
-        if not problems and len(of) > max_faces:
-            dec = decimate(ov, of, max_faces, pitch)
-            if dec is None:
-                problems = ["decimation broke the solid"]
-            else:
-                ov, of = dec
-        if not problems:
-            pv, moved = project_back(ov, of, dist, half_thickness * pitch)
-            if check_volume(pv, of):  # moving vertices keeps topology; guard the float32 rounding anyway
-                pv, moved = ov, len(ov)
-            problems = check_volume(pv, of)
-            if not problems:
-                return pv, of, dict(info, method=f"flood_fill_{res}", resolution=res, moved_back_partly=moved)
+        out, problems = _finish(ov, of, dist, pitch, max_faces, half_thickness)
+        if out is not None:
+            pv, pf, moved = out
+            return pv, pf, dict(info, method=f"flood_fill_{res}", resolution=res, moved_back_partly=moved)
         if res // 2 < min_resolution:
             raise RuntimeError(f"no valid volume down to resolution {res}: {'; '.join(problems)}")
         res //= 2

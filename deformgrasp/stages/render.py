@@ -18,6 +18,7 @@ mask are set to background_rgb (white), so the renderer's own clear colour never
 """
 from __future__ import annotations
 
+import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -198,19 +199,20 @@ def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
     W, H = params.width, params.height
     bg = np.asarray(params.background_rgb, np.uint8)
     scene = load_scene(parts, params, obj.scratch)
-    rows = []
+    writer = render_io.PngWriter(threaded=os.environ.get("DEFORMGRASP_PNG_THREAD", "1") != "0")
     clipped = False
-    for i, cam in enumerate(cams):
+    for cam in cams:
         rgba, zbuf, seg = scene.render(K, cam.T, W, H, cam.near, cam.far, cam.light)
         mask = seg >= 0
-        depth_png, c = render_io.depth_to_png(camera.linear_depth(zbuf, cam.near, cam.far), zbuf < ZBUF_HIT)
+        depth, c = render_io.depth_scanlines(camera.linear_depth(zbuf, cam.near, cam.far), zbuf < ZBUF_HIT)
         clipped |= c
-        rows.append(dict(object_id=obj.object_id, view=i,
-                         rgb=render_io.encode_rgb_png(rgba, mask, bg),  # the renderer's clear colour never shows
-                         depth=depth_png, mask=render_io.encode_png(mask.view(np.uint8) * np.uint8(255)),
-                         intrinsics=K, extrinsics=cam.T, azimuth_deg=cam.azimuth_deg,
-                         elevation_deg=cam.elevation_deg, distance=cam.distance, width=W, height=H,
-                         renderer=scene.renderer, warnings=None))
+        # the renderer's clear colour never shows: outside the mask is background_rgb
+        writer.submit((render_io.rgb_scanlines(rgba, mask, bg), depth,
+                       render_io.scanlines(mask.view(np.uint8) * np.uint8(255))))
+    rows = [dict(object_id=obj.object_id, view=i, rgb=rgb, depth=depth, mask=mask, intrinsics=K, extrinsics=cam.T,
+                 azimuth_deg=cam.azimuth_deg, elevation_deg=cam.elevation_deg, distance=cam.distance, width=W,
+                 height=H, renderer=scene.renderer, warnings=None)
+            for i, (cam, (rgb, depth, mask)) in enumerate(zip(cams, writer.results()))]
     if clipped:
         warn("depth beyond 6.5535 m was clipped to 65535 in the 16-bit depth PNG")
     for r in rows:

@@ -30,6 +30,35 @@ def top_k_mean(rfc: np.ndarray, k: int) -> float:
     return float(r[:k].mean()) if len(r) else 0.0
 
 
+def subsample(points: np.ndarray, n: int, key: str) -> np.ndarray:
+    """n points of a cloud (all when it has fewer), chosen by a generator seeded with `key`."""
+    from ..pipeline.hashing import object_seed
+
+    if len(points) <= n:
+        return np.asarray(points)
+    rng = np.random.default_rng(object_seed(0, "subsample", key))
+    return np.asarray(points)[np.sort(rng.choice(len(points), n, replace=False))]
+
+
+def nearest_by_chamfer(target_points: np.ndarray, ids: list, clouds: dict, n: int = 1024) -> str:
+    """The id among `ids` whose cloud (clouds[id], (m, 3)) is nearest to the target by Chamfer (n-point subsamples)."""
+    import torch
+
+    from .chamfer import chamfer
+
+    t = torch.as_tensor(subsample(target_points, n, "oracle-target"), dtype=torch.float32)[None]
+    best, best_d = None, float("inf")
+    with torch.no_grad():
+        for lo in range(0, len(ids), 32):
+            chunk = ids[lo:lo + 32]
+            c = torch.stack([torch.as_tensor(clouds[i][:n], dtype=torch.float32) for i in chunk])
+            d = chamfer(c, t.expand(len(chunk), -1, -1))
+            j = int(d.argmin())
+            if float(d[j]) < best_d:
+                best, best_d = chunk[j], float(d[j])
+    return best
+
+
 def semantic_retention(template_part: np.ndarray, part: np.ndarray, ok: np.ndarray) -> tuple[int, int]:
     """(retained, counted) over grasps whose template part is a labelled single part and that closed on the target."""
     tp = np.asarray(template_part, dtype=object)
@@ -156,27 +185,32 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
     if not tests:
         raise ValueError("the dataset has no test-split objects to evaluate")
     rows, pooled, example = [], {s: [] for s in SOURCES}, None
+    tpl_sub = {t: subsample(templates[t].points, 1024, t) for t in templates}
     for oid in tests:
+        others = [t for t in sorted(templates) if t != oid]
         T = objects[oid]
         v = min(cfg.eval_view, len(T.images) - 1)
         q = embed(models["retrieval"], T.images[v:v + 1], dev)[0]
         knn, _ = index.query(q, cfg.k, exclude=oid)
         sid = index.pick(q, cfg.k, cfg.pick, seed_key=oid, exclude=oid)
         S = templates[sid]
-        cds = {t: chamfer_np(templates[t].points, T.points) for t in templates if t != oid}
-        oracle = min(cds, key=cds.get)
+        oracle = nearest_by_chamfer(T.points, others, tpl_sub)
+        tp = subsample(T.points, cfg.eval_points, oid)
+        cds = {t: chamfer_np(subsample(templates[t].points, cfg.eval_points, t), tp) for t in {sid, oracle}}
         offsets, box = deform(models["deformnet"], S, T.images[v], T.cameras[v], cfg,
                               None if T.silhouettes is None else T.silhouettes[v])
-        deformed_pts = ffd_np(S.points, offsets, box)
-        rng = np.random.default_rng(object_seed(cfg.seed, "evaluate", oid))
+        deformed_pts = ffd_np(subsample(S.points, cfg.eval_points, sid), offsets, box)
         parts = (T.face_part, T.part_names) if T.face_part is not None else None
-        tr = {"deformed": transfer_grasps(S, T.vertices, T.faces, offsets, box, settings, cfg.max_template_grasps, rng, parts),
-              "rigid": transfer_grasps(S, T.vertices, T.faces, None, box, settings, cfg.max_template_grasps, rng, parts)}
+        # Common random numbers: both transfers score their grasps under the same noise draws, so
+        # their difference is the grasps', not the Monte Carlo's.
+        tr = {src: transfer_grasps(S, T.vertices, T.faces, off, box, settings, cfg.max_template_grasps,
+                                   np.random.default_rng(object_seed(cfg.seed, "evaluate", oid)), parts)
+              for src, off in (("deformed", offsets), ("rigid", None))}
         rfc = {"generated": np.asarray(T.grasps["rfc"], np.float64), "deformed": tr["deformed"]["rfc"],
                "rigid": tr["rigid"]["rfc"]}
         row = dict(object_id=oid, category=T.category, template_id=sid, template_category=S.category,
                    recall_at_k=float(oracle in knn), category_match=float(S.category == T.category),
-                   chamfer_retrieved=cds[sid], chamfer_deformed=chamfer_np(deformed_pts, T.points),
+                   chamfer_retrieved=cds[sid], chamfer_deformed=chamfer_np(deformed_pts, tp),
                    chamfer_oracle=cds[oracle], oracle_template_id=oracle)
         for src in SOURCES:
             pooled[src].append(rfc[src])
