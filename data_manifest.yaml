@@ -41,7 +41,7 @@ stages:
     sigma_friction: 0.1       # a std (Dex-Net's 0.1 is a variance: std 0.32)
     n_approaches: 16
     collision_spacing: 0.0025
-    ferrari_canny: true
+    ferrari_canny: false      # optional metric (one qhull per kept grasp, ~0.3 ms each); NaN when off
     num_cone_faces: 8
     soft_finger_radius: 0.01
   watertight:

@@ -44,17 +44,21 @@ def baseline(v, f):
 
 
 def run_set(name, meshes):
-    ours, base, methods, closed_by_base = [], [], {}, 0
+    ours, base, methods, closed_by_base, kinds = [], [], {}, 0, []
     for label, m in meshes:
         t, (v, f, info) = _time(lambda: make_watertight(m.vertices, m.faces))
         assert not check_volume(v, f), label
         ours.append(t)
+        kinds.append(info["method"].split("_")[0])
         methods[info["method"].split("_")[0]] = methods.get(info["method"].split("_")[0], 0) + 1
         tb, ok = _time(lambda: baseline(m.vertices, m.faces))
         base.append(tb)
         closed_by_base += bool(ok)
     mo, mb = statistics.median(ours), statistics.median(base)
-    print(f"{name:28s} n={len(ours):3d}  median {mo:6.3f} s/object  max {max(ours):6.2f} s  "
+    flood = [t for t, m in zip(ours, kinds) if m == "flood"]
+    fl = f"  flood-fill median {statistics.median(flood):6.3f} s" if flood else ""
+    print(f"{name:28s} n={len(ours):3d}  median {mo:6.3f} s/object (target <= 0.5: "
+          f"{'met' if mo <= 0.5 else 'MISSED'}){fl}  max {max(ours):6.2f} s  "
           f"baseline {mb:6.3f} s  ratio {mo / mb:5.1f}x  methods {methods}  (trimesh repair closes {closed_by_base})")
 
 

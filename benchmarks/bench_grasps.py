@@ -6,8 +6,10 @@ Pinned to one core. For a ~20k-face noisy blob (about 0.045 m wide, so grasps fi
 0.05 m opening) it reports:
 - RFC-scored grasps per second (S = 25), and the ratio raw-Embree time / RFC time for
   the same number of rays on the same mesh (1.0 = no overhead beyond Embree itself);
-- each phase of the stage (sampling, RFC, approach search, Ferrari-Canny) with its
-  rays, and the whole stage (run_one) with the same ratio;
+- each phase of the stage (mesh checks, BVH build, sampling, RFC, approach search,
+  Ferrari-Canny) with its rays, and the whole stage (run_one) with the same ratio: raw
+  Embree time for exactly the rays the stage casts / stage time, with and without the
+  BVH build (reported separately) and with ferrari_canny on (default) and off;
 - time against face count and against S;
 - the stage on bundled pybullet_data objects (longest side 0.08 m).
 Times are the best of several repeats: the machine is shared.
@@ -34,7 +36,7 @@ from deformgrasp.geometry.gripper import find_approach  # noqa: E402
 from deformgrasp.geometry.raycast import RayCaster  # noqa: E402
 from deformgrasp.schemas.arrow import f32, i32, ragged, to_arrow  # noqa: E402
 from deformgrasp.stages import run_one  # noqa: E402
-from deformgrasp.stages.grasps import STAGE, GraspsParams  # noqa: E402
+from deformgrasp.stages.grasps import STAGE, GraspsParams, checked_mesh  # noqa: E402
 
 
 def blob(subdivisions: int = 5, radius: float = 0.02, seed: int = 0) -> trimesh.Trimesh:
@@ -145,6 +147,7 @@ def main() -> None:
 
     n = 1000 if args.quick else 2000
     gps, t, raw, t_build = rfc_throughput(mesh, n, 25, repeats)
+    t_build = min(t_build, best(lambda: RayCaster(mesh.vertices, mesh.faces), repeats)[0])
     rays = 2 * n * 25
     print(f"\nRFC scoring, S=25, {n} grasps, {rays} rays: {t * 1e3:.1f} ms -> "
           f"{gps:,.0f} RFC-scored grasps/s")
@@ -155,18 +158,26 @@ def main() -> None:
 
     rows, n_cand, caster = stage_phases(mesh, repeats)
     total_rays = sum(r[2] for r in rows)
+    t_check, _ = best(lambda: checked_mesh(mesh.vertices, mesh.faces), repeats)
     print(f"\nstage phases (default parameters, {n_cand} distinct candidates, 100 kept):")
+    print(f"  {'mesh checks':22s} {t_check * 1e3:8.1f} ms         0 rays")
+    print(f"  {'BVH build':22s} {t_build * 1e3:8.1f} ms         0 rays")
     for name, t, r in rows:
         print(f"  {name:22s} {t * 1e3:8.1f} ms  {r:8d} rays")
     t_stage, out = stage_seconds(mesh, repeats)
     raw_all = raw_embree_seconds(caster, total_rays, repeats)
     t_noeps, _ = stage_seconds(mesh, repeats, ferrari_canny=False)
-    print(f"  whole stage (run_one)  {t_stage * 1e3:8.1f} ms  {total_rays:8d} rays; raw Embree "
-          f"{raw_all * 1e3:.1f} ms; ratio raw/stage = {raw_all / t_stage:.2f}")
+    rest = t_stage - t_check - t_build - sum(r[1] for r in rows)
+    print(f"  {'rest (rows, ranking)':22s} {rest * 1e3:8.1f} ms")
+    print(f"  whole stage (run_one)  {t_stage * 1e3:8.1f} ms  {total_rays:8d} rays; raw Embree for "
+          f"the same rays {raw_all * 1e3:.1f} ms")
     print(f"    = {n_cand / t_stage:,.0f} candidates sampled + RFC-scored per s, "
           f"{len(out) / t_stage:,.0f} finished grasps per s")
-    print(f"  stage, ferrari_canny=False {t_noeps * 1e3:6.1f} ms; ratio raw/stage = "
-          f"{raw_all / t_noeps:.2f}; {n_cand / t_noeps:,.0f} candidates per s")
+    print(f"  stage, ferrari_canny=False {t_noeps * 1e3:6.1f} ms")
+    print("  ratio raw Embree / stage (target >= 0.25), same rays, same mesh, one core:")
+    print(f"    {'':34s} {'whole stage':>12s} {'minus BVH build':>16s}")
+    for label, t in (("defaults (ferrari_canny on)", t_stage), ("ferrari_canny=False", t_noeps)):
+        print(f"    {label:34s} {raw_all / t:12.2f} {raw_all / (t - t_build):16.2f}")
 
     print("\ntime vs face count (RFC of 1000 grasps, S=25; whole stage with defaults):")
     print(f"  {'faces':>7s} {'build ms':>9s} {'rfc ms':>8s} {'grasps/s':>9s} {'raw/rfc':>8s} "

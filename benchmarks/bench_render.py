@@ -48,7 +48,8 @@ def meshes_table(rel: str, oid: str) -> pa.Table:
     s = 0.1 / float((hi - lo).max())
     off = -(lo + hi) / 2 * s
     v = (m.vertices * s + off).astype(np.float32)
-    return pa.table(dict(object_id=pa.array([oid]), vertices=pa.array([v.tolist()], pa.list_(pa.list_(pa.float32(), 3))),
+    return pa.table(dict(object_id=pa.array([oid]),
+                         vertices=pa.array([v.tolist()], pa.list_(pa.list_(pa.float32(), 3))),
                          faces=pa.array([m.faces.astype(np.int32).tolist()], pa.list_(pa.list_(pa.int32(), 3))),
                          scale=pa.array([s]), offset=pa.array([off.tolist()], pa.list_(pa.float64(), 3))))
 
@@ -65,10 +66,11 @@ class Case:
         self.tables = {"meshes": meshes_table(rel, self.oid)}
         self.params, self.seed = params, seed
 
-    def stage(self) -> tuple[float, list[dict]]:
-        t = time.perf_counter()
+    def stage(self) -> tuple[float, float, list[dict]]:
+        """(wall s, process CPU s, rows) of one run_one."""
+        t, c = time.perf_counter(), time.process_time()
         rows = run_one(STAGE, self.row, self.tables, params=self.params, seed=self.seed, source_root=DATA)
-        return time.perf_counter() - t, rows
+        return time.perf_counter() - t, time.process_time() - c, rows
 
     def bare_setup(self) -> list[dict]:
         """Load the bodies (untimed) and build the stage's own getCameraImage arguments for every view."""
@@ -80,27 +82,58 @@ class Case:
         W, H = self.params.width, self.params.height
         return [scene.camera_args(K, c.T, W, H, c.near, c.far, c.light) for c in cams]
 
-    def bare(self) -> float:
+    def bare(self) -> tuple[float, float]:
+        """(wall s, process CPU s) of the getCameraImage calls alone."""
         calls = self.bare_setup()
         get_image = self.p.getCameraImage
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         for kw in calls:
             get_image(**kw)
-        return time.perf_counter() - t
+        return time.perf_counter() - t, time.process_time() - c
 
 
-def measure(rels, params: RenderParams, repeats: int):
-    """Per object best-of-`repeats` (stage s, bare s), alternating; plus one object's rows."""
+class Result:
+    """Sums over objects of per-object best-of-N times (wall and process CPU), stage and bare."""
+
+    def __init__(self, per_object, views):
+        self.per_object, self.views = per_object, views
+        self.n = views * len(per_object)
+        self.stage, self.bare, self.stage_cpu, self.bare_cpu = (sum(r[i] for r in per_object) for i in (1, 2, 3, 4))
+        self.rows = [row for r in per_object for row in r[5]]
+
+
+def measure(rels, params: RenderParams, repeats: int) -> Result:
+    """Per object best-of-`repeats` stage and bare times, the two alternating."""
     out = []
     for rel in rels:
         case = Case(rel, params)
         st, bt = [], []
         for _ in range(repeats):
-            t, rows = case.stage()
-            st.append(t)
+            w, c, rows = case.stage()
+            st.append((w, c))
             bt.append(case.bare())
-        out.append((rel, min(st), min(bt), rows))
-    return out
+        # the replay is the stage's own cameras: its view matrices are those of the stored extrinsics
+        from deformgrasp.geometry import camera
+
+        V = [kw["viewMatrix"] for kw in case.bare_setup()]
+        assert V == [camera.gl_matrix_list(camera.gl_view(np.asarray(r["extrinsics"]))) for r in rows]
+        out.append((rel, min(w for w, _ in st), min(w for w, _ in bt), min(c for _, c in st),
+                    min(c for _, c in bt), rows))
+    return Result(out, params.num_views)
+
+
+def zlib_share(rows, repeats: int = 3) -> float:
+    """Seconds per image of the three zlib compressions alone (re-encoding the rows' own images)."""
+    from deformgrasp.render_io import decode_png, finish_png, scanlines
+
+    lines = [scanlines(decode_png(r[k])) for r in rows for k in ("rgb", "depth", "mask")]
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for s in lines:
+            finish_png(s)
+        best = min(best, time.perf_counter() - t)
+    return best / len(rows)
 
 
 def load() -> str:
@@ -119,36 +152,38 @@ def main():
     measure(objs[:1], RenderParams(num_views=2), 1)  # warm-up: imports, client connection
 
     res = measure(objs, RenderParams(num_views=views), rep)
-    n = views * len(objs)
-    st, bt = sum(r[1] for r in res), sum(r[2] for r in res)
-    print(f"render stage 137x137: {len(objs)} objects x {views} views = {n} images, best of {rep} per object")
-    print(f"  stage (load + render + PNG + rows): {n / st:7.1f} images/s")
-    print(f"  bare getCameraImage loop          : {n / bt:7.1f} images/s")
-    print(f"  ratio stage / bare                : {bt / st:7.2f}  (target >= 0.80)")
-    print("  per object (ms): " + ", ".join(f"{Path(r).stem} {s * 1e3:.0f}/{b * 1e3:.0f}" for r, s, b, _ in res)
-          + "  (stage/bare)")
-    rows = [row for r in res for row in r[3]]
+    print(f"render stage 137x137: {len(objs)} objects x {views} views = {res.n} images, best of {rep} per object")
+    print(f"  stage (load + render + PNG + rows): {res.n / res.stage:7.1f} images/s")
+    print(f"  bare getCameraImage loop          : {res.n / res.bare:7.1f} images/s")
+    print(f"  ratio stage / bare                : {res.bare / res.stage:7.2f}  (target >= 0.80)")
+    print(f"  same in process CPU time          : {res.bare_cpu / res.stage_cpu:7.2f}  (less sensitive to other users)")
+    print("  per object ms (stage/bare): " + ", ".join(f"{Path(r[0]).stem} {r[1] * 1e3:.0f}/{r[2] * 1e3:.0f}"
+                                                    for r in res.per_object))
+    over = (res.stage - res.bare) / res.n
+    z = zlib_share(res.rows)
+    print(f"  stage overhead over bare: {over * 1e3:.2f} ms/image, of which zlib (3 PNGs) {z * 1e3:.2f} ms "
+          f"-> ratio ceiling with zlib as the only overhead {res.bare / (res.bare + z * res.n):.2f}")
     t = time.perf_counter()
-    tab = rows_to_table(get("renders"), rows)
+    tab = rows_to_table(get("renders"), res.rows)
     tt = time.perf_counter() - t
-    print(f"  rows_to_table (pipeline, not in stage time): {tt / len(rows) * 1e3:.2f} ms/image; "
-          f"{tab.nbytes / len(rows) / 1024:.1f} KiB/row")
+    print(f"  rows_to_table (pipeline, not in stage time): {tt / res.n * 1e3:.2f} ms/image; "
+          f"{tab.nbytes / res.n / 1024:.1f} KiB/row")
 
     # per-view cost alone: the marginal time of extra views on one loaded object (no per-object load)
     nv = 24 if a.quick else 96
-    (_, t1, _, _), = measure(["objects/mug.obj"], RenderParams(num_views=1), rep)
-    (_, tn, tb, _), = measure(["objects/mug.obj"], RenderParams(num_views=nv), rep)
-    per = (tn - t1) / (nv - 1)
-    print(f"  per view, mug 137px: stage {per * 1e3:.2f} ms, bare {tb / nv * 1e3:.2f} ms, "
-          f"per-view ratio {tb / nv / per:.2f}; per-object setup {max(t1 - per, 0) * 1e3:.1f} ms")
+    one = measure(["objects/mug.obj"], RenderParams(num_views=1), rep)
+    many = measure(["objects/mug.obj"], RenderParams(num_views=nv), rep)
+    per = (many.stage - one.stage) / (nv - 1)
+    print(f"  per view, mug 137px: stage {per * 1e3:.2f} ms, bare {many.bare / nv * 1e3:.2f} ms, "
+          f"per-view ratio {many.bare / nv / per:.2f}; per-object setup {max(one.stage - per, 0) * 1e3:.1f} ms")
 
     o = objs[:2] if a.quick else objs[:4]
-    print(f"size   stage img/s   bare img/s   ratio   ({len(o)} objects x {views} views, best of {max(rep - 2, 1)})")
+    r2 = rep
+    print(f"size   stage img/s   bare img/s   ratio   cpu ratio   ({len(o)} objects x {views} views, best of {r2})")
     for size in (137, 224, 512):
-        res = measure(o, RenderParams(num_views=views, width=size, height=size), max(rep - 2, 1))
-        n = views * len(o)
-        st, bt = sum(r[1] for r in res), sum(r[2] for r in res)
-        print(f"{size:4d}   {n / st:11.1f}   {n / bt:10.1f}   {bt / st:5.2f}")
+        res = measure(o, RenderParams(num_views=views, width=size, height=size), r2)
+        print(f"{size:4d}   {res.n / res.stage:11.1f}   {res.n / res.bare:10.1f}   {res.bare / res.stage:5.2f}"
+              f"   {res.bare_cpu / res.stage_cpu:9.2f}")
     print(f"after: {load()}")
 
 

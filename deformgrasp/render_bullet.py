@@ -3,6 +3,11 @@
 Owns: the process's pybullet connection (made once, reused for every object; the scene is
 cleared with resetSimulation between objects), the choice of renderer, turning VisualParts
 into bodies, and one getCameraImage call per view with an exact OpenCV camera.
+Textures reach pybullet as files (its only way): each image is written as an uncompressed BMP
+(lossless, ~6x cheaper than PNG both ways) to a temporary file in RAM (/dev/shm when there is
+one, else the system temp folder), loaded and deleted at once.
+getCameraImage holds the GIL for the whole render (measured), so other Python threads cannot
+overlap it except inside their own GIL-free calls.
 
 Renderer choice (`renderer` = auto | tiny | egl):
 - tiny: pybullet's CPU TinyRenderer; always available; deterministic.
@@ -96,17 +101,49 @@ class Lighting:
     shadow: bool = False
 
 
-class Scene:
-    """One object's parts loaded as static bodies in the process's client, rendered many times."""
+def _ram_dir() -> str | None:
+    """/dev/shm where it exists and is writable (files there never touch a disk), else None (system temp)."""
+    return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
 
-    def __init__(self, parts, texture_files: dict[int, str], renderer: str = "auto"):
+
+def load_texture(p, cid: int, image) -> int:
+    """pybullet texture id of a PIL image (pybullet loads textures from files only)."""
+    import tempfile
+
+    from .render_visual import write_texture
+
+    for folder in (_ram_dir(), None):
+        fd, path = tempfile.mkstemp(prefix="deformgrasp-tex-", suffix=".bmp", dir=folder)
+        os.close(fd)
+        try:
+            write_texture(image, path)
+            return p.loadTexture(path, physicsClientId=cid)
+        except OSError:
+            if folder is None:
+                raise  # the RAM folder may be full (small /dev/shm): retried in the system temp folder
+        finally:
+            os.unlink(path)
+
+
+class Scene:
+    """One object's parts loaded as static bodies in the process's client, rendered many times.
+
+    Textures: `texture_files` {id(image): file} when given, else each part's image is written to a
+    temporary file, loaded and deleted (load_texture), one at a time.
+    """
+
+    def __init__(self, parts, texture_files: dict[int, str] | None = None, renderer: str = "auto"):
         import pybullet as p
 
         self.p = p
         self.cid, self.renderer = client(renderer)
         p.resetSimulation(physicsClientId=self.cid)  # drop the previous object's bodies and textures
         self.bodies = []
-        textures = {k: p.loadTexture(f, physicsClientId=self.cid) for k, f in texture_files.items()}
+        textures = {k: p.loadTexture(f, physicsClientId=self.cid) for k, f in (texture_files or {}).items()}
+        if texture_files is None:
+            for part in parts:
+                if part.texture is not None and id(part.texture) not in textures:
+                    textures[id(part.texture)] = load_texture(p, self.cid, part.texture)
         for part in parts:
             kw = dict(vertices=part.vertices.tolist(), indices=part.faces.reshape(-1).tolist(),
                       normals=part.normals.tolist())

@@ -5,7 +5,9 @@ Encodings (also in the `renders` schema docs):
 - depth : 16-bit greyscale PNG of z-depth in units of DEPTH_UNIT_M (0.1 mm; 65535 = 6.5535 m);
           0 = no surface. z-depth is the camera-frame z (along the optical axis), not the ray length.
 - mask  : 8-bit greyscale PNG, 255 = object, 0 = background.
-PNGs are written by `encode_png` (Up filter, zlib level 1, Z_RLE): cheap next to the render itself.
+PNGs are written by `encode_png` (Up filter, zlib level 1, Z_RLE). The stage's per-view paths
+(`rgb_scanlines`, `depth_scanlines` + `finish_png`) give the same bytes with fewer numpy passes; at
+137 px the three zlib calls (~0.25 ms) are the largest cost after the render itself (~1.1-1.4 ms).
 """
 from __future__ import annotations
 
@@ -86,7 +88,10 @@ def depth_scanlines(depth_m: np.ndarray, valid: np.ndarray) -> tuple[Scanlines, 
     Valid pixels: rint(depth / DEPTH_UNIT_M) clipped to [1, 65535]; others 0.
     """
     valid = np.asarray(valid, bool)
-    q = np.asarray(depth_m) / DEPTH_UNIT_M  # a fresh array, rounded and clipped in place
+    depth_m = np.asarray(depth_m)
+    if depth_m.dtype.kind != "f":
+        depth_m = depth_m.astype(np.float64)
+    q = np.divide(depth_m, depth_m.dtype.type(DEPTH_UNIT_M))  # a fresh array, rounded and clipped in place
     np.rint(q, out=q)
     clipped = bool(np.max(q, where=valid, initial=0) > 65535)
     np.clip(q, 1, 65535, out=q)
@@ -126,41 +131,6 @@ def depth_to_png(depth_m: np.ndarray, valid: np.ndarray) -> tuple[bytes, bool]:
     """depth_m (H, W) float metres, valid (H, W) bool -> (16-bit PNG bytes, True if any depth was clipped)."""
     s, clipped = depth_scanlines(depth_m, valid)
     return finish_png(s), clipped
-
-
-class PngWriter:
-    """Compresses batches of Scanlines, on a background thread when `threaded`.
-
-    pybullet's getCameraImage keeps the GIL, but zlib releases it: a view's three PNGs are
-    compressed while the next view renders. Results come back in submission order; the bytes
-    are the same as finish_png's in the calling thread. One thread per process (made lazily,
-    remade after a fork).
-    """
-
-    _pools: dict = {}
-
-    def __init__(self, threaded: bool = True):
-        self.pool = None
-        if threaded:
-            import os
-            from concurrent.futures import ThreadPoolExecutor
-
-            pid = os.getpid()
-            if pid not in PngWriter._pools:
-                PngWriter._pools[pid] = ThreadPoolExecutor(1, thread_name_prefix="png")
-            self.pool = PngWriter._pools[pid]
-        self.jobs: list = []
-
-    def submit(self, images: Sequence[Scanlines]) -> None:
-        images = tuple(images)
-        if self.pool is None:
-            self.jobs.append([finish_png(s) for s in images])
-        else:
-            self.jobs.append(self.pool.submit(lambda: [finish_png(s) for s in images]))
-
-    def results(self) -> list[list[bytes]]:
-        """Per submitted batch, its PNG bytes (waits for the thread)."""
-        return [j if isinstance(j, list) else j.result() for j in self.jobs]
 
 
 def decode_png(b: bytes) -> np.ndarray:

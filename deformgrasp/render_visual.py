@@ -210,18 +210,22 @@ def load_visual(path: Path, root: Path, scale: float, offset: np.ndarray, warn: 
     return parts
 
 
-def texture_files(parts: list[VisualPart], folder: Path) -> dict[int, str]:
-    """Write each distinct texture image once under `folder` (pybullet loads textures by file).
+def write_texture(image, path: str | Path) -> None:
+    """Write a texture image as an uncompressed 24-bit BMP, the cheapest file pybullet reads.
 
-    Returns {id(image): file path}. The files are uncompressed 24-bit BMP: lossless like PNG (the
-    renderer gets the very same RGB pixels), but writing and reading them is ~6x cheaper than a
-    re-encoded PNG (duck 512^2: 3 ms instead of 20 ms); they are read once and deleted.
+    Lossless like PNG (the renderer gets the very same RGB pixels), but writing and reading it is
+    ~6x cheaper than a re-encoded PNG (duck 512^2: ~3 ms instead of ~20 ms).
     """
+    img = image if image.mode == "RGB" else image.convert("RGB")
+    img.save(path, format="BMP")
+
+
+def texture_files(parts: list[VisualPart], folder: Path) -> dict[int, str]:
+    """Write each distinct texture image once under `folder` (see write_texture); {id(image): file path}."""
     out: dict[int, str] = {}
     for p in parts:
         if p.texture is not None and id(p.texture) not in out:
             f = os.path.join(folder, f"tex{len(out)}.bmp")
-            img = p.texture if p.texture.mode == "RGB" else p.texture.convert("RGB")
-            img.save(f, format="BMP")
+            write_texture(p.texture, f)
             out[id(p.texture)] = f
     return out

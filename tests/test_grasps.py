@@ -113,7 +113,7 @@ def test_first_hit_agrees_with_trimesh_ray_engine():
 @pytest.fixture(scope="module")
 def duck_rows():
     mesh = bundled("duck_vhacd.obj")
-    return mesh, run(mesh, "duck")
+    return mesh, run(mesh, "duck", ferrari_canny=True)  # the optional metric, checked here
 
 
 def test_stage_rows_fit_the_schema_and_conventions(duck_rows):

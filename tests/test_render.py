@@ -13,7 +13,8 @@ from scipy.ndimage import binary_dilation
 
 from deformgrasp.geometry import camera
 from deformgrasp.pipeline.rows import rows_to_table, table_to_rows
-from deformgrasp.render_io import back_project, contact_sheet, decode_view
+from deformgrasp.render_io import (back_project, contact_sheet, decode_png, decode_view, depth_to_png,
+                                  encode_png, encode_rgb_png)
 from deformgrasp.schemas import get
 from deformgrasp.stages import BadInput, run_one
 from deformgrasp.stages.render import STAGE, RenderParams
@@ -256,3 +257,22 @@ def test_contact_sheet_writes_png(rendered, tmp_path):
     out = contact_sheet(rows, tmp_path / "sheet.png", columns=3)
     img = Image.open(out)
     assert img.size[0] > 3 * 137 and img.size[1] > 2 * 3 * 137
+
+
+def test_fast_png_encoders_match_the_plain_definition():
+    """encode_rgb_png / depth_to_png (the stage's per-view fast paths) give the very bytes of the plain
+    numpy definition of each image, and decode back to it."""
+    rng = np.random.default_rng(7)
+    for h, w in [(137, 137), (31, 57), (1, 9)]:
+        rgba = rng.integers(0, 256, (h, w, 4), dtype=np.uint8)
+        rgba[: h // 2] = 9  # flat runs as well as noise
+        mask = rng.random((h, w)) < 0.4
+        bg = np.array([10, 20, 30], np.uint8)
+        want = np.where(mask[..., None], rgba[..., :3], bg)
+        assert encode_rgb_png(rgba, mask, bg) == encode_png(want)
+        assert np.array_equal(decode_png(encode_rgb_png(rgba, mask, bg)), want)
+        depth = (rng.random((h, w)) * 8).astype(np.float32)  # up to 8 m: some clip at 6.5535 m
+        q = np.where(mask, np.clip(np.rint(depth / 1e-4), 1, 65535), 0).astype(np.uint16)
+        png, clipped = depth_to_png(depth, mask)
+        assert png == encode_png(q) and np.array_equal(decode_png(png), q)
+        assert clipped == bool((np.rint(depth / 1e-4)[mask] > 65535).any())

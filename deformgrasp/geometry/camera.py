@@ -112,7 +112,10 @@ def gl_matrix_list(M: np.ndarray) -> list[float]:
 def linear_depth(zbuf: np.ndarray, near: float, far: float) -> np.ndarray:
     """OpenGL depth-buffer values in [0, 1] -> z-depth in metres, same shape (float32)."""
     z = np.asarray(zbuf, dtype=np.float32)  # float32 is exact enough (1e-7 relative) and twice as fast
-    return np.float32(far * near) / (np.float32(far) - np.float32(far - near) * z)
+    # far * near / (far - (far - near) * z), in float32, in one buffer
+    d = np.multiply(z, np.float32(far - near))
+    np.subtract(np.float32(far), d, out=d)
+    return np.divide(np.float32(far * near), d, out=d)
 
 
 def project(points: np.ndarray, K: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -11,6 +11,10 @@ Method (unsigned distance + flood fill, in the spirit of ManifoldPlus):
 2. Otherwise build a grid of pitch h = longest side / `resolution`, compute the exact
    unsigned distance d to the input surface on the grid nodes near it, and flood the
    nodes with d > r (r = `barrier` * h) from the padded border: that is "outside".
+   Distances come from `VoxelTriangles` (each triangle listed in the voxels it meets;
+   exact point-triangle distances to the triangles of a node's 8 voxels, no samples)
+   for meshes with few triangles per cell², else from `SurfaceDistance` (a k-d tree of
+   surface samples naming candidate triangles), which is cheaper for dense meshes.
    Winding numbers and ray parity are never used, so open surfaces, single-sided sheets,
    inconsistent winding, loose parts, internal faces and self-intersections all work:
    every node the flood cannot reach is inside.
@@ -19,8 +23,13 @@ Method (unsigned distance + flood fill, in the spirit of ManifoldPlus):
    moved back to its closest surface point plus `half_thickness` * h along the way it
    came, so a thin sheet becomes a solid 2 * half_thickness * h thick instead of
    vanishing, and the fidelity of a closed shape is that of the projection.
-Every result is re-validated (trimesh `is_volume` and manifold3d); when decimation or
-projection breaks it the step is relaxed, and a coarser grid is the last resort.
+Every result is re-validated (trimesh `is_volume` and manifold3d, `check_volume`, once
+per attempt); when decimation or projection breaks it the step is relaxed, and a
+coarser grid is the last resort.
+
+Cost at 128 (one core): 0.2-0.6 s for most sources (benchmarks/bench_geometry_watertight.py);
+the distance band is O(surface cells x triangles per voxel), marching cubes and the flood
+are O(grid), decimation O(marching-cubes faces).
 """
 from __future__ import annotations
 
@@ -76,12 +85,14 @@ def _manifold_ok(v: np.ndarray, f: np.ndarray):
     return man if man.status() == manifold3d.Error.NoError and not man.is_empty() else None
 
 
-def clean_mesh(vertices: np.ndarray, faces: np.ndarray, max_input_faces: int | None = None):
+def clean_mesh(vertices: np.ndarray, faces: np.ndarray, max_input_faces: int | None = None, winding: bool = True):
     """Validated, merged copy of a raw mesh.
 
     vertices : (n, 3) float, faces : (m, 3) int  ->  (n', 3) float64, (m', 3) int64
     Merges equal vertices, drops zero-area and duplicate faces. Raises MeshInputError for
     what no cleaning can save (NaN, bad indices, too many faces, nothing left).
+    winding : also make the winding consistent (trimesh's fix_normals; slow on big open
+    meshes). Without it the faces are the same up to the orientation of some of them.
     """
     import trimesh
 
@@ -100,7 +111,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, max_input_faces: int | N
     f = f.astype(np.int64)
     if f.min() < 0 or f.max() >= len(v):
         raise MeshInputError(f"face indices outside 0..{len(v) - 1}")
-    v, f = _tidy(v, f)
+    v, f = _tidy(v, f, winding)
     if len(f) == 0:
         raise MeshInputError(f"all {len(faces)} faces have zero area")
     if not np.ptp(v, axis=0).max() > 0:
@@ -108,11 +119,18 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, max_input_faces: int | N
     return v, f
 
 
-def _tidy(v, f):
-    """Merge coincident vertices, drop degenerate and duplicate faces and unused vertices."""
+def _tidy(v, f, winding: bool = True):
+    """Merge coincident vertices, drop degenerate and duplicate faces and unused vertices
+    (and, with `winding`, fix the winding: trimesh's validate)."""
     import trimesh
 
-    m = trimesh.Trimesh(v, f, process=True, validate=True)
+    if winding:
+        m = trimesh.Trimesh(v, f, process=True, validate=True)
+    else:  # trimesh's process(validate=True) without its fix_normals: same faces, same order
+        m = trimesh.Trimesh(v, f, process=False)
+        m.update_faces(m.unique_faces() & m.nondegenerate_faces())
+        m.remove_infinite_values()
+        m.merge_vertices()
     m.remove_unreferenced_vertices()
     return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
 
@@ -416,7 +434,7 @@ def _grid(lo: np.ndarray, hi: np.ndarray, pitch: float, pad: int = 3):
 
 
 def surface_distance(vertices: np.ndarray, faces: np.ndarray, lo: np.ndarray, hi: np.ndarray, pitch: float,
-                     sample_spacing: float = 0.7, dense: float = 2.0):
+                     sample_spacing: float = 0.7, dense: float = 0.2):
     """The distance structure for the grid of `pitch` over (lo, hi).
 
     `VoxelTriangles` (exact, no samples) when the mesh has at most `dense` triangles per
@@ -617,8 +635,13 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 1
     import trimesh
 
     n_in = int(len(faces))
-    v, f = clean_mesh(vertices, faces, max_input_faces)
+    # Winding matters only to a mesh that is already closed (the flood fill uses unsigned
+    # distances), and fixing it is the slow part of cleaning big open meshes: fix it only then.
+    v, f = clean_mesh(vertices, faces, max_input_faces, winding=False)
     mesh = trimesh.Trimesh(v, f, process=False)
+    if mesh.is_watertight:
+        v, f = clean_mesh(vertices, faces, max_input_faces)
+        mesh = trimesh.Trimesh(v, f, process=False)
     info = dict(num_input_faces=n_in, num_components=int(trimesh.graph.connected_components(
         mesh.face_adjacency, nodes=np.arange(len(f)), min_len=1).__len__()), moved_back_partly=0)
 

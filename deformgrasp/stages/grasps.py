@@ -15,8 +15,10 @@ A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
 - O(K·A·V) for the vertex half of the collision test (vectorised, one GEMM per round);
 - Ferrari-Canny: one 6-D qhull per kept grasp (~0.3 ms each, 25-30 ms per object, often
   the largest single share; `ferrari_canny: false` skips it);
-- mesh checks (watertight, volume, centre of mass) O(F).
-Measured on one core: 60-120 ms per object with defaults (benchmarks/bench_grasps.py).
+- mesh checks (watertight + consistent winding from sorted directed edges, volume,
+  centre of mass) O(F log F), ~1 ms at 20k faces; trimesh's checks only when they fail,
+  for the message.
+Measured on one core: 60-100 ms per object with defaults (benchmarks/bench_grasps.py).
 Every random choice comes from `obj.rng`, so a seed gives identical rows.
 """
 from __future__ import annotations
@@ -83,8 +85,10 @@ class GraspsParams(Params):
                               "(Dex-Net tries 32 rotations; 16 halves the worst-case rays)")
     collision_spacing: float = Field(
         0.0025, gt=0, description="ray grid spacing of the swept-gripper collision test, m")
+    # Optional, as the issue asks: one qhull per kept grasp costs about as much as all the
+    # ray casting of the stage together; `--set grasps.ferrari_canny=true` turns it on.
     ferrari_canny: bool = Field(
-        True,
+        False,
         description="compute Ferrari-Canny epsilon of kept grasps (one qhull each); NaN when off")
     num_cone_faces: int = Field(
         8, ge=3, description="friction-cone edges for Ferrari-Canny (Dex-Net 8)")
@@ -100,8 +104,39 @@ class GraspsParams(Params):
                       self.sigma_object_rot, self.sigma_friction)
 
 
+def closed_volume(vertices: np.ndarray, faces: np.ndarray):
+    """(volume, centre of mass (3,)) of a watertight, consistently wound mesh of positive
+    volume (trimesh's `is_volume`), or None when it is not one.
+
+    vertices (V, 3) float64, faces (F, 3) int64 (indices already checked). Watertight and
+    consistently wound together mean: every directed edge occurs once and so does its
+    reverse. O(F log F) with three sorts, no trimesh caches (several times faster).
+    """
+    v, f = vertices, faces
+    if ((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])).any():
+        return None  # a face with a repeated vertex: leave the verdict to trimesh
+    n = np.int64(len(v))
+    a, b, c = f[:, 0], f[:, 1], f[:, 2]
+    fwd = np.sort(np.concatenate([a * n + b, b * n + c, c * n + a]))
+    if (fwd[1:] == fwd[:-1]).any():
+        return None
+    if not np.array_equal(fwd, np.sort(np.concatenate([b * n + a, c * n + b, a * n + c]))):
+        return None
+    ref = 0.5 * (v.min(axis=0) + v.max(axis=0))  # apex of the tetrahedra, for accuracy
+    p0, p1, p2 = v[a] - ref, v[b] - ref, v[c] - ref
+    six = np.einsum("ij,ij->i", p0, np.cross(p1, p2))  # 6 x signed tetrahedron volumes
+    vol = float(six.sum()) / 6.0
+    if not (np.isfinite(vol) and vol > 0.0):
+        return None
+    com = ref + (six[:, None] * (p0 + p1 + p2)).sum(axis=0) / (4.0 * six.sum())
+    return vol, com
+
+
 def checked_mesh(vertices, faces, warn=lambda m: None):
-    """The meshes row as a closed, outward-wound trimesh volume, or BadInput naming why not."""
+    """The meshes row as a closed, outward-wound trimesh volume, or BadInput naming why not.
+
+    Returns the trimesh and its centre of mass (3,) float64.
+    """
     import trimesh
 
     v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
@@ -113,6 +148,13 @@ def checked_mesh(vertices, faces, warn=lambda m: None):
     if f.min() < 0 or f.max() >= len(v):
         raise BadInput(f"mesh faces index vertices outside 0..{len(v) - 1}")
     mesh = trimesh.Trimesh(v, f, process=False)
+    fast = closed_volume(v, f)
+    if fast is not None:  # the common case: a closed volume as written; skip trimesh's checks
+        tri = v[f]
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        if np.isfinite(area).all() and area.sum() > 0:
+            _warn_degenerate(area, warn)
+            return mesh, fast[1]
     if not mesh.is_watertight:
         merged = mesh.copy()
         merged.merge_vertices()
@@ -130,11 +172,15 @@ def checked_mesh(vertices, faces, warn=lambda m: None):
         why = (f"its volume is {vol:.3g} m^3 (inside out?)" if vol <= 0
                else "its faces are not consistently wound")
         raise BadInput(f"mesh is watertight but not a volume: {why}; outward normals are undefined")
+    _warn_degenerate(area, warn)
+    return mesh, np.asarray(mesh.center_mass, dtype=np.float64)
+
+
+def _warn_degenerate(area: np.ndarray, warn) -> None:
     degenerate = int((area <= 1e-12 * area.sum()).sum())
     if degenerate > 0.01 * len(area):
         warn(f"{degenerate} of {len(area)} faces have ~zero area "
              "(ignored: never sampled, ray hits on them rejected)")
-    return mesh
 
 
 def _no_grasps_reason(mesh, stats: dict, p: GraspsParams) -> str:
@@ -154,8 +200,10 @@ def _no_grasps_reason(mesh, stats: dict, p: GraspsParams) -> str:
 
 def grasps(obj: ObjectInput, p: GraspsParams) -> list[dict]:
     row = obj.row("meshes")
-    mesh = checked_mesh(row["vertices"], row["faces"], obj.warn)
-    extent = float(mesh.extents.max())
+    mesh, com = checked_mesh(row["vertices"], row["faces"], obj.warn)
+    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+    extents = hi - lo
+    extent = float(extents.max())
     if extent < p.min_width:
         raise BadInput(f"object is {extent:.3g} m across, smaller than "
                        f"grasps.min_width={p.min_width:g} m")
@@ -180,7 +228,6 @@ def grasps(obj: ObjectInput, p: GraspsParams) -> list[dict]:
     if len(order) < p.num_grasps:
         obj.warn(f"only {len(order)} distinct antipodal grasps found (num_grasps={p.num_grasps})")
 
-    com = np.asarray(mesh.center_mass, dtype=np.float64)
     approach, free, _ = find_approach(caster, g["center"], g["axis"], p.gripper(), p.n_approaches,
                                       p.collision_spacing, toward=com)
     pose = grasp_pose(g["center"], g["axis"], approach)
@@ -188,7 +235,7 @@ def grasps(obj: ObjectInput, p: GraspsParams) -> list[dict]:
     fc = force_closure(*contacts, mu)
     if p.ferrari_canny:
         eps = ferrari_canny(*contacts, mu, p.num_cone_faces, p.soft_finger_radius,
-                            1.0 / float(np.median(mesh.extents)), com)
+                            1.0 / float(np.median(extents)), com)
     else:
         eps = np.full(len(order), np.nan)
 

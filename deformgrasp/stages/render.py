@@ -18,10 +18,9 @@ mask are set to background_rgb (white), so the renderer's own clear colour never
 """
 from __future__ import annotations
 
-import os
-import tempfile
+import gc
+from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -132,10 +131,11 @@ def plan_views(views: np.ndarray, centre: np.ndarray, diag: float, radius: float
 
     ldir = np.asarray(params.light_direction, np.float64)
     ldir = ldir / np.linalg.norm(ldir)
+    views = np.asarray(views, np.float64).reshape(-1, 3)
+    dists = views[:, 2] * params.max_distance_diagonals * diag
+    eyes = centre + camera.spherical_eye(views[:, 0], views[:, 1], dists, axis)  # elementwise: as one by one
     cams = []
-    for az, el, ratio in views:
-        dist = ratio * params.max_distance_diagonals * diag
-        eye = centre + camera.spherical_eye(az, el, dist, axis)
+    for (az, el, _), dist, eye in zip(views.tolist(), dists.tolist(), eyes):
         T = camera.look_at(eye, centre, up)
         near, far = max(dist - radius, 0.01 * dist), dist + radius
         world_light = T[:3, :3].T @ ldir if params.light_frame == "camera" else ldir
@@ -174,18 +174,34 @@ def _prepare(obj: ObjectInput, params: RenderParams, warn):
     return parts, plan_views(views, centre, diag, radius, axis, up, params), K
 
 
-def load_scene(parts, params: RenderParams, scratch=None):
-    """The parts as bodies in this process's pybullet client (textures go through a temporary file)."""
+def load_scene(parts, params: RenderParams):
+    """The parts as bodies in this process's pybullet client (render_bullet.Scene)."""
     from ..render_bullet import Scene
-    from ..render_visual import texture_files
 
-    if not any(p.texture is not None for p in parts):
-        return Scene(parts, {}, params.renderer)
-    with tempfile.TemporaryDirectory(dir=scratch) as tmp:
-        return Scene(parts, texture_files(parts, Path(tmp)), params.renderer)
+    return Scene(parts, None, params.renderer)
+
+
+@contextmanager
+def _gc_paused():
+    """No cyclic GC passes meanwhile: loading a mesh allocates ~10^4 lists (trimesh parsing, the
+    vertex lists pybullet takes), which set off collections that each walk every live object of
+    the process (~2x10^5 with trimesh and scipy loaded); the duck's scene took 10 ms with, 5 without.
+    Nothing here makes reference cycles that must die early; collection resumes afterwards."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
+    with _gc_paused():
+        return _render(obj, params)
+
+
+def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
     from ..render_bullet import ZBUF_HIT
 
     warnings: list[str] = []
@@ -198,21 +214,20 @@ def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
     parts, cams, K = _prepare(obj, params, warn)
     W, H = params.width, params.height
     bg = np.asarray(params.background_rgb, np.uint8)
-    scene = load_scene(parts, params, obj.scratch)
-    writer = render_io.PngWriter(threaded=os.environ.get("DEFORMGRASP_PNG_THREAD", "1") != "0")
+    scene = load_scene(parts, params)
+    rows = []
     clipped = False
-    for cam in cams:
+    for i, cam in enumerate(cams):
         rgba, zbuf, seg = scene.render(K, cam.T, W, H, cam.near, cam.far, cam.light)
         mask = seg >= 0
         depth, c = render_io.depth_scanlines(camera.linear_depth(zbuf, cam.near, cam.far), zbuf < ZBUF_HIT)
         clipped |= c
-        # the renderer's clear colour never shows: outside the mask is background_rgb
-        writer.submit((render_io.rgb_scanlines(rgba, mask, bg), depth,
-                       render_io.scanlines(mask.view(np.uint8) * np.uint8(255))))
-    rows = [dict(object_id=obj.object_id, view=i, rgb=rgb, depth=depth, mask=mask, intrinsics=K, extrinsics=cam.T,
-                 azimuth_deg=cam.azimuth_deg, elevation_deg=cam.elevation_deg, distance=cam.distance, width=W,
-                 height=H, renderer=scene.renderer, warnings=None)
-            for i, (cam, (rgb, depth, mask)) in enumerate(zip(cams, writer.results()))]
+        rows.append(dict(object_id=obj.object_id, view=i,
+                         rgb=render_io.encode_rgb_png(rgba, mask, bg),  # the renderer's clear colour never shows
+                         depth=render_io.finish_png(depth),
+                         mask=render_io.encode_png(mask.view(np.uint8) * np.uint8(255)), intrinsics=K,
+                         extrinsics=cam.T, azimuth_deg=cam.azimuth_deg, elevation_deg=cam.elevation_deg,
+                         distance=cam.distance, width=W, height=H, renderer=scene.renderer, warnings=None))
     if clipped:
         warn("depth beyond 6.5535 m was clipped to 65535 in the 16-bit depth PNG")
     for r in rows:

@@ -33,7 +33,7 @@ def train(dataset_dir, out_dir, config=None, log_fn=_say) -> Path:
     from .config import load_config
     from .data import load, manifest_sha256
     from .deformnet import train_deformnet
-    from .retrieval import TemplateIndex, embed, train_embedding
+    from .retrieval import TemplateIndex, embed, object_views, train_embedding
 
     cfg = load_config(config)
     torch.manual_seed(cfg.seed)
@@ -45,21 +45,30 @@ def train(dataset_dir, out_dir, config=None, log_fn=_say) -> Path:
         raise ValueError(f"need at least 3 train-split objects, found {len(train_ids)}")
     views = min(len(objects[i].images) for i in train_ids)
     t0 = time.perf_counter()
-    retr, rlosses = train_embedding(np.stack([objects[i].images[:views] for i in train_ids]), cfg, log_fn)
+    retr, rlosses = train_embedding(np.stack([objects[i].images[:views] for i in train_ids]), cfg, log_fn,
+                                    np.stack([object_views(objects[i])[:views] for i in train_ids]))
     t1 = time.perf_counter()
     # Held-out pairs for DeformNet's model selection: validation objects (never test ones) with the
     # template retrieval gives them.
     index = TemplateIndex.build(retr, {i: objects[i] for i in train_ids}, cfg.torch_device())
     held = {}
     for i in sorted(o for o in objects if objects[o].split == "val"):
-        q = embed(retr, objects[i].images[:1], cfg.torch_device())[0]
+        q = embed(retr, objects[i].images[:1], cfg.torch_device(), object_views(objects[i])[:1])[0]
         held[i] = index.pick(q, cfg.k, cfg.pick, seed_key=i)
-    deform, history = train_deformnet(objects, cfg, log_fn, held_out=held or None)
+    # DeformNet's training templates include what retrieval returns for each training shape's views
+    # (itself excluded), the kind of imperfect template it will deform at test time.
+    retrieved = {}
+    for i in train_ids:
+        nv = min(4, len(objects[i].images))
+        qs = embed(retr, objects[i].images[:nv], cfg.torch_device(), object_views(objects[i])[:nv])
+        retrieved[i] = sorted({t for q in qs for t in index.query(q, cfg.k, exclude=i)[0]})
+    deform, history = train_deformnet(objects, cfg, log_fn, held_out=held or None, retrieved=retrieved)
     t2 = time.perf_counter()
     ratios = [objects[i].cameras[:, 0].mean() / float(np.ptp(objects[i].points, 0).max()) for i in train_ids]
     ckpt = dict(config=cfg.to_dict(), dataset_manifest_sha256=manifest_sha256(dataset_dir), dataset_dir=str(dataset_dir),
                 template_ids=train_ids, retrieval=retr.state_dict(), deformnet=deform.state_dict(),
                 retrieval_losses=rlosses, deform_history=history, camera_distance_ratio=float(np.median(ratios)),
+                camera_distance_median=float(np.median(np.concatenate([objects[i].cameras[:, 0] for i in train_ids]))),
                 seconds=dict(retrieval=t1 - t0, deformnet=t2 - t1),
                 seconds_per_epoch=dict(retrieval=(t1 - t0) / max(cfg.retrieval_epochs, 1),
                                        deformnet=(t2 - t1) / max(cfg.deform_epochs, 1)))
@@ -76,12 +85,12 @@ def load_checkpoint(checkpoint, dataset_dir=None):
     from .config import load_config
     from .data import manifest_sha256
     from .deformnet import build_model
-    from .retrieval import ImageEncoder
+    from .retrieval import RetrievalNet
 
     ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
     cfg = load_config(ckpt["config"])
     dev = cfg.torch_device()
-    retr = ImageEncoder(cfg.embed_dim)
+    retr = RetrievalNet(cfg.embed_dim)
     retr.load_state_dict(ckpt["retrieval"])
     net = build_model(cfg)
     net.load_state_dict(ckpt["deformnet"])
@@ -106,7 +115,8 @@ def transfer(checkpoint, dataset_dir, query):
 
     from ..pipeline.hashing import object_seed
     from ..schemas import arrow as A
-    from .data import _decode_resize, grasp_settings
+    from .data import (DEFAULT_FOV_DEG, _decode_resize, absolute_view_features, grasp_settings, mask_from_rgb,
+                       object_silhouettes, silhouette_features)
     from .retrieval import TemplateIndex, embed
     from .transfer import deform, transfer_grasps
 
@@ -123,14 +133,15 @@ def transfer(checkpoint, dataset_dir, query):
     else:
         v = min(cfg.eval_view, len(target.images) - 1)
         image, qid = target.images[v], target.object_id
-    q = embed(models["retrieval"], image[None], dev)[0]
+    if target is not None:
+        camera, sil = target.cameras[v], object_silhouettes(target)[v]
+    else:  # a bare image has no camera: the training views' typical distance, 30 degrees up; silhouette from the RGB
+        camera = np.array([ckpt.get("camera_distance_median", 0.5), 0.0, np.radians(30.0)], np.float32)
+        m = mask_from_rgb(image)
+        sil = silhouette_features(m, 0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), camera[0])
+    q = embed(models["retrieval"], image[None], dev, absolute_view_features(camera, sil)[None])[0]
     sid = index.pick(q, cfg.k, cfg.pick, seed_key=qid, exclude=qid)
     S = templates[sid]
-    if target is not None:
-        camera = target.cameras[v]
-    else:  # no camera given with a bare image: the training views' typical distance for a shape of the template's size
-        camera = np.array([ckpt["camera_distance_ratio"] * float(np.ptp(S.points, 0).max()), 0.0, np.radians(30.0)])
-    sil = target.silhouettes[v] if target is not None and target.silhouettes is not None else None
     offsets, box = deform(models["deformnet"], S, image, camera, cfg, sil)
     rng = np.random.default_rng(object_seed(cfg.seed, "transfer", qid))
     if target is not None:

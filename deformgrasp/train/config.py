@@ -20,6 +20,7 @@ class TrainConfig:
     retrieval_epochs: int = 30
     retrieval_lr: float = 1e-3
     retrieval_shapes_per_batch: int = 16
+    retrieval_views_per_shape: int = 8  # views of each shape in a batch, drawn at random each epoch
     k: int = 5  # K nearest templates at query time
     pick: str = "nearest"  # nearest | random (the paper's random one of K, seeded by the query id)
     # DeformNet

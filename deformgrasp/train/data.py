@@ -214,3 +214,25 @@ def camera_features(cameras: np.ndarray, template_size):
     s = torch.as_tensor(np.asarray(template_size, np.float32))
     d = torch.log(torch.clamp(c[..., 0], min=1e-6) / s)
     return torch.stack([d, torch.sin(c[..., 1]), torch.cos(c[..., 1]), torch.sin(c[..., 2]), torch.cos(c[..., 2])], -1)
+
+
+VIEW_FEATURES = 10
+
+
+def object_silhouettes(obj) -> np.ndarray:
+    """(views, SIL_DIM) silhouette features of an ObjectData (measured on its RGB when the table had no mask)."""
+    if obj.silhouettes is not None:
+        return obj.silhouettes
+    f = 0.5 * obj.images.shape[2] / np.tan(np.radians(DEFAULT_FOV_DEG) / 2)
+    return np.stack([silhouette_features(mask_from_rgb(im), f, c[0]) for im, c in zip(obj.images, obj.cameras)])
+
+
+def absolute_view_features(cameras: np.ndarray, silhouettes: np.ndarray) -> np.ndarray:
+    """(..., 3) cameras, (..., SIL_DIM) silhouettes -> (..., VIEW_FEATURES) float32, in absolute units:
+    log(distance m), sin/cos azimuth, sin/cos elevation, log(silhouette width, height, sqrt(area) m),
+    silhouette centroid offset (m) scaled by 10."""
+    c = np.asarray(cameras, np.float32)
+    s = np.asarray(silhouettes, np.float32)
+    return np.concatenate([np.log(np.maximum(c[..., :1], 1e-6)), np.sin(c[..., 1:2]), np.cos(c[..., 1:2]),
+                           np.sin(c[..., 2:3]), np.cos(c[..., 2:3]), np.log(np.maximum(s[..., :3], 1e-6)),
+                           10 * s[..., 3:5]], -1).astype(np.float32)

@@ -209,8 +209,13 @@ def build_model(cfg) -> "DeformNet":
     return DeformNet(cfg.lattice, modes=cfg.modes, dropout=cfg.dropout)
 
 
-def train_deformnet(objects: dict, cfg, log=print, held_out: dict | None = None):
+def train_deformnet(objects: dict, cfg, log=print, held_out: dict | None = None,
+                    retrieved: dict[str, list[str]] | None = None):
     """Train on the training split of `objects`. Returns (model, history: list of dict(epoch, train, held_out)).
+
+    Each training target's templates: its `train_template_k` nearest other training shapes by
+    Chamfer distance, plus `retrieved[target]` (the templates retrieval returns for its views,
+    itself excluded), so DeformNet learns on the template mistakes it will see at test time.
 
     held_out : optional {target_id: template_id} pairs (objects must hold both; use validation
     objects, never test ones) scored each epoch on the target's view 0; the returned model is
@@ -225,6 +230,9 @@ def train_deformnet(objects: dict, cfg, log=print, held_out: dict | None = None)
     ids = sorted(objects)
     train_ids = [i for i in ids if objects[i].split == "train"]
     cand = nearest_shapes(objects, train_ids, max(1, min(cfg.train_template_k, len(train_ids) - 1)), seed=cfg.seed)
+    for t, extra in (retrieved or {}).items():
+        if t in cand:
+            cand[t] = sorted(set(cand[t]) | {s for s in extra if s != t and s in objects})
     if held_out:
         cand.update({t: [s] for t, s in held_out.items()})
     batcher = PairBatcher(objects, cfg, cand)

@@ -174,7 +174,7 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
 
     from ..pipeline.hashing import object_seed
     from .chamfer import chamfer_np
-    from .retrieval import TemplateIndex, embed
+    from .retrieval import TemplateIndex, embed, object_views
     from .transfer import deform, ffd_np, transfer_grasps
 
     out_dir = Path(out_dir)
@@ -190,7 +190,7 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
         others = [t for t in sorted(templates) if t != oid]
         T = objects[oid]
         v = min(cfg.eval_view, len(T.images) - 1)
-        q = embed(models["retrieval"], T.images[v:v + 1], dev)[0]
+        q = embed(models["retrieval"], T.images[v:v + 1], dev, object_views(T)[v:v + 1])[0]
         knn, _ = index.query(q, cfg.k, exclude=oid)
         sid = index.pick(q, cfg.k, cfg.pick, seed_key=oid, exclude=oid)
         S = templates[sid]

@@ -40,6 +40,29 @@ class ImageEncoder(nn.Module):
         return self.fc(h)
 
 
+class RetrievalNet(nn.Module):
+    """(image (B, 3, H, W), view features (B, VIEW_FEATURES) or None) -> (B, dim) embedding.
+
+    The image CNN plus a small MLP of the view's camera and silhouette measures in metres
+    (data.absolute_view_features): renders are framed to the object, so the image alone does not
+    tell a 0.25 m knife from a 0.3 m one; image + camera does.
+    """
+
+    def __init__(self, dim: int = 64, width: int = 16):
+        super().__init__()
+        from .data import VIEW_FEATURES
+
+        self.img = ImageEncoder(2 * dim, width)
+        self.view = nn.Sequential(nn.Linear(VIEW_FEATURES, 32), nn.ReLU(inplace=True))
+        self.fc = nn.Sequential(nn.ReLU(inplace=True), nn.Linear(2 * dim + 32, dim))
+        self.n_view = VIEW_FEATURES
+
+    def forward(self, x, views=None):
+        if views is None:
+            views = torch.zeros(len(x), self.n_view, device=x.device)
+        return self.fc(torch.cat([self.img(x), self.view(views)], 1))
+
+
 def lifted_structure_loss(emb, labels, margin: float = 1.0):
     """Smoothed lifted structured loss (Oh Song et al. 2016, eq. 4).
 
@@ -59,21 +82,26 @@ def lifted_structure_loss(emb, labels, margin: float = 1.0):
     return (F.relu(J) ** 2).sum() / (2 * len(i))
 
 
-def train_embedding(images: np.ndarray, cfg, log=print):
+def train_embedding(images: np.ndarray, cfg, log=print, views: np.ndarray | None = None):
     """Fit the embedding on (S, V, H, W, 3) uint8 renders of S shapes, V views each.
 
-    Batches hold `retrieval_shapes_per_batch` shapes with all their views. Returns (model, losses per epoch).
+    views : optional (S, V, VIEW_FEATURES) data.absolute_view_features of those renders (zeros when None).
+    Batches hold `retrieval_shapes_per_batch` shapes with `retrieval_views_per_shape` of their views,
+    drawn at random each epoch. Returns (model, losses per epoch).
     """
-    from .data import image_tensor
+    from .data import VIEW_FEATURES, image_tensor
 
     dev = cfg.torch_device()
     g = torch.Generator().manual_seed(cfg.seed)
-    model = ImageEncoder(cfg.embed_dim).to(dev)
+    torch.manual_seed(cfg.seed)
+    model = RetrievalNet(cfg.embed_dim).to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.retrieval_lr)
     S, V = images.shape[:2]
     x_all = image_tensor(images)  # (S, V, 3, H, W)
+    v_all = (torch.zeros(S, V, VIEW_FEATURES) if views is None else torch.as_tensor(np.asarray(views, np.float32)))
     losses = []
     per = max(2, min(cfg.retrieval_shapes_per_batch, S))
+    nv = max(2, min(cfg.retrieval_views_per_shape, V))
     for epoch in range(cfg.retrieval_epochs):
         model.train()
         order = torch.randperm(S, generator=g)
@@ -82,9 +110,11 @@ def train_embedding(images: np.ndarray, cfg, log=print):
             idx = order[lo:lo + per]
             if len(idx) < 2:
                 continue
-            x = augment(x_all[idx].flatten(0, 1), g).to(dev)
-            y = idx.repeat_interleave(V).to(dev)
-            loss = lifted_structure_loss(model(x), y, cfg.margin)
+            pick = torch.stack([torch.randperm(V, generator=g)[:nv] for _ in idx])  # (b, nv)
+            x = augment(x_all[idx[:, None], pick].flatten(0, 1), g).to(dev)
+            vf = v_all[idx[:, None], pick].flatten(0, 1).to(dev)
+            y = idx.repeat_interleave(nv).to(dev)
+            loss = lifted_structure_loss(model(x, vf), y, cfg.margin)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -103,16 +133,28 @@ def augment(x, g):
 
 
 @torch.no_grad()
-def embed(model, images: np.ndarray, device, batch: int = 256) -> np.ndarray:
-    """(n, H, W, 3) uint8 -> (n, d) L2-normalised float32 embeddings."""
+def embed(model, images: np.ndarray, device, views: np.ndarray | None = None, batch: int = 256) -> np.ndarray:
+    """(n, H, W, 3) uint8 [and (n, VIEW_FEATURES) view features] -> (n, d) L2-normalised float32 embeddings."""
     from .data import image_tensor
 
     model.eval()
     out = []
     for lo in range(0, len(images), batch):
-        e = model(image_tensor(images[lo:lo + batch]).to(device))
+        x = image_tensor(images[lo:lo + batch]).to(device)
+        if isinstance(model, RetrievalNet):
+            vf = None if views is None else torch.as_tensor(np.asarray(views[lo:lo + batch], np.float32)).to(device)
+            e = model(x, vf)
+        else:
+            e = model(x)
         out.append(F.normalize(e, dim=1).cpu())
     return torch.cat(out).numpy()
+
+
+def object_views(obj) -> np.ndarray:
+    """(views, VIEW_FEATURES) retrieval view features of an ObjectData's renders."""
+    from .data import absolute_view_features, object_silhouettes
+
+    return absolute_view_features(obj.cameras, object_silhouettes(obj))
 
 
 class TemplateIndex:
@@ -126,7 +168,7 @@ class TemplateIndex:
     @classmethod
     def build(cls, model, templates: dict, device) -> "TemplateIndex":
         ids = sorted(templates)
-        embs = [embed(model, templates[i].images, device).mean(0) for i in ids]
+        embs = [embed(model, templates[i].images, device, object_views(templates[i])).mean(0) for i in ids]
         return cls(ids, np.stack(embs))
 
     def query(self, query_emb: np.ndarray, k: int, exclude: str | None = None):
