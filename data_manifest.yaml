@@ -51,7 +51,7 @@ stages:
     barrier: 0.55         # cells; gaps narrower than ~1.1 cells are closed
     half_thickness: 0.25  # cells; a single-sided sheet becomes a 0.5-cell-thick solid
     size_mode: auto       # rules: size_rules / default_min_side; source: the source's own scale; auto: source for parametric
-    size_rules: {remote: 0.20, mug: 0.12, knife: 0.25, hammer: 0.30}   # longest side, m
+    size_rules: {remote: 0.20, remote_control: 0.20, mug: 0.12, knife: 0.25, hammer: 0.30}   # longest side, m (ShapeNet names remotes remote_control)
     default_min_side: 0.04  # m, smallest side of any other object (Dex-Net obj_target_scale)
     fidelity_samples: 20000
   voxels:
