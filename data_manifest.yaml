@@ -47,7 +47,7 @@ stages:
   watertight:
     resolution: 128       # flood-fill cells along the longest side ("128^3-equivalent")
     max_faces: 20000      # output face budget (decimated, re-validated)
-    max_input_faces: 2000000
+    max_input_faces: 1000000   # larger sources are refused with an errors row (raise it for huge scans)
     barrier: 0.55         # cells; gaps narrower than ~1.1 cells are closed
     half_thickness: 0.25  # cells; a single-sided sheet becomes a 0.5-cell-thick solid
     size_mode: auto       # rules: size_rules / default_min_side; source: the source's own scale; auto: source for parametric

@@ -119,6 +119,32 @@ def test_points_only_and_too_many_faces_are_refused():
         make_watertight(box.vertices, box.faces, max_input_faces=11)
 
 
+def test_two_million_face_mesh_is_refused_clearly_and_the_batch_goes_on(tmp_path):
+    from deformgrasp.pipeline.runner import run
+    from deformgrasp.recipe import load_recipe
+
+    src = tmp_path / "meshes"
+    src.mkdir()
+    # 2,000,000 faces: a triangulated 1000 x 1000 grid sheet, written as binary PLY.
+    n = 1001
+    x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    verts = np.c_[x.ravel(), y.ravel(), np.zeros(n * n)]
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.r_[np.c_[a, b, c], np.c_[a, c, d]]
+    assert len(faces) == 2_000_000
+    trimesh.Trimesh(verts, faces, process=False).export(src / "huge.ply")
+    trimesh.creation.box().export(src / "box.obj")
+    out = tmp_path / "ds"
+    run(out, load_recipe(source=f"dir:{src}"), stages=["ingest", "watertight"])
+    import pyarrow.parquet as pq
+
+    errors = pq.read_table(out / "errors" / "part-00000-of-00001.parquet").to_pylist()
+    assert [(e["stage"], e["error"]) for e in errors] == [("watertight", "BadInput")]
+    assert "2000000 faces" in errors[0]["message"].replace(",", "") and "max_input_faces" in errors[0]["message"]
+    assert pq.read_table(out / "meshes" / "part-00000-of-00001.parquet").num_rows == 1  # the box went through
+
+
 def _bundled(oid):
     from deformgrasp.sources.bundled import candidates, data_root
 

@@ -26,7 +26,8 @@ from .ingest import load_mesh
 class WatertightParams(Params):
     resolution: int = Field(128, ge=16, le=512, description="flood-fill grid cells along the longest bbox side")
     max_faces: int = Field(20000, ge=100, description="output face budget; larger results are decimated")
-    max_input_faces: int = Field(2_000_000, ge=1, description="source meshes with more faces are refused")
+    # 1.3M faces took 20 s and 2.3 GB here; above 1M the time and memory a worker needs stop being predictable.
+    max_input_faces: int = Field(1_000_000, ge=1, description="source meshes with more faces are refused")
     barrier: float = Field(0.55, gt=0.5, lt=0.9, description="flood barrier radius in cells; gaps under twice it close")
     half_thickness: float = Field(0.25, ge=0, le=0.5, description="cells kept between result and source; sheets get twice it thick")
     size_mode: Literal["auto", "rules", "source"] = Field("auto", description="rules: size_rules/default_min_side; "
