@@ -271,3 +271,11 @@ def test_concurrent_array_tasks_into_one_folder_equal_one_run(tmp_path):
     assert sum("; finalized;" in err for _, err in outs) >= 1  # the last task to finish merged
     assert_same_tables(one, shared)
     assert validate(shared) == []
+
+
+def test_the_pipeline_never_imports_torch(tmp_path):
+    code = ("import sys, deformgrasp.cli, deformgrasp.stages, deformgrasp.pipeline.runner, deformgrasp.dataset;"
+            "from deformgrasp.pipeline.runner import Selection, run; from deformgrasp.recipe import load_recipe;"
+            f"run({str(tmp_path / 'ds')!r}, load_recipe(), stages=['ingest'], sel=Selection(limit=2));"
+            "assert 'torch' not in sys.modules, 'torch was imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)
