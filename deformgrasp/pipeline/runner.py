@@ -181,9 +181,10 @@ def run_stage(store: Store, recipe, plans: dict[str, StagePlan], name: str, sel:
         return summ
 
     size = chunk_size or recipe.run.chunk_size
-    # Small runs on several workers: shrink chunks so every worker gets work.
-    if workers > 1 and len(pending) < size * workers * 2:
-        size = max(1, len(pending) // (workers * 2) or 1)
+    # Per-object times are heavy-tailed (an open mesh takes 100x a closed one), so several
+    # workers need many more chunks than workers to stay balanced: at least 8 each.
+    if workers > 1 or backend == "dask":
+        size = max(1, min(size, len(pending) // (max(workers, 2) * 8)))
 
     def tasks_for(ids: list[str], per: int) -> list[ChunkTask]:
         return [ChunkTask(out=str(store.root), stage=name, param_hash=plan.param_hash, ids=c, recipe=recipe_json,
