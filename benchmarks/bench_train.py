@@ -39,7 +39,7 @@ def main(quick: bool) -> None:
         t0 = time.perf_counter()
         for i in tests:
             T = objs[i]
-            off, box = deform(models["deformnet"], tpl, T.images[0], T.cameras[0], cfg)
+            off, box = deform(models["deformnet"], tpl, T.images[0], T.cameras[0], cfg, T.silhouettes[0])
             transfer_grasps(tpl, T.vertices, T.faces, off, box, settings, cfg.max_template_grasps, rng)
         t1 = time.perf_counter()
         for i in tests:

@@ -36,6 +36,15 @@ def test_train_transfer_evaluate_end_to_end(tmp_path):
     assert g.num_rows == 20 and {"contact_a", "contact_b", "rfc", "template_id", "part"} <= set(g.column_names)
     rfc = np.asarray(g.column("rfc").to_pylist())
     assert ((rfc >= 0) & (rfc <= 1)).all()
+    # A bare image (no camera, no true mesh): deformed grasps only, rfc unknown.
+    from PIL import Image
+
+    from deformgrasp.train.data import load
+
+    Image.fromarray(load(ds)["parametric-hammer-0005"].images[0]).save(tmp_path / "query.png")
+    gi = transfer(ck, ds, tmp_path / "query.png")
+    assert gi.num_rows == 20 and all(r is None or np.isnan(r) for r in gi.column("rfc").to_pylist())
+    assert np.isfinite(np.asarray(gi.column("center").to_pylist())).all()
     s = evaluate(ck, ds, tmp_path / "eval", log_fn=lambda s: None)
     assert s["objects"] == 2
     for src in ("generated", "deformed", "rigid"):

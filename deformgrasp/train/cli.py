@@ -32,7 +32,7 @@ def _say(msg: str) -> None:
 def train(dataset_dir, out_dir, config=None, log_fn=_say) -> Path:
     from .config import load_config
     from .data import load, manifest_sha256
-    from .deformnet import train_deformnet
+    from .deformnet import shape_distances, train_deformnet
     from .retrieval import TemplateIndex, embed, object_views, train_embedding
 
     cfg = load_config(config)
@@ -45,8 +45,9 @@ def train(dataset_dir, out_dir, config=None, log_fn=_say) -> Path:
         raise ValueError(f"need at least 3 train-split objects, found {len(train_ids)}")
     views = min(len(objects[i].images) for i in train_ids)
     t0 = time.perf_counter()
+    sd = shape_distances(objects, train_ids, seed=cfg.seed)
     retr, rlosses = train_embedding(np.stack([objects[i].images[:views] for i in train_ids]), cfg, log_fn,
-                                    np.stack([object_views(objects[i])[:views] for i in train_ids]))
+                                    np.stack([object_views(objects[i])[:views] for i in train_ids]), sd)
     t1 = time.perf_counter()
     # Held-out pairs for DeformNet's model selection: validation objects (never test ones) with the
     # template retrieval gives them.

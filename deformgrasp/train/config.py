@@ -20,6 +20,7 @@ class TrainConfig:
     retrieval_epochs: int = 30
     retrieval_lr: float = 1e-3
     retrieval_shapes_per_batch: int = 16
+    retrieval_shape_weight: float = 1.0  # weight of the shape-similarity (Chamfer) term next to the lifted loss
     retrieval_views_per_shape: int = 8  # views of each shape in a batch, drawn at random each epoch
     k: int = 5  # K nearest templates at query time
     pick: str = "nearest"  # nearest | random (the paper's random one of K, seeded by the query id)
@@ -30,7 +31,7 @@ class TrainConfig:
     modes: int = 16  # dimension of the local deformation code (a learned basis of lattice modes)
     dropout: float = 0.1
     weight_decay: float = 1e-4
-    deform_epochs: int = 150
+    deform_epochs: int = 80
     batch_size: int = 16  # paper: 16
     lr: float = 1e-3  # Adam, cosine decay ...
     lr_final: float = 5e-5  # ... to this

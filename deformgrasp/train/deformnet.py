@@ -1,21 +1,25 @@
 """DeformNet: image + template voxels -> FFD control-point offsets that deform the template into the imaged shape.
 
-Owns: the network, the loss (Chamfer(deformed template points, target points) + lam * sum |offset|_1,
+Owns: the network, the loss (Chamfer(deformed template points, target points) + lam * sum |local offset|_1,
 both in units of the template's lattice-box longest side, so the loss does not depend on an
 object's size), and its training loop.
 
-Architecture: a 2D CNN encodes the query image (plus its camera: distance relative to the
-template's size and the view angles, which a robot knows, since renders are framed to the
-object and the image alone does not give its size); a 3D CNN encodes the template's 32^3
-voxels down to a 4^3 grid of features, one cell per control point of the default lattice
-(the "vector field in grid" of the paper); the image code is tiled onto that grid and 3D
-convolutions decode one 3-vector per control point (resampled trilinearly for other lattice
-sizes), added to a global per-axis scaling of the lattice predicted from the same code. Both
-last layers start at zero, so training starts from the undeformed template.
+Architecture (see DeformNet): the query view is a 2D CNN code of the image plus an MLP of its
+camera (distance relative to the template's size, view angles: a robot knows them) and of its
+silhouette measured in metres at that distance (data.silhouette_features: renders are framed to
+the object, so the image alone does not give its size). The template is a 3D CNN code of its
+32^3 voxels (the 4^3 cell grid flattened, one cell per control point of the default lattice)
+and its box's aspect. One small MLP maps both to a per-axis scaling of the lattice about the box
+centre (an affine lattice: exact under FFD) plus a residual offset field spanned by `modes`
+learned lattice modes. The output layers start at zero, so training starts from the undeformed
+template. The model is deliberately low-dimensional: ~130 training shapes do not support a free
+4x4x4x3 field per shape (the earlier fully convolutional head did not generalise).
 
 Training pairs: each training shape is a target; its template is drawn at random among the
-`train_template_k` other training shapes nearest to it by Chamfer distance (what retrieval
-gives at test time, with its imperfection), and its image is one of its renders at random.
+`train_template_k` other training shapes nearest to it by Chamfer distance and the templates
+retrieval returns for its views (what it will meet at test time, with retrieval's mistakes), and
+its image is one of its renders at random (photometric jitter). Adam with cosine decay; the epoch
+with the lowest Chamfer on validation objects (with their retrieved templates) is kept.
 """
 from __future__ import annotations
 
@@ -143,14 +147,20 @@ def loss_fn(model, image, voxels, view, box, tpl_points, tgt_points, lam: float)
     return (REF_POINTS * cd + lam * reg).mean(), cd.mean()
 
 
-def nearest_shapes(objects: dict, ids: list[str], k: int, n: int = 512, seed: int = 0) -> dict[str, list[str]]:
-    """For each id, the k other ids nearest by Chamfer distance of n-point subsamples."""
+def shape_distances(objects: dict, ids: list[str], n: int = 512, seed: int = 0) -> np.ndarray:
+    """(len(ids), len(ids)) Chamfer distances (m^2, object frames) of n-point subsamples."""
     rng = np.random.default_rng(seed)
     P = torch.stack([torch.as_tensor(objects[i].points[rng.choice(len(objects[i].points), n)]) for i in ids])
     D = torch.zeros(len(ids), len(ids))
     with torch.no_grad():
         for a in range(len(ids)):
             D[a] = chamfer(P[a:a + 1].expand(len(ids), -1, -1), P)
+    return D.numpy()
+
+
+def nearest_shapes(objects: dict, ids: list[str], k: int, n: int = 512, seed: int = 0) -> dict[str, list[str]]:
+    """For each id, the k other ids nearest by Chamfer distance of n-point subsamples."""
+    D = torch.as_tensor(shape_distances(objects, ids, n, seed))
     D.fill_diagonal_(float("inf"))
     order = torch.argsort(D, dim=1)[:, :k]
     return {ids[a]: [ids[int(b)] for b in order[a]] for a in range(len(ids))}
@@ -274,15 +284,20 @@ def train_deformnet(objects: dict, cfg, log=print, held_out: dict | None = None,
     return model.eval(), history
 
 
+HELD_OUT_POINTS = 1024
+
+
 @torch.no_grad()
 def held_out_chamfer(model, batcher: PairBatcher, targets: list[str], cfg) -> float:
-    """Mean Chamfer (box units) of deformed templates on the given targets, view 0, fixed points."""
+    """Mean Chamfer (box units) of deformed templates on the given targets, view 0, fixed points
+    (HELD_OUT_POINTS of them, at least train_points: inference only, so the figure is not noisy)."""
     model.eval()
     rng = np.random.default_rng(1234)
     vals = []
+    n = max(cfg.train_points, HELD_OUT_POINTS)
     for lo in range(0, len(targets), 64):
         chunk = targets[lo:lo + 64]
-        _, cd = loss_fn(model, *batcher.batch(chunk, rng, cfg.train_points, view=0), 0.0)
+        _, cd = loss_fn(model, *batcher.batch(chunk, rng, n, view=0), 0.0)
         vals.append(float(cd) * len(chunk))
     model.train()
     return sum(vals) / len(targets)

@@ -12,6 +12,9 @@ its grasps (and the rigid baseline), and the summary:
 - retrieval: recall@K (the best template by true Chamfer distance is among the K retrieved),
   the category agreement of the picked template, and the Chamfer distance to the truth of the
   retrieved template, of the deformed template, and of the oracle template.
+The deformed and rigid transfers of an object are scored under the same Monte Carlo noise draws
+(common random numbers), so their difference is the grasps'. Chamfer figures use `eval_points`
+points of each cloud; the oracle template is searched with 1024-point subsamples.
 Writes results.md (Markdown tables), results.parquet (one row per test object) and plots
 (rfc histograms; template / deformed / target with grasps) with matplotlib's Agg backend.
 """

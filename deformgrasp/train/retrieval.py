@@ -1,8 +1,12 @@
 """Shape template retrieval: an image embedding trained with the lifted structured loss.
 
-Owns: the 2D CNN embedding, the smoothed lifted-structure loss (Oh Song et al. 2016; the
-paper's "smoothed triplet loss"), training it with renders of one shape as positives and
-renders of every other shape as negatives, and the K-nearest-template query.
+Owns: the embedding (a 2D CNN of the render plus an MLP of its camera and metric silhouette
+measures), the smoothed lifted-structure loss (Oh Song et al. 2016; the paper's "smoothed
+triplet loss"), training it with renders of one shape as positives and renders of every other
+shape as negatives, and the K-nearest-template query. Instance discrimination alone says nothing
+about WHICH other shape a new one resembles, so training adds a shape-similarity term
+(`shape_similarity_loss`): the embedding's neighbour distribution is pulled toward the one the
+training shapes' Chamfer distances give, which is what recall@K measures.
 
 At query time the K nearest templates (by distance between L2-normalised embeddings; a
 template's embedding is the normalised mean over its views) are returned and the NEAREST is
@@ -82,10 +86,31 @@ def lifted_structure_loss(emb, labels, margin: float = 1.0):
     return (F.relu(J) ** 2).sum() / (2 * len(i))
 
 
-def train_embedding(images: np.ndarray, cfg, log=print, views: np.ndarray | None = None):
+def shape_similarity_loss(emb, labels, shape_dist, tau: float, temp: float = 0.1):
+    """KL(P || Q) between where shape distances and embedding distances send each sample.
+
+    emb (B, d) embeddings (normalised inside), labels (B,) shape index, shape_dist (S, S) tensor of
+    Chamfer distances between shapes. For each sample i, over the samples j of OTHER shapes,
+    P_ij ~ exp(-shape_dist / tau) and Q_ij ~ exp(-|e_i - e_j|^2 / temp): nearest shapes by geometry
+    become nearest in the embedding, which is what template retrieval needs of it.
+    """
+    e = F.normalize(emb, dim=1)
+    d2 = torch.cdist(e, e) ** 2
+    other = labels[:, None] != labels[None, :]
+    big = torch.finfo(e.dtype).max / 4
+    logp = F.log_softmax(torch.where(other, -shape_dist[labels][:, labels] / tau, -big), 1)
+    logq = F.log_softmax(torch.where(other, -d2 / temp, -big), 1)
+    p = logp.exp()
+    return (torch.where(other, p * (logp - logq), torch.zeros_like(p))).sum(1).mean()
+
+
+def train_embedding(images: np.ndarray, cfg, log=print, views: np.ndarray | None = None,
+                    shape_dist: np.ndarray | None = None):
     """Fit the embedding on (S, V, H, W, 3) uint8 renders of S shapes, V views each.
 
     views : optional (S, V, VIEW_FEATURES) data.absolute_view_features of those renders (zeros when None).
+    shape_dist : optional (S, S) Chamfer distances between the shapes: adds cfg.retrieval_shape_weight x
+      shape_similarity_loss (its tau: the median nearest-neighbour distance) to the lifted-structure loss.
     Batches hold `retrieval_shapes_per_batch` shapes with `retrieval_views_per_shape` of their views,
     drawn at random each epoch. Returns (model, losses per epoch).
     """
@@ -102,6 +127,11 @@ def train_embedding(images: np.ndarray, cfg, log=print, views: np.ndarray | None
     losses = []
     per = max(2, min(cfg.retrieval_shapes_per_batch, S))
     nv = max(2, min(cfg.retrieval_views_per_shape, V))
+    sd = None
+    if shape_dist is not None and cfg.retrieval_shape_weight > 0:
+        sd = torch.as_tensor(np.asarray(shape_dist, np.float32)).to(dev)
+        nn_d = torch.where(torch.eye(S, dtype=torch.bool, device=dev), torch.full_like(sd, float("inf")), sd).min(1).values
+        tau = float(nn_d.median().clamp_min(1e-12))
     for epoch in range(cfg.retrieval_epochs):
         model.train()
         order = torch.randperm(S, generator=g)
@@ -114,7 +144,10 @@ def train_embedding(images: np.ndarray, cfg, log=print, views: np.ndarray | None
             x = augment(x_all[idx[:, None], pick].flatten(0, 1), g).to(dev)
             vf = v_all[idx[:, None], pick].flatten(0, 1).to(dev)
             y = idx.repeat_interleave(nv).to(dev)
-            loss = lifted_structure_loss(model(x, vf), y, cfg.margin)
+            e = model(x, vf)
+            loss = lifted_structure_loss(e, y, cfg.margin)
+            if sd is not None:
+                loss = loss + cfg.retrieval_shape_weight * shape_similarity_loss(e, y, sd, tau)
             opt.zero_grad()
             loss.backward()
             opt.step()
