@@ -149,7 +149,7 @@ def run_stage(store: Store, recipe, plans: dict[str, StagePlan], name: str, sel:
         import pyarrow.dataset as pads
         files = store.files("objects", objects_plan.param_hash)
         rows = pads.dataset([str(f) for f in files], format="parquet").to_table(
-            columns=["object_id", "category", "synset"]).to_pylist() if files else []
+            columns=["object_id", "category", "synset", "num_faces"]).to_pylist() if files else []
         seen, uniq = set(), []
         for r in rows:
             if r["object_id"] not in seen:
@@ -172,6 +172,11 @@ def run_stage(store: Store, recipe, plans: dict[str, StagePlan], name: str, sel:
     have, failed = store.done_ids(plan.table, name, plan.param_hash)
     done_before = set(target) & (have | failed)
     pending = [i for i in target if i not in done_before]
+    if stage.enumerate is None and (workers > 1 or backend == "dask"):
+        # Biggest meshes first (longest-processing-time order), so no worker is left with a
+        # slow object at the end of a stage while the others idle. Rows do not depend on it.
+        faces = {r["object_id"]: r.get("num_faces") or 0 for r in uniq}
+        pending.sort(key=lambda i: (-faces.get(i, 0), i))
     summ.target = len(target) + summ.upstream_failed + summ.upstream_missing
     summ.skipped = len(done_before)
     if on_progress:

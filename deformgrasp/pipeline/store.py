@@ -174,15 +174,18 @@ class Store:
         raise AssertionError("unreachable")
 
     def ids_in(self, files: Iterable[Path]) -> list[set[str]]:
-        return [set(pq.read_table(f, columns=["object_id"]).column(0).to_pylist()) for f in files]
+        return [set(object_ids_of(f)) for f in files]
 
     def _read_rows(self, table: str, param_hash: str, ids: list[str], columns: list[str] | None) -> pa.Table:
         files = self.files(table, param_hash)
         if not files:
             raise FileNotFoundError(f"table {table!r} has no rows made with parameters {param_hash}")
         pieces, seen = [], set()
+        wanted = set(ids)
         flt = pads.field("object_id").isin(ids)
         for f in files:
+            if not wanted & object_ids_of(f):
+                continue  # most chunks hold none of these objects: skip them unopened
             t = pads.dataset(str(f), format="parquet").to_table(filter=flt, columns=columns)
             if t.num_rows == 0:
                 continue
@@ -195,6 +198,23 @@ class Store:
         if not pieces:
             return pads.dataset(str(files[0]), format="parquet").schema.empty_table()
         return pa.concat_tables(pieces, promote_options="none")
+
+
+_IDS: dict[tuple[str, int, int], frozenset] = {}
+
+
+def object_ids_of(path: Path) -> frozenset:
+    """The object ids in one Parquet file, cached per process by (path, mtime, size): chunk
+    files never change once written, and a rewritten part changes its mtime."""
+    st = os.stat(path)
+    key = (str(path), st.st_mtime_ns, st.st_size)
+    ids = _IDS.get(key)
+    if ids is None:
+        ids = frozenset(pq.read_table(path, columns=["object_id"]).column(0).to_pylist())
+        if len(_IDS) > 100_000:
+            _IDS.clear()
+        _IDS[key] = ids
+    return ids
 
 
 def file_param_hash(path: Path) -> str | None:
