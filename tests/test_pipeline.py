@@ -279,3 +279,13 @@ def test_the_pipeline_never_imports_torch(tmp_path):
             f"run({str(tmp_path / 'ds')!r}, load_recipe(), stages=['ingest'], sel=Selection(limit=2));"
             "assert 'torch' not in sys.modules, 'torch was imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_readme_documents_every_table_column():
+    from deformgrasp.schemas import TABLES
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    for name, schema in TABLES.items():
+        assert f"### `{name}`" in readme, f"README lacks table {name}; regenerate with `deformgrasp schema --markdown`"
+        for c in schema.columns:
+            assert f"| `{c.name}` |" in readme, f"README lacks column {name}.{c.name}"
