@@ -289,3 +289,21 @@ def test_readme_documents_every_table_column():
         assert f"### `{name}`" in readme, f"README lacks table {name}; regenerate with `deformgrasp schema --markdown`"
         for c in schema.columns:
             assert f"| `{c.name}` |" in readme, f"README lacks column {name}.{c.name}"
+
+
+def test_retry_failed_reprocesses_a_fixed_file(tmp_path):
+    src = make_mesh_folder(tmp_path / "meshes", n=2)
+    out = tmp_path / "ds"
+    recipe = load_recipe(source=f"dir:{src}")
+    run(out, recipe, stages=["ingest"])
+    assert read_tables(out)["errors"].num_rows == 1
+    again = run(out, recipe, stages=["ingest"])
+    assert again.stages[0].done + again.stages[0].failed == 0  # a failure counts as done
+    import trimesh
+
+    trimesh.creation.box().export(src / "boxes" / "corrupt.obj")  # the user fixes the file
+    fixed = run(out, recipe, stages=["ingest"], retry_failed=True)
+    assert fixed.stages[0].done == 1
+    tables = read_tables(out)
+    assert tables["objects"].num_rows == 3 and "errors" not in tables
+    assert validate(out) == []

@@ -71,53 +71,48 @@ class Selection:
         return rows
 
 
-def purge_stage(store: Store, plan: StagePlan) -> None:
-    """Remove every stored row and error of one stage (used by --force)."""
+def _drop_merged_errors(store: Store, stage: str) -> int:
+    """Remove one stage's rows from the merged errors table; returns how many went.
+    The kept rows are written before the old files go, so a kill loses nothing."""
     import pyarrow.dataset as pads
 
-    from .store import atomic_write_parquet
+    from .store import atomic_write_parquet, part_name
 
+    parts = store.parts("errors")
+    if not parts:
+        return 0
+    t = pads.dataset([str(p) for p in parts], format="parquet").to_table()
+    kept = t.filter(pads.field("stage") != stage)
+    if kept.num_rows == t.num_rows:
+        return 0
+    target = store.table_dir("errors") / part_name(0, 1)
+    if kept.num_rows:
+        atomic_write_parquet(target, kept)
+    for p in parts:
+        if p != target or not kept.num_rows:
+            p.unlink(missing_ok=True)
+    return t.num_rows - kept.num_rows
+
+
+def purge_stage(store: Store, plan: StagePlan) -> None:
+    """Remove every stored row and error of one stage (used by --force)."""
     for d in (store.table_dir(plan.table), store.state / "chunks" / plan.table, store.state / "errors" / plan.name,
               store.inflight_dir(plan.name)):
         if d.exists():
             shutil.rmtree(d)
-    parts = store.parts("errors")
-    if parts:
-        t = pads.dataset([str(p) for p in parts], format="parquet").to_table()
-        kept = t.filter(pads.field("stage") != plan.name)
-        for p in parts:
-            p.unlink()
-        if kept.num_rows:
-            from .store import part_name
-            atomic_write_parquet(store.table_dir("errors") / part_name(0, 1), kept)
-    f = store.stage_file(plan.name)
-    if f.exists():
-        f.unlink()
+    _drop_merged_errors(store, plan.name)
+    store.stage_file(plan.name).unlink(missing_ok=True)
     log.info("purged stage %s", plan.name)
 
 
 def drop_failures(store: Store, plan: StagePlan) -> int:
     """Forget the errors rows of a stage so its failed objects are tried again (--retry-failed)."""
-    import pyarrow.dataset as pads
-
-    from .store import atomic_write_parquet, part_name
-
     n = 0
     d = store.error_dir(plan.name, plan.param_hash)
     if d.exists():
         n += len(list(d.glob("chunk-*.parquet")))
         shutil.rmtree(d)
-    parts = store.parts("errors")
-    if parts:
-        t = pads.dataset([str(p) for p in parts], format="parquet").to_table()
-        mask = (pads.field("stage") != plan.name)
-        kept = t.filter(mask)
-        if kept.num_rows != t.num_rows:
-            n += t.num_rows - kept.num_rows
-            for p in parts:
-                p.unlink()
-            if kept.num_rows:
-                atomic_write_parquet(store.table_dir("errors") / part_name(0, 1), kept)
+    n += _drop_merged_errors(store, plan.name)
     shutil.rmtree(store.inflight_dir(plan.name), ignore_errors=True)
     return n
 
