@@ -158,8 +158,22 @@ def finalize(store: Store, recipe, plans: dict[str, StagePlan], source=None, *, 
         lock.unlink(missing_ok=True)
 
 
+def _already_merged(parts: list[Path]) -> bool:
+    """Whether `parts` is exactly one complete set part-0..n-1-of-n."""
+    n = len(parts)
+    return sorted(p.name for p in parts) == [part_name(i, n) for i in range(n)]
+
+
+def _previous_tables(store: Store) -> dict:
+    try:
+        return (yaml.safe_load(store.manifest_path.read_text()) or {}).get("tables", {}) or {}
+    except (OSError, yaml.YAMLError):
+        return {}
+
+
 def _finalize_locked(store: Store, recipe, plans, source) -> bool:
     target = recipe.run.target_part_mb * 2**20
+    previous = _previous_tables(store)
     tables: dict[str, dict] = {}
     stages_state: dict[str, dict] = {}
     error_files: list[Path] = []
@@ -174,10 +188,13 @@ def _finalize_locked(store: Store, recipe, plans, source) -> bool:
         # running may add chunks meanwhile, and those wait for the next merge.
         chunk_dir = store.chunk_dir(p.table, p.param_hash)
         chunks = [c for c in files if c.parent == chunk_dir]
-        parts = merge_table(store, p.table, p.param_hash, files, target, meta) if files else []
+        if not chunks and files and _already_merged(files):
+            parts = files  # nothing new: a finished dataset is not rewritten
+        else:
+            parts = merge_table(store, p.table, p.param_hash, files, target, meta) if files else []
         for c in chunks:
             c.unlink(missing_ok=True)
-        tables[p.table] = _describe(parts, p.table, p.param_hash)
+        tables[p.table] = _describe(parts, p.table, p.param_hash, previous.get(p.table))
         error_files += store.error_chunks(name, p.param_hash)
 
     # Errors of every stage in one table; rows of stages whose parameters changed are dropped.
@@ -205,7 +222,7 @@ def _finalize_locked(store: Store, recipe, plans, source) -> bool:
         for p in err_parts:
             if p != path:
                 p.unlink(missing_ok=True)
-        tables["errors"] = _describe([path], "errors", None)
+        tables["errors"] = _describe([path], "errors", None, previous.get("errors"))
     else:
         for p in err_parts:
             p.unlink(missing_ok=True)
@@ -236,13 +253,24 @@ def _selection(store: Store) -> dict | None:
     return json.loads(f.read_text()) if f.is_file() else None
 
 
-def _describe(parts: list[Path], table: str, param_hash: str | None) -> dict:
+def _describe(parts: list[Path], table: str, param_hash: str | None, previous: dict | None = None) -> dict:
+    """Files, rows and sha256 of a table. A file older than the last manifest with the
+    same path and size keeps its recorded sha256, so a rerun does not rehash gigabytes."""
     import pyarrow.parquet as pq
 
+    known = {f["path"]: f for f in (previous or {}).get("files", [])}
     files = []
     for p in parts:
-        files.append({"path": p.relative_to(p.parent.parent).as_posix(), "rows": pq.read_metadata(p).num_rows,
-                      "bytes": p.stat().st_size, "sha256": file_sha256(p)})
+        rel = p.relative_to(p.parent.parent).as_posix()
+        st = p.stat()
+        old = known.get(rel)
+        manifest_mtime = p.parent.parent.joinpath("data_manifest.yaml").stat().st_mtime \
+            if p.parent.parent.joinpath("data_manifest.yaml").exists() else 0
+        if old and old["bytes"] == st.st_size and st.st_mtime < manifest_mtime:
+            files.append(dict(old))
+            continue
+        files.append({"path": rel, "rows": pq.read_metadata(p).num_rows, "bytes": st.st_size,
+                      "sha256": file_sha256(p)})
     return {"schema_version": get_schema(table).version, "param_hash": param_hash,
             "rows": sum(f["rows"] for f in files), "files": files}
 
