@@ -7,7 +7,6 @@ as the CLI.
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -21,7 +20,6 @@ from deformgrasp.pipeline.plan import RunRefused
 from deformgrasp.pipeline.runner import Selection, run
 from deformgrasp.pipeline.validate import validate
 from deformgrasp.recipe import RecipeError, load_recipe
-from deformgrasp.sources import SourceError
 
 from helpers import assert_same_tables, make_mesh_folder, read_tables, shapenet_layout
 

@@ -94,7 +94,6 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, max_input_faces: int | N
     winding : also make the winding consistent (trimesh's fix_normals; slow on big open
     meshes). Without it the faces are the same up to the orientation of some of them.
     """
-    import trimesh
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)

@@ -111,7 +111,6 @@ def merge_table(store: Store, table: str, param_hash: str | None, files: list[Pa
     n = max(1, min(len(ids), math.ceil(total / target_bytes)))
     bounds = [round(i * len(ids) / n) for i in range(n + 1)]
     new_parts = []
-    ds = pads.dataset([str(f) for f in files], format="parquet")
     for i in range(n):
         group = ids[bounds[i]:bounds[i + 1]]
         pieces = []
@@ -124,7 +123,6 @@ def merge_table(store: Store, table: str, param_hash: str | None, files: list[Pa
         path = store.table_dir(table) / part_name(i, n)
         atomic_write_parquet(path, t, metadata)
         new_parts.append(path)
-    del ds
     keep = set(new_parts)
     for p in old_parts:
         if p not in keep:

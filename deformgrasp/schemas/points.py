@@ -1,7 +1,7 @@
 """`points`: surface samples with normals and labelled occupancy query points, one row per object."""
 import pyarrow as pa
 
-from .arrow import f64, fixed, i32, ragged, string, vec3
+from .arrow import f64, fixed, i32, ragged, string
 from .table import TableSchema, column
 
 SCHEMA = TableSchema(

@@ -1,5 +1,4 @@
 """`voxels`: solid occupancy grids of the watertight mesh, one row per (object, resolution)."""
-import pyarrow as pa
 
 from .arrow import binary, f64, fixed, i32, i64, string
 from .table import TableSchema, column
