@@ -55,7 +55,7 @@ def test_all_stages_on_bundled_objects_pass_validate(tmp_path):
 def test_all_stages_on_a_shapenet_layout_folder(tmp_path):
     root = shapenet_layout(tmp_path / "ShapeNetCore")
     out = tmp_path / "ds"
-    p = cli("run", "--out", str(out), "--source", f"shapenet:{root}", "--workers", "1", "--no-progress",
+    cli("run", "--out", str(out), "--source", f"shapenet:{root}", "--workers", "1", "--no-progress",
             *[a for kv in FAST for a in ("--set", kv)])
     assert cli("validate", "--out", str(out)).returncode == 0
     # A plain 0.096 m wide cylinder "mug" (no handle) is wider than the 0.05 m Dex-Net opening:
