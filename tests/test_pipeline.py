@@ -305,3 +305,15 @@ def test_retry_failed_reprocesses_a_fixed_file(tmp_path):
     tables = read_tables(out)
     assert tables["objects"].num_rows == 3 and "errors" not in tables
     assert validate(out) == []
+
+
+def test_per_object_timeout_is_an_error_row_and_the_batch_goes_on(tmp_path):
+    src = make_mesh_folder(tmp_path / "meshes", n=2)
+    out = tmp_path / "ds"
+    run(out, load_recipe(source=f"dir:{src}"), stages=["ingest"])
+    # Any object needs more than a millisecond through watertight: every one times out cleanly.
+    s = run(out, load_recipe(source=f"dir:{src}", overrides=["run.timeout_s=0.001"]), stages=["watertight"])
+    assert s.stages[0].failed == 2 and s.stages[0].done == 0
+    errs = [e for e in read_tables(out)["errors"].to_pylist() if e["stage"] == "watertight"]
+    assert {e["error"] for e in errs} == {"Timeout"} and "per-object limit" in errs[0]["message"]
+    assert validate(out) == []
