@@ -9,7 +9,7 @@ Pinned to one core. For a ~20k-face noisy blob (about 0.045 m wide, so grasps fi
 - each phase of the stage (mesh checks, BVH build, sampling, RFC, approach search,
   Ferrari-Canny) with its rays, and the whole stage (run_one) with the same ratio: raw
   Embree time for exactly the rays the stage casts / stage time, with and without the
-  BVH build (reported separately) and with ferrari_canny on (default) and off;
+  BVH build (reported separately) and with ferrari_canny off (default) and on;
 - time against face count and against S;
 - the stage on bundled pybullet_data objects (longest side 0.08 m).
 Times are the best of several repeats: the machine is shared.
@@ -166,17 +166,17 @@ def main() -> None:
         print(f"  {name:22s} {t * 1e3:8.1f} ms  {r:8d} rays")
     t_stage, out = stage_seconds(mesh, repeats)
     raw_all = raw_embree_seconds(caster, total_rays, repeats)
-    t_noeps, _ = stage_seconds(mesh, repeats, ferrari_canny=False)
+    t_fc, _ = stage_seconds(mesh, repeats, ferrari_canny=True)
     rest = t_stage - t_check - t_build - sum(r[1] for r in rows)
     print(f"  {'rest (rows, ranking)':22s} {rest * 1e3:8.1f} ms")
     print(f"  whole stage (run_one)  {t_stage * 1e3:8.1f} ms  {total_rays:8d} rays; raw Embree for "
           f"the same rays {raw_all * 1e3:.1f} ms")
     print(f"    = {n_cand / t_stage:,.0f} candidates sampled + RFC-scored per s, "
           f"{len(out) / t_stage:,.0f} finished grasps per s")
-    print(f"  stage, ferrari_canny=False {t_noeps * 1e3:6.1f} ms")
+    print(f"  stage, ferrari_canny=True  {t_fc * 1e3:6.1f} ms  (the optional metric; off by default)")
     print("  ratio raw Embree / stage (target >= 0.25), same rays, same mesh, one core:")
     print(f"    {'':34s} {'whole stage':>12s} {'minus BVH build':>16s}")
-    for label, t in (("defaults (ferrari_canny on)", t_stage), ("ferrari_canny=False", t_noeps)):
+    for label, t in (("defaults (ferrari_canny off)", t_stage), ("ferrari_canny=True", t_fc)):
         print(f"    {label:34s} {raw_all / t:12.2f} {raw_all / (t - t_build):16.2f}")
 
     print("\ntime vs face count (RFC of 1000 grasps, S=25; whole stage with defaults):")
