@@ -2,7 +2,8 @@
 
 Owns: the process's pybullet connection (made once, reused for every object; the scene is
 cleared with resetSimulation between objects), the choice of renderer, turning VisualParts
-into bodies, and one getCameraImage call per view with an exact OpenCV camera.
+into bodies, and one getCameraImage call per view with an exact OpenCV camera (colour and depth
+buffers; the mask is derived from depth).
 Textures reach pybullet as files (its only way): each image is written as an uncompressed BMP
 (lossless, ~6x cheaper than PNG both ways) to a temporary file in RAM (/dev/shm when there is
 one, else the system temp folder), loaded and deleted at once.
@@ -11,14 +12,16 @@ overlap it except inside their own GIL-free calls.
 
 Renderer choice (`renderer` = auto | tiny | egl):
 - tiny: pybullet's CPU TinyRenderer; always available; deterministic.
-- egl : the eglRenderer plugin (GPU). The plugin "loads" on machines without a GPU and then
-        renders nothing useful, so availability is decided by (1) DEFORMGRASP_EGL=0 disables it,
-        (2) an EGL-capable device node must exist (/dev/nvidia[0-9]* or /dev/dri/renderD*),
-        (3) a probe render of a cube must hit pixels. auto = egl when all three hold, else tiny;
-        an explicit egl that fails raises RuntimeError.
+- egl : the eglRenderer plugin (OpenGL through EGL, headless). On a GPU node it uses the GPU; on a
+        machine with Mesa's EGL and no GPU it runs on the llvmpipe software rasteriser (slower
+        than tiny, but the same OpenGL pipeline, which is how its camera is tested off a GPU).
+        The plugin "loads" even where EGL cannot render, so a probe render of a cube must hit
+        pixels; DEFORMGRASP_EGL=0 disables it. An explicit egl that fails raises RuntimeError.
+- auto: egl when an EGL-capable device node exists (/dev/nvidia[0-9]* or /dev/dri/renderD*, i.e.
+        a GPU node) and the probe renders, else tiny: software EGL is never picked by auto.
 Pixel sampling: TinyRenderer samples pixel (i, j) half a pixel off OpenGL's centres (+0.5 in x,
 -0.5 in y, measured against rendered planes); `PIXEL_SHIFT` corrects it so every image obeys
-the stored K exactly. EGL follows OpenGL (shift 0; not yet verified on a GPU node).
+the stored K exactly. EGL follows OpenGL (shift 0; tests check both against ray casting).
 """
 from __future__ import annotations
 
@@ -41,11 +44,12 @@ def _egl_devices() -> bool:
     return bool(glob.glob("/dev/nvidia[0-9]*") or glob.glob("/dev/dri/renderD*"))
 
 
-def _try_egl(p, cid: int) -> bool:
-    """Load the EGL plugin and check that it really renders; unload it again if not."""
+def _try_egl(p, cid: int, need_device: bool) -> bool:
+    """Load the EGL plugin and check that it really renders; unload it again if not.
+    need_device: only on a GPU node (auto), not on software EGL."""
     import pkgutil
 
-    if os.environ.get("DEFORMGRASP_EGL", "") == "0" or not _egl_devices():
+    if os.environ.get("DEFORMGRASP_EGL", "") == "0" or (need_device and not _egl_devices()):
         return False
     loader = pkgutil.get_loader("eglRenderer")
     if loader is None:
@@ -78,12 +82,12 @@ def client(renderer: str = "auto") -> tuple[int, str]:
     cid = p.connect(p.DIRECT)
     used = "tiny"
     if renderer in ("auto", "egl"):
-        if _try_egl(p, cid):
+        if _try_egl(p, cid, need_device=renderer == "auto"):
             used = "egl"
         elif renderer == "egl":
             p.disconnect(physicsClientId=cid)
-            raise RuntimeError("renderer=egl: the EGL plugin is missing or renders nothing here (no GPU?); "
-                               "use renderer=tiny or auto")
+            raise RuntimeError("renderer=egl: the EGL plugin is missing or renders nothing here (no GPU and "
+                               "no Mesa EGL?); use renderer=tiny or auto")
     _CLIENT[pid] = (cid, used, renderer)
     return cid, used
 
@@ -125,6 +129,36 @@ def load_texture(p, cid: int, image) -> int:
             os.unlink(path)
 
 
+def _write_obj(path: str, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, uvs: np.ndarray) -> None:
+    """A Wavefront OBJ of one part: v, vt, vn share indices (f a/a/a); %.9g keeps float32 exact."""
+    f1 = np.asarray(faces, np.int64) + 1
+    with open(path, "w") as f:
+        np.savetxt(f, vertices, fmt="v %.9g %.9g %.9g")
+        np.savetxt(f, uvs, fmt="vt %.9g %.9g")
+        np.savetxt(f, normals, fmt="vn %.9g %.9g %.9g")
+        np.savetxt(f, np.repeat(f1, 3, axis=1), fmt="f %d/%d/%d %d/%d/%d %d/%d/%d")
+
+
+def _egl_visual_shape(p, cid: int, part, uvs: np.ndarray) -> int:
+    """A visual shape for the EGL plugin, from an OBJ file: its shape converter cannot take vertex
+    arrays (pybullet 3.2.x crashes in createMultiBody after 'issue extracting mesh from COLLADA/STL
+    file'), so each part goes through a temporary OBJ in RAM, with a unique name because pybullet
+    caches meshes by file name."""
+    import tempfile
+
+    for folder in (_ram_dir(), None):
+        fd, path = tempfile.mkstemp(prefix="deformgrasp-part-", suffix=".obj", dir=folder)
+        os.close(fd)
+        try:
+            _write_obj(path, part.vertices, part.faces, part.normals, uvs)
+            return p.createVisualShape(p.GEOM_MESH, fileName=path, physicsClientId=cid)
+        except OSError:
+            if folder is None:
+                raise
+        finally:
+            os.unlink(path)
+
+
 class Scene:
     """One object's parts loaded as static bodies in the process's client, rendered many times.
 
@@ -145,11 +179,14 @@ class Scene:
                 if part.texture is not None and id(part.texture) not in textures:
                     textures[id(part.texture)] = load_texture(p, self.cid, part.texture)
         for part in parts:
-            kw = dict(vertices=part.vertices.tolist(), indices=part.faces.reshape(-1).tolist(),
-                      normals=part.normals.tolist())
             # TinyRenderer reads UVs even for untextured shapes; zeros keep it defined
-            kw["uvs"] = (part.uvs if part.uvs is not None else np.zeros((len(part.vertices), 2))).tolist()
-            vs = p.createVisualShape(p.GEOM_MESH, physicsClientId=self.cid, **kw)
+            uvs = part.uvs if part.uvs is not None else np.zeros((len(part.vertices), 2))
+            if self.renderer == "egl":
+                vs = _egl_visual_shape(p, self.cid, part, uvs)
+            else:
+                vs = p.createVisualShape(p.GEOM_MESH, vertices=part.vertices.tolist(),
+                                         indices=part.faces.reshape(-1).tolist(), normals=part.normals.tolist(),
+                                         uvs=uvs.tolist(), physicsClientId=self.cid)
             body = p.createMultiBody(0, -1, vs, basePosition=[0, 0, 0], physicsClientId=self.cid)
             tex = textures.get(id(part.texture)) if part.texture is not None else None
             if tex is not None:
@@ -170,14 +207,15 @@ class Scene:
                     lightAmbientCoeff=light.ambient, lightDiffuseCoeff=light.diffuse,
                     lightSpecularCoeff=light.specular,
                     renderer=p.ER_BULLET_HARDWARE_OPENGL if self.renderer == "egl" else p.ER_TINY_RENDERER,
-                    physicsClientId=self.cid)
+                    # the mask is where the depth buffer was hit (one object per scene): no segmentation
+                    # buffer is needed, and skipping it makes each call ~5% cheaper
+                    flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.cid)
 
     def render(self, K: np.ndarray, T: np.ndarray, width: int, height: int, near: float, far: float,
-               light: Lighting) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One view: (rgba (H, W, 4) uint8, zbuf (H, W) float32 OpenGL depth in [0, 1], seg (H, W) int32)."""
+               light: Lighting) -> tuple[np.ndarray, np.ndarray]:
+        """One view: (rgba (H, W, 4) uint8, zbuf (H, W) float32 OpenGL depth in [0, 1]; < ZBUF_HIT = object)."""
         r = self.p.getCameraImage(**self.camera_args(K, T, width, height, near, far, light))
         # numpy-enabled pybullet returns arrays of these dtypes already (no copy); older builds flat tuples
         rgba = np.asarray(r[2], dtype=np.uint8).reshape(height, width, 4)
         zbuf = np.asarray(r[3], dtype=np.float32).reshape(height, width)
-        seg = np.asarray(r[4], dtype=np.int32).reshape(height, width)
-        return rgba, zbuf, seg
+        return rgba, zbuf

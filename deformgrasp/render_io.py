@@ -5,15 +5,20 @@ Encodings (also in the `renders` schema docs):
 - depth : 16-bit greyscale PNG of z-depth in units of DEPTH_UNIT_M (0.1 mm; 65535 = 6.5535 m);
           0 = no surface. z-depth is the camera-frame z (along the optical axis), not the ray length.
 - mask  : 8-bit greyscale PNG, 255 = object, 0 = background.
-PNGs are written by `encode_png` (Up filter, zlib level 1, Z_RLE). The stage's per-view paths
-(`rgb_scanlines`, `depth_scanlines` + `finish_png`) give the same bytes with fewer numpy passes; at
-137 px the three zlib calls (~0.25 ms) are the largest cost after the render itself (~1.1-1.4 ms).
+PNGs are written by `encode_png` (Up filter, deflate by ISA-L level 1). The stage's per-view paths
+(`rgb_scanlines`, `depth_scanlines` + `finish_png`) give the same bytes with fewer numpy passes.
+Why ISA-L (python-isal) and not zlib: at 137 px the three compressions were the largest cost after
+the render itself (zlib level 1 + Z_RLE 0.20 ms per view against ~1 ms of rendering); ISA-L level 1
+takes 0.075 ms and its streams are 8% smaller. Its output is a standard zlib stream, so every PNG
+reader opens it; the bytes differ from zlib's, which is why the render stage's version went to 2.
 """
 from __future__ import annotations
 
 import io
 import struct
 import zlib
+
+from isal import isal_zlib
 from pathlib import Path
 from typing import NamedTuple, Sequence
 
@@ -88,27 +93,34 @@ def depth_scanlines(depth_m: np.ndarray, valid: np.ndarray) -> tuple[Scanlines, 
     Valid pixels: rint(depth / DEPTH_UNIT_M) clipped to [1, 65535]; others 0.
     """
     valid = np.asarray(valid, bool)
-    depth_m = np.asarray(depth_m)
-    if depth_m.dtype.kind != "f":
-        depth_m = depth_m.astype(np.float64)
-    q = np.divide(depth_m, depth_m.dtype.type(DEPTH_UNIT_M))  # a fresh array, rounded and clipped in place
+    return depth_values_scanlines(np.asarray(depth_m)[valid], valid)
+
+
+def depth_values_scanlines(values_m: np.ndarray, valid: np.ndarray) -> tuple[Scanlines, bool]:
+    """depth_scanlines given only the valid pixels' depths (values_m = depth_m[valid], row-major).
+
+    Why: an object covers a fraction of the frame, so quantising just its pixels and scattering
+    them into a zeroed image halves the per-view depth cost at 137 px.
+    """
+    v = np.asarray(values_m)
+    if v.dtype.kind != "f":
+        v = v.astype(np.float64)
+    q = np.divide(v, v.dtype.type(DEPTH_UNIT_M))  # a fresh array, finished in place
     np.rint(q, out=q)
-    clipped = bool(np.max(q, where=valid, initial=0) > 65535)
+    clipped = bool(q.max(initial=0) > 65535)
     np.clip(q, 1, 65535, out=q)
-    np.copyto(q, 0, where=~valid)
-    h, w = q.shape
-    rows = q.astype(">u2").view(np.uint8).reshape(h, 2 * w)  # PNG is big-endian
-    return Scanlines(w, h, 16, 0, _up_filtered(rows)), clipped
+    h, w = valid.shape
+    img = np.zeros((h, w), ">u2")  # PNG is big-endian
+    img[valid] = q
+    return Scanlines(w, h, 16, 0, _up_filtered(img.view(np.uint8).reshape(h, 2 * w))), clipped
 
 
 def finish_png(s: Scanlines, level: int = PNG_LEVEL) -> bytes:
-    """Compress scanlines into PNG bytes (one IDAT). zlib releases the GIL while it works."""
+    """Compress scanlines into PNG bytes (one IDAT, ISA-L `level` 0-3). ISA-L releases the GIL while it works."""
     def chunk(tag: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)))
 
-    # Z_RLE: after the Up filter renders are mostly runs of zeros; as small as the default, faster
-    c = zlib.compressobj(level, zlib.DEFLATED, 15, 9, zlib.Z_RLE)
-    idat = c.compress(s.raw) + c.flush()  # raw is C-contiguous: no bytes copy
+    idat = isal_zlib.compress(s.raw, level)  # raw is C-contiguous: no bytes copy
     ihdr = struct.pack(">IIBBBBB", s.width, s.height, s.bit_depth, s.colour, 0, 0, 0)
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
 
@@ -116,7 +128,7 @@ def finish_png(s: Scanlines, level: int = PNG_LEVEL) -> bytes:
 def encode_png(a: np.ndarray, level: int = PNG_LEVEL) -> bytes:
     """(H, W, 3) uint8 -> RGB PNG, (H, W) uint8 -> greyscale PNG, (H, W) uint16 -> 16-bit greyscale PNG.
 
-    A minimal writer (one IDAT, the 'Up' filter on every row, zlib `level` with Z_RLE), because Pillow's
+    A minimal writer (one IDAT, the 'Up' filter on every row, ISA-L deflate at `level`), because Pillow's
     adaptive filtering costs as much as the render at 137 px; the output is standard PNG.
     """
     return finish_png(scanlines(a), level)

@@ -89,6 +89,85 @@ def test_mesh_vertices_project_inside_mask(rendered, rel):
         assert near[ui[:, 1], ui[:, 0]].mean() >= 0.99
 
 
+def _egl_or_skip():
+    from deformgrasp.render_bullet import client
+
+    try:
+        client("egl")
+    except RuntimeError as e:
+        pytest.skip(f"EGL cannot render here: {e}")
+
+
+def _ray_cast_view(mesh: trimesh.Trimesh, K: np.ndarray, T: np.ndarray, w: int, h: int):
+    """(hit mask (h, w), z-depth (h, w)) of Embree rays through every pixel centre of the OpenCV camera."""
+    from deformgrasp.geometry.raycast import RayCaster
+
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    d_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
+    R, t = T[:3, :3], T[:3, 3]
+    eye = -R.T @ t
+    dirs = d_cam @ R  # camera -> world: R^T d
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    hit, pts, _, _ = RayCaster(mesh.vertices, mesh.faces).first_hit(np.repeat(eye[None], len(dirs), 0), dirs)
+    z = np.zeros(len(dirs))
+    z[hit] = (pts[hit] @ R.T + t)[:, 2]
+    return hit.reshape(h, w), z.reshape(h, w)
+
+
+@pytest.mark.parametrize("renderer", ["tiny", "egl"])
+def test_renders_match_ray_casting_through_pixel_centres(renderer):
+    """Each renderer's pixels obey the stored K exactly: silhouette and depth agree with Embree rays
+    cast through the pixel centres, and the same check is clearly worse half a pixel off (so it
+    would catch a wrong pixel-centre convention). EGL runs here on Mesa's software EGL when present."""
+    if renderer == "egl":
+        _egl_or_skip()
+    rows, mesh = render(DATA, "objects/mug.obj", params=RenderParams(num_views=4, renderer=renderer))
+    assert {r["renderer"] for r in rows} == {renderer}
+    for r in rows:
+        v = decode_view(r)
+        h, w = v["mask"].shape
+
+        def disagreement(K):
+            hit, z = _ray_cast_view(mesh, K, v["T_world_to_cam"], w, h)
+            both = hit & v["mask"]
+            return (hit ^ v["mask"]).sum() / max(hit.sum(), 1), np.median(np.abs(z[both] - v["depth"][both]))
+
+        frac, dz = disagreement(v["K"])
+        # measured 0.0% for both renderers; a camera half a pixel off disagrees on ~3%
+        assert frac < 0.01, f"{renderer} view {r['view']}: silhouettes differ on {frac:.1%} of the object"
+        assert dz < 1e-3 * SIZE, f"{renderer} view {r['view']}: median depth error {dz:.2e} m"
+        Kx = v["K"].copy()
+        Kx[0, 2] += 0.5
+        assert disagreement(Kx)[0] > 0.01, "the check cannot tell half a pixel apart"
+
+
+def test_mask_is_pybullets_segmentation_of_the_object(rendered):
+    """The stored mask (derived from the depth buffer) is exactly the object's segmentation."""
+    import pybullet as p
+
+    from deformgrasp.render_bullet import client
+
+    rows, mesh = rendered["objects/mug.obj"]
+    cid, _ = client("tiny")
+    p.resetSimulation(physicsClientId=cid)
+    vs = p.createVisualShape(p.GEOM_MESH, vertices=mesh.vertices.tolist(), indices=mesh.faces.reshape(-1).tolist(),
+                             physicsClientId=cid)
+    p.createMultiBody(0, -1, vs, physicsClientId=cid)
+    from deformgrasp.render_bullet import PIXEL_SHIFT
+
+    for r in rows[:3]:
+        v = decode_view(r)
+        h, w = v["mask"].shape
+        T = v["T_world_to_cam"]
+        near, far = 0.5 * r["distance"], 2.0 * r["distance"]
+        P = camera.gl_projection(v["K"], w, h, near, far, PIXEL_SHIFT["tiny"])
+        img = p.getCameraImage(w, h, camera.gl_matrix_list(camera.gl_view(T)), camera.gl_matrix_list(P),
+                               renderer=p.ER_TINY_RENDERER, physicsClientId=cid)
+        seg = np.asarray(img[4]).reshape(h, w) >= 0
+        # the stored render is of the source visual; this one of the same vertices in the object frame
+        assert (seg ^ v["mask"]).sum() <= 0.01 * seg.sum()
+
+
 def test_views_follow_r2n2_ranges_and_camera_geometry(rendered):
     rows, mesh = rendered["objects/mug.obj"]
     diag = np.linalg.norm(np.ptp(mesh.vertices, axis=0))

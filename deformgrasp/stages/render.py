@@ -13,7 +13,7 @@ Drawn from obj.rng only, so a seed gives identical bytes for a renderer.
 Camera: OpenCV, K in pixels with pixel centres at integers, extrinsics world(object)-to-camera.
 Depth: z-depth (along the optical axis), 16-bit PNG in 0.1 mm, 0 = no hit.
 Lighting: pybullet's directional light, given in the camera frame by default (so every view is lit
-alike) with pybullet's default coefficients; no shadows. Background: pixels outside the segmentation
+alike) with pybullet's default coefficients; no shadows. Background: pixels outside the
 mask are set to background_rgb (white), so the renderer's own clear colour never shows.
 """
 from __future__ import annotations
@@ -218,9 +218,9 @@ def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
     rows = []
     clipped = False
     for i, cam in enumerate(cams):
-        rgba, zbuf, seg = scene.render(K, cam.T, W, H, cam.near, cam.far, cam.light)
-        mask = seg >= 0
-        depth, c = render_io.depth_scanlines(camera.linear_depth(zbuf, cam.near, cam.far), zbuf < ZBUF_HIT)
+        rgba, zbuf = scene.render(K, cam.T, W, H, cam.near, cam.far, cam.light)
+        mask = zbuf < ZBUF_HIT  # the object is all there is in the scene: mask = where depth is valid
+        depth, c = render_io.depth_values_scanlines(camera.linear_depth(zbuf[mask], cam.near, cam.far), mask)
         clipped |= c
         rows.append(dict(object_id=obj.object_id, view=i,
                          rgb=render_io.encode_rgb_png(rgba, mask, bg),  # the renderer's clear colour never shows
@@ -235,5 +235,5 @@ def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
     return rows
 
 
-STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=1,
+STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=2,
               doc="multi-view RGB/depth/mask renders of the textured source mesh, exact OpenCV cameras")
