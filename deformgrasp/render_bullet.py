@@ -38,6 +38,12 @@ PIXEL_SHIFT = {"tiny": (0.5, -0.5), "egl": (0.0, 0.0)}
 ZBUF_HIT = 1.0 - 1e-6
 
 _CLIENT: dict = {}  # pid -> (client id, renderer name, requested renderer); per process, never shared
+# What earlier scenes left in the client: removing bodies is ~0.6 ms cheaper per object than
+# resetSimulation, but it frees neither textures nor visual-shape meshes, so the client is reset
+# once they add up (or at once when textures were loaded; and always under EGL, whose plugin
+# crashes on changeVisualShape of a body id reused after removeBody, bullet3 #2782).
+_RESIDUE: dict = {}  # pid -> dict(bodies=[...], vertices=int, textures=bool)
+RESET_AFTER_VERTICES = 1_000_000
 
 
 def _egl_devices() -> bool:
@@ -171,7 +177,7 @@ class Scene:
 
         self.p = p
         self.cid, self.renderer = client(renderer)
-        p.resetSimulation(physicsClientId=self.cid)  # drop the previous object's bodies and textures
+        self._clear()
         self.bodies = []
         textures = {k: p.loadTexture(f, physicsClientId=self.cid) for k, f in (texture_files or {}).items()}
         if texture_files is None:
@@ -195,6 +201,23 @@ class Scene:
             else:
                 p.changeVisualShape(body, -1, rgbaColor=list(part.rgba), physicsClientId=self.cid)
             self.bodies.append(body)
+        left = _RESIDUE[os.getpid()]
+        left["bodies"] = list(self.bodies)
+        left["vertices"] += sum(len(part.vertices) for part in parts)
+        left["textures"] |= bool(textures)
+
+    def _clear(self) -> None:
+        """Drop the previous object's bodies (see _RESIDUE): removeBody while cheap and safe, else reset."""
+        p, pid = self.p, os.getpid()
+        left = _RESIDUE.get(pid)
+        if (left is None or left.get("cid") != self.cid or left["textures"] or self.renderer == "egl"
+                or left["vertices"] > RESET_AFTER_VERTICES):
+            p.resetSimulation(physicsClientId=self.cid)
+            _RESIDUE[pid] = dict(cid=self.cid, bodies=[], vertices=0, textures=False)
+            return
+        for b in left["bodies"]:
+            p.removeBody(b, physicsClientId=self.cid)
+        left["bodies"] = []
 
     def camera_args(self, K: np.ndarray, T: np.ndarray, width: int, height: int, near: float, far: float,
                     light: Lighting) -> dict:

@@ -14,6 +14,7 @@ reader opens it; the bytes differ from zlib's, which is why the render stage's v
 """
 from __future__ import annotations
 
+import functools
 import io
 import struct
 import zlib
@@ -115,14 +116,23 @@ def depth_values_scanlines(values_m: np.ndarray, valid: np.ndarray) -> tuple[Sca
     return Scanlines(w, h, 16, 0, _up_filtered(img.view(np.uint8).reshape(h, 2 * w))), clipped
 
 
+def _chunk(tag: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)))
+
+
+@functools.lru_cache(maxsize=64)
+def _png_head(width: int, height: int, bit_depth: int, colour: int) -> bytes:
+    """Signature + IHDR, the same for every view of a size and kind (built once)."""
+    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, bit_depth, colour, 0, 0, 0))
+
+
+_PNG_TAIL = _chunk(b"IEND", b"")
+
+
 def finish_png(s: Scanlines, level: int = PNG_LEVEL) -> bytes:
     """Compress scanlines into PNG bytes (one IDAT, ISA-L `level` 0-3). ISA-L releases the GIL while it works."""
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)))
-
     idat = isal_zlib.compress(s.raw, level)  # raw is C-contiguous: no bytes copy
-    ihdr = struct.pack(">IIBBBBB", s.width, s.height, s.bit_depth, s.colour, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+    return _png_head(s.width, s.height, s.bit_depth, s.colour) + _chunk(b"IDAT", idat) + _PNG_TAIL
 
 
 def encode_png(a: np.ndarray, level: int = PNG_LEVEL) -> bytes:

@@ -51,26 +51,26 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
 
     eye, target, up : (3,). Raises ValueError when looking straight along `up` (roll undefined).
     """
-    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = _cross(z, up)
-    nx = np.linalg.norm(x)
-    if nx < 1e-9:
+    return look_at_many(np.asarray(eye, np.float64)[None], target, up)[0]
+
+
+def look_at_many(eyes: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """look_at for (n, 3) eyes at once -> (n, 4, 4): one numpy pass for all of an object's views."""
+    eyes = np.asarray(eyes, dtype=np.float64).reshape(-1, 3)
+    target, up = np.asarray(target, np.float64), np.asarray(up, np.float64)
+    z = target - eyes
+    z /= np.linalg.norm(z, axis=1, keepdims=True)
+    x = np.cross(z, up)
+    nx = np.linalg.norm(x, axis=1, keepdims=True)
+    if (nx < 1e-9).any():
         raise ValueError("look_at: viewing direction is parallel to the up vector")
     x /= nx
-    y = _cross(z, x)  # image down = -up projected onto the image plane
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z])
-    T[:3, 3] = -T[:3, :3] @ eye
+    y = np.cross(z, x)  # image down = -up projected onto the image plane
+    T = np.zeros((len(eyes), 4, 4))
+    T[:, 3, 3] = 1.0
+    T[:, :3, :3] = np.stack([x, y, z], 1)
+    T[:, :3, 3] = -np.einsum("nij,nj->ni", T[:, :3, :3], eyes)
     return T
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for (3,) float64 vectors: np.cross's arithmetic (same bits) without its per-call overhead."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def gl_projection(K: np.ndarray, width: int, height: int, near: float, far: float,

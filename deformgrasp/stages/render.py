@@ -134,12 +134,15 @@ def plan_views(views: np.ndarray, centre: np.ndarray, diag: float, radius: float
     views = np.asarray(views, np.float64).reshape(-1, 3)
     dists = views[:, 2] * params.max_distance_diagonals * diag
     eyes = centre + camera.spherical_eye(views[:, 0], views[:, 1], dists, axis)  # elementwise: as one by one
+    Ts = camera.look_at_many(eyes, centre, up)
+    if params.light_frame == "camera":
+        lights = Ts[:, :3, :3].transpose(0, 2, 1) @ ldir  # R^T d: the camera-frame light in the world
+    else:
+        lights = np.tile(ldir, (len(Ts), 1))
     cams = []
-    for (az, el, _), dist, eye in zip(views.tolist(), dists.tolist(), eyes):
-        T = camera.look_at(eye, centre, up)
+    for (az, el, _), dist, T, world_light in zip(views.tolist(), dists.tolist(), Ts, lights.tolist()):
         near, far = max(dist - radius, 0.01 * dist), dist + radius
-        world_light = T[:3, :3].T @ ldir if params.light_frame == "camera" else ldir
-        light = Lighting(tuple(world_light.tolist()), params.light_color, 2.0 * dist, params.ambient,
+        light = Lighting(tuple(world_light), params.light_color, 2.0 * dist, params.ambient,
                          params.diffuse, params.specular, params.shadow)
         cams.append(ViewCamera(float(az), float(el), float(dist), T, near, far, light))
     return cams
