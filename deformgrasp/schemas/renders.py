@@ -26,7 +26,7 @@ SCHEMA = TableSchema(
         column("distance", f64, "camera centre to the look-at point: the bbox centre of the meshes row (the object-frame origin)", "m"),
         column("width", i32, "image width W", "px"),
         column("height", i32, "image height H", "px"),
-        column("renderer", string, "renderer that made the image: tiny (pybullet TinyRenderer, CPU) or egl (GPU)"),
+        column("renderer", string, "renderer that made the image: tiny (pybullet TinyRenderer, CPU) or egl (OpenGL through EGL: a GPU, or Mesa software)"),
         column("warnings", pa.list_(string), "non-fatal problems of this object's render (missing textures, "
                "fallbacks), the same for every view of the object"),
     ],
