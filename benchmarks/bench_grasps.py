@@ -167,7 +167,8 @@ def main() -> None:
     t_stage, out = stage_seconds(mesh, repeats)
     raw_all = raw_embree_seconds(caster, total_rays, repeats)
     t_fc, _ = stage_seconds(mesh, repeats, ferrari_canny=True)
-    rest = t_stage - t_check - t_build - sum(r[1] for r in rows)
+    # ferrari-canny is off in the default stage: it is not part of what the rest is left of
+    rest = t_stage - t_check - t_build - sum(r[1] for r in rows if r[0] != "ferrari-canny")
     print(f"  {'rest (rows, ranking)':22s} {rest * 1e3:8.1f} ms")
     print(f"  whole stage (run_one)  {t_stage * 1e3:8.1f} ms  {total_rays:8d} rays; raw Embree for "
           f"the same rays {raw_all * 1e3:.1f} ms")

@@ -202,21 +202,27 @@ def _vertices_in_sweep(vertices: np.ndarray, P: np.ndarray, gripper: ParallelJaw
     w, t, fw = gripper.max_width, gripper.finger_thickness, gripper.finger_width
     tip, root = gripper.tip_past_center, gripper.tip_past_center - gripper.finger_length
     out = np.zeros(len(P), bool)
-    v32 = np.asarray(vertices, dtype=np.float32)
+    # Homogeneous float32 vertices: the frame change and its offset are one GEMM; float32 is
+    # ample for this sub-micrometre test and halves the memory traffic.
+    vh = np.empty((len(vertices), 4), np.float32)
+    vh[:, :3] = vertices
+    vh[:, 3] = 1.0
     step = max(1, budget // (3 * max(1, len(vertices))))
     for lo in range(0, len(P), step):
         Q = P[lo:lo + step]
         k = len(Q)
-        # Every vertex in every gripper frame with one GEMM: (V, 3) @ (3, 3k) -> x, y, z of (V, k).
-        # float32 is ample for this sub-micrometre test and halves the memory traffic.
-        # Column j*k + i holds frame axis j of pose i; the offsets are c_i . axis_j.
-        axes = Q[:, :3, :3].transpose(1, 2, 0).reshape(3, 3 * k).astype(np.float32)
-        local = v32 @ axes
-        offset = np.einsum("ki,kij->jk", Q[:, :3, 3], Q[:, :3, :3]).reshape(1, 3 * k)
-        local -= offset.astype(np.float32)
-        x, y, z = np.abs(local[:, :k]), np.abs(local[:, k:2 * k]), local[:, 2 * k:]
-        near = (y <= fw / 2) & (x <= w / 2 + t)
-        inside = near & ((z <= root) | ((z <= tip) & (x >= w / 2)))
+        # Column j*k + i holds frame axis j of pose i, and -c_i . axis_j in the last row.
+        M = np.empty((4, 3 * k), np.float32)
+        M[:3] = Q[:, :3, :3].transpose(1, 2, 0).reshape(3, 3 * k)
+        M[3] = -np.einsum("ki,kij->jk", Q[:, :3, 3], Q[:, :3, :3]).reshape(3 * k)
+        local = vh @ M  # (V, 3k): x, y, z of every vertex in every pose
+        np.abs(local[:, :2 * k], out=local[:, :2 * k])
+        x, y, z = local[:, :k], local[:, k:2 * k], local[:, 2 * k:]
+        # inside = |y| <= fw/2, |x| <= w/2 + t, and z below the palm front (root), or below the
+        # fingertips (tip) within a finger (|x| >= w/2): as few passes over (V, k) as possible
+        inside = y <= np.float32(fw / 2)
+        inside &= x <= np.float32(w / 2 + t)
+        inside &= z <= np.where(x >= np.float32(w / 2), np.float32(tip), np.float32(root))
         out[lo:lo + step] = inside.any(axis=0)
     return out
 

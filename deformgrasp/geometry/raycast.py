@@ -14,7 +14,9 @@ only (measured 1.3 M rays/s through `intersects_first` against 5.6 M rays/s raw 
 cost. There is deliberately no fallback to trimesh's pure-Python engine, which is about
 10,000x slower: without embreex this module raises ImportError.
 
-Cost: building the BVH is O(F log F) (about 5 ms for 20k faces); each ray is O(log F).
+Cost: building the scene is O(F log F); each ray is O(log F). For 20k faces the build is
+~3.4 ms of Embree's BVH work plus ~16 ms of embreex copying the buffers element by element
+through Python-level ndarray indexing (its mesh_construction.pyx), which no caller can avoid.
 
 Units and frames are whatever the vertices use (the object frame, metres, in deformgrasp).
 Normals are the outward face normals of a consistently wound, watertight mesh.

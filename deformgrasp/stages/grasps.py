@@ -8,7 +8,10 @@ Ferrari-Canny epsilon. Grasps with no free approach are kept, flagged.
 
 Cost (F faces, V vertices, C sampled axes, G distinct candidates, K kept, S samples,
 A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
-- Embree BVH build O(F log F) once (1 ms at 1k faces, 13 ms at 20k, 80 ms at 80k);
+- Embree scene build O(F log F) once (1 ms at 1k faces, 11-13 ms at 20k, 80 ms at 80k). Most
+  of it is not Embree: embreex's TriangleMesh copies the vertex and index buffers one element
+  at a time through untyped ndarray indexing (mesh_construction.pyx), ~16 of ~20 ms for a
+  20k-face icosphere, against 3.4 ms for Embree's own BVH build (measured apart);
 - 3·C + 2·G·S + K·A·R rays, O(log F) each, in about ten Embree calls (defaults on a
   20k-face blob: 6k + 29k + 29k rays); RFC runs at ~1/3 of raw Embree speed, about
   30k RFC-scored grasps per second on one core;
