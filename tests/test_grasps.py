@@ -108,6 +108,29 @@ def test_first_hit_agrees_with_trimesh_ray_engine():
     assert trimesh.proximity.closest_point(sphere, p[hit])[1].max() < 1e-7
 
 
+def test_fast_scene_build_gives_embree_the_same_triangles():
+    """RayCaster hands embreex its index buffer as int tuples (3x cheaper to copy); the scene must
+    be hit for hit the one embreex's documented call builds, on an irregular mesh."""
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    from deformgrasp.geometry.raycast import _embree_scene
+
+    m = bundled("duck_vhacd.obj")
+    v = (m.vertices - m.bounds[0]) * 1000.0
+    plain = rtcore_scene.EmbreeScene()
+    TriangleMesh(scene=plain, vertices=v.astype(np.float32), indices=m.faces.astype(np.int32))
+    fast = _embree_scene(v, m.faces)
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(5000, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = (v.mean(0) + 30 * rng.normal(size=(5000, 3))).astype(np.float32)
+    a, b = plain.run(o, d, output=1), fast.run(o, d, output=1)
+    assert (a["primID"] >= 0).sum() > 1000
+    np.testing.assert_array_equal(a["primID"], b["primID"])
+    np.testing.assert_array_equal(a["tfar"], b["tfar"])
+
+
 # --- the stage on real objects ------------------------------------------------------------------
 
 @pytest.fixture(scope="module")

@@ -44,19 +44,25 @@ class Sigmas:
                                          self.object_rot, self.friction)))
 
 
-def rotate(rotvec: np.ndarray, v: np.ndarray) -> np.ndarray:
+def rotate(rotvec: np.ndarray, v: np.ndarray, *more: np.ndarray):
     """Rotate vectors by expm(skew(rotvec)) (Rodrigues' formula, exact).
 
     rotvec : (..., 3) float   rotation vectors (axis * angle, radians)
     v      : (..., 3) float   vectors, broadcast against rotvec
-    returns: (..., 3) float
+    more   : further (..., 3) vectors turned by the same rotations (its trigonometry done once)
+    returns: (..., 3) float, or a tuple of them when `more` is given
     """
     theta = np.linalg.norm(rotvec, axis=-1, keepdims=True)
     safe = np.where(theta > 0, theta, 1.0)
     k = rotvec / safe
     cos, sin = np.cos(theta), np.sin(theta)
-    kv = np.sum(k * v, axis=-1, keepdims=True)
-    return v * cos + np.cross(k, v) * sin + k * kv * (1.0 - cos)
+    one_minus_cos = 1.0 - cos
+
+    def turn(x):
+        kv = np.sum(k * x, axis=-1, keepdims=True)
+        return x * cos + np.cross(k, x) * sin + k * (kv * one_minus_cos)
+
+    return tuple(turn(x) for x in (v,) + more) if more else turn(v)
 
 
 def force_closure(c_a: np.ndarray, c_b: np.ndarray, n_a: np.ndarray, n_b: np.ndarray,
@@ -141,8 +147,7 @@ def robust_force_closure(caster: RayCaster, centers: np.ndarray, axes: np.ndarra
     a = rotate(s.gripper_rot * z[..., 3:6], a0[:, None, :])
     # Object noise T = (R, t): the grasp seen from the perturbed object is T^-1 * grasp.
     back = -s.object_rot * z[..., 6:9]
-    c = rotate(back, c - s.object_trans * z[..., 9:12])
-    a = rotate(back, a)
+    c, a = rotate(back, c - s.object_trans * z[..., 9:12], a)
     mu_s = np.maximum(mu + s.friction * z[..., 12], 0.0).reshape(-1)
     c, a = c.reshape(-1, 3), a.reshape(-1, 3)
     fc = np.empty(n * S, dtype=bool)

@@ -15,8 +15,9 @@ cost. There is deliberately no fallback to trimesh's pure-Python engine, which i
 10,000x slower: without embreex this module raises ImportError.
 
 Cost: building the scene is O(F log F); each ray is O(log F). For 20k faces the build is
-~3.4 ms of Embree's BVH work plus ~16 ms of embreex copying the buffers element by element
-through Python-level ndarray indexing (its mesh_construction.pyx), which no caller can avoid.
+~3.4 ms of Embree's BVH work plus embreex copying the buffers element by element through
+Python-level indexing (its mesh_construction.pyx): ~16 ms as documented, ~7 ms the way
+`_embree_scene` hands them over.
 
 Units and frames are whatever the vertices use (the object frame, metres, in deformgrasp).
 Normals are the outward face normals of a consistently wound, watertight mesh.
@@ -36,6 +37,36 @@ else:
 
 # Jaws start this far outside the opening, so a surface exactly at an open jaw is still found.
 JAW_MARGIN = 1e-4  # m
+
+
+def _triangle_tuples(faces: np.ndarray) -> np.ndarray:
+    """(F,) object array of (i, j, k) int tuples: see _embree_scene."""
+    from ..gc_pause import gc_paused
+
+    cols = np.asarray(faces, np.int64).T.tolist()
+    with gc_paused():  # 10^4-10^5 new tuples would set off collections that cost more than they do
+        return np.fromiter(zip(*cols), dtype=object, count=len(faces))
+
+
+def _embree_scene(vertices: np.ndarray, faces: np.ndarray):
+    """An embreex scene of one triangle mesh (vertices already in Embree's units).
+
+    Why not just TriangleMesh(scene, vertices, faces): embreex copies the index buffer with
+    `indices[i][0]`-style indexing of an untyped ndarray (mesh_construction.pyx), which makes a
+    row view and a numpy scalar per element: ~12 ms for 20k faces, four times Embree's own BVH
+    build. Handed the same triangles as a 1-D object array of int tuples, `indices[i]` is the
+    stored tuple and `[0]` a tuple lookup, so the copy takes ~2 ms (including making the tuples)
+    and Embree receives the identical buffer (tests compare both scenes hit for hit). Should a
+    later embreex reject it, the plain call is used.
+    """
+    scene = _rtcore_scene.EmbreeScene()
+    v64 = np.ascontiguousarray(vertices, dtype=np.float64)  # float64 scalars convert fastest
+    try:
+        _EmbreeTriangleMesh(scene=scene, vertices=v64, indices=_triangle_tuples(faces))
+    except (TypeError, ValueError, IndexError):  # pragma: no cover - a stricter embreex
+        scene = _rtcore_scene.EmbreeScene()
+        _EmbreeTriangleMesh(scene=scene, vertices=v64.astype(np.float32), indices=faces.astype(np.int32))
+    return scene
 
 
 def _require_embree() -> None:
@@ -66,15 +97,19 @@ class RayCaster:
       Rays cast so far by this instance (for benchmarks and cost accounting).
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, face_cross: np.ndarray | None = None):
+        """face_cross: (F, 3) (v1 - v0) x (v2 - v0) per face, when the caller has them already."""
         _require_embree()
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
             raise ValueError(f"need (V, 3) vertices and (F, 3) faces, got {v.shape} and {f.shape}")
         self.vertices, self.faces = v, f
-        tri = v[f]
-        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        if face_cross is None:
+            tri = v[f]
+            cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        else:
+            cross = np.asarray(face_cross, dtype=np.float64).reshape(len(f), 3)
         norm = np.linalg.norm(cross, axis=1)
         self.face_areas = 0.5 * norm
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -84,9 +119,7 @@ class RayCaster:
         # Scale the mesh to a ~100-unit box: Embree is float32 and objects are centimetres.
         self._origin = lo
         self._k = 100.0 / self.scale
-        self._scene = _rtcore_scene.EmbreeScene()
-        _EmbreeTriangleMesh(scene=self._scene, vertices=((v - lo) * self._k).astype(np.float32),
-                            indices=f.astype(np.int32))
+        self._scene = _embree_scene((v - lo) * self._k, f)
         self.rays_cast = 0
 
     def first_hit(self, origins: np.ndarray, dirs: np.ndarray,

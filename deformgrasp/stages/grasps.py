@@ -8,10 +8,9 @@ Ferrari-Canny epsilon. Grasps with no free approach are kept, flagged.
 
 Cost (F faces, V vertices, C sampled axes, G distinct candidates, K kept, S samples,
 A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
-- Embree scene build O(F log F) once (1 ms at 1k faces, 11-13 ms at 20k, 80 ms at 80k). Most
-  of it is not Embree: embreex's TriangleMesh copies the vertex and index buffers one element
-  at a time through untyped ndarray indexing (mesh_construction.pyx), ~16 of ~20 ms for a
-  20k-face icosphere, against 3.4 ms for Embree's own BVH build (measured apart);
+- Embree scene build O(F log F) once. Most of it is not Embree: embreex copies the buffers
+  one element at a time through Python-level indexing (see geometry.raycast._embree_scene,
+  which halves that); Embree's own BVH build is ~3.4 ms of it at 20k faces;
 - 3·C + 2·G·S + K·A·R rays, O(log F) each, in about ten Embree calls (defaults on a
   20k-face blob: 6k + 29k + 29k rays); RFC runs at ~1/3 of raw Embree speed, about
   30k RFC-scored grasps per second on one core;
@@ -120,10 +119,13 @@ def closed_volume(vertices: np.ndarray, faces: np.ndarray):
         return None  # a face with a repeated vertex: leave the verdict to trimesh
     n = np.int64(len(v))
     a, b, c = f[:, 0], f[:, 1], f[:, 2]
-    fwd = np.sort(np.concatenate([a * n + b, b * n + c, c * n + a]))
-    if (fwd[1:] == fwd[:-1]).any():
-        return None
-    if not np.array_equal(fwd, np.sort(np.concatenate([b * n + a, c * n + b, a * n + c]))):
+    # One sort: each directed edge u->v as 2 * (undirected key) + (u > v). Closed and consistently
+    # wound <=> every undirected edge occurs exactly twice, once in each direction <=> the sorted
+    # codes pair up as (2k, 2k + 1).
+    u, w = np.concatenate([a, b, c]), np.concatenate([b, c, a])
+    lo_, hi_ = np.minimum(u, w), np.maximum(u, w)
+    code = np.sort(2 * (lo_ * n + hi_) + (u > w))
+    if len(code) % 2 or not np.array_equal(code[1::2], code[0::2] + 1) or (code[0::2] & 1).any():
         return None
     ref = 0.5 * (v.min(axis=0) + v.max(axis=0))  # apex of the tetrahedra, for accuracy
     p0, p1, p2 = v[a] - ref, v[b] - ref, v[c] - ref
@@ -138,7 +140,8 @@ def closed_volume(vertices: np.ndarray, faces: np.ndarray):
 def checked_mesh(vertices, faces, warn=lambda m: None):
     """The meshes row as a closed, outward-wound trimesh volume, or BadInput naming why not.
 
-    Returns the trimesh and its centre of mass (3,) float64.
+    Returns the trimesh, its centre of mass (3,) float64, and the faces' edge cross products
+    (F, 3) when they were computed on the way (for RayCaster, which needs them too), else None.
     """
     import trimesh
 
@@ -154,10 +157,11 @@ def checked_mesh(vertices, faces, warn=lambda m: None):
     fast = closed_volume(v, f)
     if fast is not None:  # the common case: a closed volume as written; skip trimesh's checks
         tri = v[f]
-        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        area = 0.5 * np.linalg.norm(cross, axis=1)
         if np.isfinite(area).all() and area.sum() > 0:
             _warn_degenerate(area, warn)
-            return mesh, fast[1]
+            return mesh, fast[1], cross
     if not mesh.is_watertight:
         merged = mesh.copy()
         merged.merge_vertices()
@@ -176,7 +180,7 @@ def checked_mesh(vertices, faces, warn=lambda m: None):
                else "its faces are not consistently wound")
         raise BadInput(f"mesh is watertight but not a volume: {why}; outward normals are undefined")
     _warn_degenerate(area, warn)
-    return mesh, np.asarray(mesh.center_mass, dtype=np.float64)
+    return mesh, np.asarray(mesh.center_mass, dtype=np.float64), None
 
 
 def _warn_degenerate(area: np.ndarray, warn) -> None:
@@ -203,14 +207,14 @@ def _no_grasps_reason(mesh, stats: dict, p: GraspsParams) -> str:
 
 def grasps(obj: ObjectInput, p: GraspsParams) -> list[dict]:
     row = obj.row("meshes")
-    mesh, com = checked_mesh(row["vertices"], row["faces"], obj.warn)
+    mesh, com, cross = checked_mesh(row["vertices"], row["faces"], obj.warn)
     lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
     extents = hi - lo
     extent = float(extents.max())
     if extent < p.min_width:
         raise BadInput(f"object is {extent:.3g} m across, smaller than "
                        f"grasps.min_width={p.min_width:g} m")
-    caster = RayCaster(mesh.vertices, mesh.faces)
+    caster = RayCaster(mesh.vertices, mesh.faces, face_cross=cross)
     rng, mu = obj.rng, p.friction_coef
 
     cand, stats = sample_antipodal(

@@ -18,8 +18,6 @@ mask are set to background_rgb (white), so the renderer's own clear colour never
 """
 from __future__ import annotations
 
-import gc
-from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Literal
 
@@ -27,6 +25,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from .. import render_io
+from ..gc_pause import gc_paused
 from ..geometry import camera
 from .base import BadInput, ObjectInput, Params, Stage
 
@@ -184,23 +183,10 @@ def load_scene(parts, params: RenderParams):
     return Scene(parts, None, params.renderer)
 
 
-@contextmanager
-def _gc_paused():
-    """No cyclic GC passes meanwhile: loading a mesh allocates ~10^4 lists (trimesh parsing, the
-    vertex lists pybullet takes), which set off collections that each walk every live object of
-    the process (~2x10^5 with trimesh and scipy loaded); the duck's scene took 10 ms with, 5 without.
-    Nothing here makes reference cycles that must die early; collection resumes afterwards."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
-
-
 def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
-    with _gc_paused():
+    # loading a mesh allocates ~10^4 lists (trimesh parsing, the vertex lists pybullet takes):
+    # the duck's scene took 10 ms with collections running, 5 without
+    with gc_paused():
         return _render(obj, params)
 
 
