@@ -181,6 +181,32 @@ def _overlap_volume(solid, transform, extents, sweep_back=0.0):
     return (box ^ solid).volume()
 
 
+def test_cell_pruned_vertex_test_equals_brute_force():
+    """The swept-column vertex test prunes by grid cells; it must decide exactly as testing every
+    vertex in every gripper frame does, on poses that graze, pierce and miss the object."""
+    from deformgrasp.geometry.gripper import ParallelJaw, _vertices_in_sweep, grasp_pose
+
+    g = ParallelJaw()
+    for mesh in (bundled("duck_vhacd.obj"), trimesh.creation.icosphere(4, radius=0.03)):
+        caster = RayCaster(mesh.vertices, mesh.faces)
+        rng = np.random.default_rng(3)
+        n = 400
+        axes = rng.normal(size=(n, 3))
+        axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+        app = np.cross(axes, rng.normal(size=(n, 3)))
+        app /= np.linalg.norm(app, axis=1, keepdims=True)
+        P = grasp_pose(rng.uniform(-0.05, 0.05, (n, 3)), axes, app)
+        w, t, fw = g.max_width, g.finger_thickness, g.finger_width
+        tip, root = g.tip_past_center, g.tip_past_center - g.finger_length
+        want = np.zeros(n, bool)
+        for i in range(n):
+            x, y, z = ((mesh.vertices - P[i, :3, 3]) @ P[i, :3, :3]).T
+            ax, ay = np.abs(x), np.abs(y)
+            want[i] = ((ay <= fw / 2) & (ax <= w / 2 + t) & ((z <= root) | ((z <= tip) & (ax >= w / 2)))).any()
+        assert 0.1 < want.mean() < 0.9
+        np.testing.assert_array_equal(_vertices_in_sweep(caster, P, g), want)
+
+
 @pytest.mark.parametrize("name", ["duck_vhacd.obj", "random_urdfs/022/022.obj"])
 def test_collision_free_poses_are_free_by_manifold_booleans(name, duck_rows):
     # An independent method: exact mesh booleans of the gripper's boxes (and their swept volume

@@ -81,7 +81,7 @@ def force_closure(c_a: np.ndarray, c_b: np.ndarray, n_a: np.ndarray, n_b: np.nda
       Both contact lines lie in their friction cones: angle(-n_a, c_b - c_a) <= atan(mu)
       and angle(-n_b, c_a - c_b) <= atan(mu).
     """
-    line = np.asarray(c_b, dtype=np.float64) - np.asarray(c_a, dtype=np.float64)
+    line = np.subtract(c_b, c_a, dtype=np.result_type(c_a, c_b, np.float32))  # float32 stays float32
     length = np.linalg.norm(line, axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         u = line / length[..., None]
@@ -134,8 +134,10 @@ def robust_force_closure(caster: RayCaster, centers: np.ndarray, axes: np.ndarra
     rfc : (n,) float64 in [0, 1]
     """
     rng = np.random.default_rng(rng)
-    c0 = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
-    a0 = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+    # float32 throughout (noise, poses, rays, contacts): half the memory traffic, and ample:
+    # 6e-8 relative is nanometres here, and only the force-closure verdict leaves this function
+    c0 = np.asarray(centers, dtype=np.float32).reshape(-1, 3)
+    a0 = np.asarray(axes, dtype=np.float32).reshape(-1, 3)
     n, S = len(c0), int(n_samples)
     if n == 0 or S == 0:
         return np.zeros(n)
@@ -148,7 +150,7 @@ def robust_force_closure(caster: RayCaster, centers: np.ndarray, axes: np.ndarra
     # Object noise T = (R, t): the grasp seen from the perturbed object is T^-1 * grasp.
     back = -s.object_rot * z[..., 6:9]
     c, a = rotate(back, c - s.object_trans * z[..., 9:12], a)
-    mu_s = np.maximum(mu + s.friction * z[..., 12], 0.0).reshape(-1)
+    mu_s = np.maximum(mu + s.friction * z[..., 12], np.float32(0.0)).reshape(-1)
     c, a = c.reshape(-1, 3), a.reshape(-1, 3)
     fc = np.empty(n * S, dtype=bool)
     step = max(1, max_rays_per_call // 2)

@@ -27,9 +27,11 @@ through it (never seen on the test objects: exact mesh booleans agree). This is 
 than a static overlap test: the gripper must also get there. All grasps x approaches of
 one round are one Embree call, plus a vectorised vertex test.
 
-Cost: rays = grasps x approaches tried x (grid points (~260 at 2.5 mm) + 12 edges), and
-O(V) per pose for the vertex test; approaches are
-tried in rounds of 1, 1, 2, 4, ..., so a grasp stops costing rays once one is free.
+Cost: rays = grasps x approaches tried x (grid points (~260 at 2.5 mm) + 12 edges), cast as
+Embree occlusion queries (any hit), and for the vertex test O(C) per pose over C grid cells
+of vertices plus the vertices of the few cells a column grazes (~10x fewer than O(V) per
+pose); approaches are tried in rounds of 1, 1, 2, 4, ..., so a grasp stops costing rays once
+one is free.
 """
 from __future__ import annotations
 
@@ -171,18 +173,22 @@ def swept_collision(caster: RayCaster, poses: np.ndarray, gripper: ParallelJaw =
     radius = float(np.linalg.norm(caster.vertices, axis=1).max())
     # Start behind the object's bounding sphere: |c·z + z_far| > radius for any centre c.
     z_far = -(np.linalg.norm(P[:, :3, 3], axis=1) + radius + 1e-3)  # (n,)
-    R, c = P[:, :3, :3], P[:, :3, 3]
+    # The rays are built and cast in float32 (RayCaster.first_hit's float32 path): ~10^4-10^5 of
+    # them per call, and nanometre rounding is far below the grid spacing this test resolves.
+    P32 = P.astype(np.float32)
+    R, c = P32[:, :3, :3], P32[:, :3, 3]
+    xy, front, z_far = xy.astype(np.float32), front.astype(np.float32), z_far.astype(np.float32)
     origins = (c[:, None] + xy[None, :, 0, None] * R[:, None, :, 0]
                + xy[None, :, 1, None] * R[:, None, :, 1] + z_far[:, None, None] * R[:, None, :, 2])
     dirs = np.broadcast_to(R[:, None, :, 2], origins.shape)
     length = front[None, :] - z_far[:, None]
     # The front edges of the fingertips and the palm, as segments: a surface crossing a box
     # edge between grid rays is caught here.
-    a, b = _front_edges(gripper)
+    a, b = (e.astype(np.float32) for e in _front_edges(gripper))
     seg_o = c[:, None] + np.einsum("nij,mj->nmi", R, a)
     seg_d = np.einsum("nij,mj->nmi", R, b - a)
     seg_len = np.linalg.norm(b - a, axis=1)
-    hit, _, _, _ = caster.first_hit(
+    hit = caster.any_hit(
         np.concatenate([origins.reshape(-1, 3), seg_o.reshape(-1, 3)]),
         np.concatenate([dirs.reshape(-1, 3), (seg_d / seg_len[None, :, None]).reshape(-1, 3)]),
         max_dist=np.concatenate([length.reshape(-1), np.tile(seg_len, n)]))
@@ -192,38 +198,116 @@ def swept_collision(caster: RayCaster, poses: np.ndarray, gripper: ParallelJaw =
     # a mesh vertex inside the swept column, so test the vertices too.
     todo = np.flatnonzero(~collide)
     if len(todo):
-        collide[todo] = _vertices_in_sweep(caster.vertices, P[todo], gripper)
+        collide[todo] = _vertices_in_sweep(caster, P[todo], gripper)
     return collide
 
 
-def _vertices_in_sweep(vertices: np.ndarray, P: np.ndarray, gripper: ParallelJaw,
-                       budget: int = 1 << 22) -> np.ndarray:
-    """(n,) bool: some vertex lies in the open gripper's column swept from z = -inf to its front."""
+class _VertexCells:
+    """The mesh vertices bucketed into grid cells, for a conservative coarse pass of the vertex
+    test: a cell whose bounding sphere misses a gripper's column cannot hold a vertex inside it,
+    so only the vertices of the few cells near the column are tested exactly."""
+
+    def __init__(self, vertices: np.ndarray, cells_per_side: int | None = None):
+        v = np.asarray(vertices, np.float64)
+        if cells_per_side is None:
+            # ~10 vertices per occupied (surface) cell, ~4 s^2 of them: fastest on the 20k-face
+            # blob (s = 16: 1.7 ms for 200 poses; s = 8: 7.2 ms; s = 32: 3.9 ms)
+            cells_per_side = int(np.clip(np.sqrt(len(v) / 40.0), 4, 64))
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        h = max(float((hi - lo).max()) / cells_per_side, 1e-9)
+        ijk = np.minimum(((v - lo) / h).astype(np.int64), cells_per_side)
+        key = (ijk[:, 0] * (cells_per_side + 1) + ijk[:, 1]) * (cells_per_side + 1) + ijk[:, 2]
+        self.order = np.argsort(key, kind="stable")
+        cells, self.start, self.count = np.unique(key[self.order], return_index=True, return_counts=True)
+        c = np.stack([cells // (cells_per_side + 1) ** 2, cells // (cells_per_side + 1) % (cells_per_side + 1),
+                      cells % (cells_per_side + 1)], axis=1)
+        centres = lo + (c + 0.5) * h
+        self.centres_h = np.concatenate([centres, np.ones((len(c), 1))], axis=1).astype(np.float32)
+        self.radius = float(h * np.sqrt(3) / 2 * (1 + 1e-6) + 1e-9)
+        self.vertices_h = np.concatenate([v, np.ones((len(v), 1))], axis=1).astype(np.float32)
+
+
+_CELLS: "weakref.WeakKeyDictionary" = None  # RayCaster -> _VertexCells, built on first use
+
+
+def _cells_of(caster: RayCaster) -> _VertexCells:
+    global _CELLS
+    import weakref
+
+    if _CELLS is None:
+        _CELLS = weakref.WeakKeyDictionary()
+    cells = _CELLS.get(caster)
+    if cells is None:
+        cells = _CELLS[caster] = _VertexCells(caster.vertices)
+    return cells
+
+
+def _frame_rows(Q: np.ndarray) -> np.ndarray:
+    """(4, 3k) float32: homogeneous point -> (x, y, z) in each of the k gripper frames of Q.
+    Column j*k + i holds frame axis j of pose i, and -c_i . axis_j in the last row."""
+    k = len(Q)
+    M = np.empty((4, 3 * k), np.float32)
+    M[:3] = Q[:, :3, :3].transpose(1, 2, 0).reshape(3, 3 * k)
+    M[3] = -np.einsum("ki,kij->jk", Q[:, :3, 3], Q[:, :3, :3]).reshape(3 * k)
+    return M
+
+
+def _in_column(x, y, z, gripper: ParallelJaw, grow: float = 0.0):
+    """|y| <= fw/2, |x| <= w/2 + t, and z below the palm front (root), or below the fingertips
+    (tip) within a finger (|x| >= w/2); every bound widened by `grow` (a conservative test for
+    spheres of that radius). x, y are absolute values already."""
     w, t, fw = gripper.max_width, gripper.finger_thickness, gripper.finger_width
     tip, root = gripper.tip_past_center, gripper.tip_past_center - gripper.finger_length
-    out = np.zeros(len(P), bool)
-    # Homogeneous float32 vertices: the frame change and its offset are one GEMM; float32 is
-    # ample for this sub-micrometre test and halves the memory traffic.
-    vh = np.empty((len(vertices), 4), np.float32)
-    vh[:, :3] = vertices
-    vh[:, 3] = 1.0
-    step = max(1, budget // (3 * max(1, len(vertices))))
-    for lo in range(0, len(P), step):
-        Q = P[lo:lo + step]
-        k = len(Q)
-        # Column j*k + i holds frame axis j of pose i, and -c_i . axis_j in the last row.
-        M = np.empty((4, 3 * k), np.float32)
-        M[:3] = Q[:, :3, :3].transpose(1, 2, 0).reshape(3, 3 * k)
-        M[3] = -np.einsum("ki,kij->jk", Q[:, :3, 3], Q[:, :3, :3]).reshape(3 * k)
-        local = vh @ M  # (V, 3k): x, y, z of every vertex in every pose
-        np.abs(local[:, :2 * k], out=local[:, :2 * k])
-        x, y, z = local[:, :k], local[:, k:2 * k], local[:, 2 * k:]
-        # inside = |y| <= fw/2, |x| <= w/2 + t, and z below the palm front (root), or below the
-        # fingertips (tip) within a finger (|x| >= w/2): as few passes over (V, k) as possible
-        inside = y <= np.float32(fw / 2)
-        inside &= x <= np.float32(w / 2 + t)
-        inside &= z <= np.where(x >= np.float32(w / 2), np.float32(tip), np.float32(root))
-        out[lo:lo + step] = inside.any(axis=0)
+    g = np.float32(grow)
+    inside = y <= np.float32(fw / 2) + g
+    inside &= x <= np.float32(w / 2 + t) + g
+    inside &= z <= np.where(x >= np.float32(w / 2) - g, np.float32(tip), np.float32(root)) + g
+    return inside
+
+
+def _vertices_in_sweep(caster: RayCaster, P: np.ndarray, gripper: ParallelJaw,
+                       budget: int = 1 << 21) -> np.ndarray:
+    """(n,) bool: some vertex lies in the open gripper's column swept from z = -inf to its front.
+
+    Two passes, both exact in what they decide: the cells' bounding spheres against each column
+    widened by their radius (a cell that fails cannot hold an inside vertex), then the vertices
+    of the remaining (pose, cell) pairs one by one. A free pose's column usually grazes only a
+    few cells, so this tests ~10x fewer vertex-pose pairs than all vertices against all poses.
+    float32 is ample for this sub-micrometre test and halves the memory traffic.
+    """
+    cells = _cells_of(caster)
+    n = len(P)
+    out = np.zeros(n, bool)
+    if n == 0:
+        return out
+    # coarse: every cell centre in every pose frame, one GEMM
+    local = cells.centres_h @ _frame_rows(P)  # (C, 3n)
+    np.abs(local[:, :2 * n], out=local[:, :2 * n])
+    near = _in_column(local[:, :n], local[:, n:2 * n], local[:, 2 * n:], gripper, cells.radius)
+    cell_of, pose_of = np.nonzero(near)  # candidate (cell, pose) pairs
+    if len(cell_of) == 0:
+        return out
+    # fine: the vertices of each candidate pair, in chunks of at most `budget` vertex-pose tests
+    counts = cells.count[cell_of]
+    ends = np.cumsum(counts)
+    lo = 0
+    while lo < len(cell_of):
+        hi = int(np.searchsorted(ends, (ends[lo - 1] if lo else 0) + budget, side="right"))
+        hi = max(hi, lo + 1)
+        c, p, k = cell_of[lo:hi], pose_of[lo:hi], counts[lo:hi]
+        pair = np.repeat(np.arange(len(c)), k)
+        first = np.cumsum(k) - k
+        within = np.arange(len(pair)) - first[pair]
+        vid = cells.order[cells.start[c][pair] + within]
+        Q = P[p].astype(np.float32)  # (m, 4, 4) the pose of each pair
+        d = cells.vertices_h[vid, :3] - Q[pair, :3, 3]
+        R = Q[pair, :3, :3]
+        x = np.abs(np.einsum("ni,ni->n", d, R[:, :, 0]))
+        y = np.abs(np.einsum("ni,ni->n", d, R[:, :, 1]))
+        z = np.einsum("ni,ni->n", d, R[:, :, 2])
+        hit = _in_column(x, y, z, gripper)
+        out[np.unique(p[pair[hit]])] = True
+        lo = hi
     return out
 
 

@@ -120,6 +120,7 @@ class RayCaster:
         self._origin = lo
         self._k = 100.0 / self.scale
         self._scene = _embree_scene((v - lo) * self._k, f)
+        self._face_normals32 = None
         self.rays_cast = 0
 
     def first_hit(self, origins: np.ndarray, dirs: np.ndarray,
@@ -146,11 +147,15 @@ class RayCaster:
         normals : (n, 3) float64
           Outward unit normals of the faces hit (zeros where no hit).
         """
-        o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
-        d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        o, d = np.asarray(origins), np.asarray(dirs)
+        # float32 in, float32 out (the Monte Carlo paths: half the memory traffic, and Embree is
+        # float32 anyway); anything else runs in float64
+        ft = np.float32 if (o.dtype == np.float32 and d.dtype == np.float32) else np.float64
+        o = o.astype(ft, copy=False).reshape(-1, 3)
+        d = d.astype(ft, copy=False).reshape(-1, 3)
         n = len(o)
         if n == 0:
-            return np.zeros(0, bool), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 3))
+            return np.zeros(0, bool), np.zeros((0, 3), ft), np.zeros(0, np.int64), np.zeros((0, 3), ft)
         o32 = np.subtract(o, self._origin, dtype=np.float32)
         o32 *= np.float32(self._k)
         kw = {}
@@ -158,20 +163,48 @@ class RayCaster:
             dist = np.empty(n, np.float32)
             dist[:] = np.asarray(max_dist, dtype=np.float64) * self._k
             kw["dists"] = dist
-        res = self._scene.run(o32, d.astype(np.float32), output=1, **kw)
+        res = self._scene.run(o32, d.astype(np.float32, copy=False), output=1, **kw)
         self.rays_cast += n
         tri = res["primID"].astype(np.int64)
         hit = tri >= 0
-        t = res["tfar"].astype(np.float64)
-        t /= self._k
+        t = res["tfar"].astype(ft)
+        t /= ft(self._k)
         points = d * t[:, None]
         points += o
-        normals = self.face_normals[tri]  # -1 picks the last face; overwritten just below
+        normals = (self.face_normals if ft is np.float64 else self._normals32())[tri]  # -1: fixed below
         miss = ~hit
         if miss.any():
             points[miss] = np.nan
             normals[miss] = 0.0
         return hit, points, tri, normals
+
+    def any_hit(self, origins: np.ndarray, dirs: np.ndarray, max_dist: float | np.ndarray) -> np.ndarray:
+        """(n,) bool: the ray meets the mesh within `max_dist`. Embree's occlusion query (any hit,
+        stops at the first found): cheaper than first_hit when where does not matter (collisions)."""
+        o = np.asarray(origins).reshape(-1, 3)
+        n = len(o)
+        if n == 0:
+            return np.zeros(0, bool)
+        dist = np.empty(n, np.float32)
+        dist[:] = np.asarray(max_dist, dtype=np.float64) * self._k
+        # An empty segment (max_dist <= 0) meets nothing; Embree's occlusion query would report
+        # such a ray (tfar < tnear) as occluded, so it is not cast.
+        live = np.flatnonzero(dist > 0)
+        out = np.zeros(n, bool)
+        if len(live) == 0:
+            return out
+        o32 = np.subtract(o[live], self._origin, dtype=np.float32)
+        o32 *= np.float32(self._k)
+        d32 = np.asarray(dirs, np.float32).reshape(-1, 3)[live]
+        res = self._scene.run(o32, d32, dists=dist[live], query="OCCLUDED")
+        self.rays_cast += len(live)
+        out[live] = res == 0  # embreex: 0 = occluded, -1 = nothing on the segment
+        return out
+
+    def _normals32(self) -> np.ndarray:
+        if self._face_normals32 is None:
+            self._face_normals32 = self.face_normals.astype(np.float32)
+        return self._face_normals32
 
     def contacts_along_axis(self, centers: np.ndarray, axes: np.ndarray, max_width: float,
                             margin: float = JAW_MARGIN):
@@ -212,8 +245,10 @@ def contacts_along_axis(caster: RayCaster, centers: np.ndarray, axes: np.ndarray
     width : (n,) float64
       |c_b - c_a| (NaN where not ok).
     """
-    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
-    a = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+    c, a = np.asarray(centers), np.asarray(axes)
+    ft = np.float32 if (c.dtype == np.float32 and a.dtype == np.float32) else np.float64  # see first_hit
+    c = c.astype(ft, copy=False).reshape(-1, 3)
+    a = a.astype(ft, copy=False).reshape(-1, 3)
     n = len(c)
     half = 0.5 * float(max_width) + margin
     origins = np.concatenate([c - half * a, c + half * a])
@@ -227,7 +262,6 @@ def contacts_along_axis(caster: RayCaster, centers: np.ndarray, axes: np.ndarray
     # The fingers must meet the surface in the right order (a before b along the axis).
     ok &= np.einsum("ij,ij->i", c_b - c_a, a) > 0.0
     ok &= width <= max_width  # the jaw cannot open past max_width, margin or not
-    nan = np.full((n, 3), np.nan)
-    c_a = np.where(ok[:, None], c_a, nan)
-    c_b = np.where(ok[:, None], c_b, nan)
-    return ok, c_a, c_b, nrm[:n], nrm[n:], np.where(ok, width, np.nan)
+    c_a = np.where(ok[:, None], c_a, ft(np.nan))
+    c_b = np.where(ok[:, None], c_b, ft(np.nan))
+    return ok, c_a, c_b, nrm[:n], nrm[n:], np.where(ok, width, ft(np.nan))

@@ -14,7 +14,9 @@ A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
 - 3·C + 2·G·S + K·A·R rays, O(log F) each, in about ten Embree calls (defaults on a
   20k-face blob: 6k + 29k + 29k rays); RFC runs at ~1/3 of raw Embree speed, about
   30k RFC-scored grasps per second on one core;
-- O(K·A·V) for the vertex half of the collision test (vectorised, one GEMM per round);
+- the vertex half of the collision test: O(K·A·C) over grid cells of vertices, plus exact
+  tests of the vertices in the cells a column grazes (geometry.gripper);
+- RFC, its noise and its contacts in float32 (half the memory traffic of float64);
 - Ferrari-Canny: one 6-D qhull per kept grasp (~0.3 ms each, 25-30 ms per object, often
   the largest single share; `ferrari_canny: false` skips it);
 - mesh checks (watertight + consistent winding from sorted directed edges, volume,
@@ -256,6 +258,6 @@ def grasps(obj: ObjectInput, p: GraspsParams) -> list[dict]:
 
 
 STAGE = Stage(name="grasps", table="grasps", reads=("meshes",), params=GraspsParams,
-              process=grasps, version=1,
+              process=grasps, version=2,
               doc="Dex-Net 1.0 antipodal grasps on the watertight mesh, ranked by robust force "
                   "closure")
