@@ -142,15 +142,16 @@ def robust_force_closure(caster: RayCaster, centers: np.ndarray, axes: np.ndarra
     if n == 0 or S == 0:
         return np.zeros(n)
     # One draw for everything, in a fixed layout, so results depend only on the seed.
-    z = rng.standard_normal((n, S, 13), dtype=np.float32)  # float32: 2x faster, ample for noise
+    z = rng.standard_normal((n, S, 10), dtype=np.float32)  # float32: 2x faster, ample for noise
     s = sigmas
-    # Gripper noise: translate the centre, rotate the axis about the centre.
-    c = c0[:, None, :] + s.gripper_trans * z[..., 0:3]
-    a = rotate(s.gripper_rot * z[..., 3:6], a0[:, None, :])
-    # Object noise T = (R, t): the grasp seen from the perturbed object is T^-1 * grasp.
-    back = -s.object_rot * z[..., 6:9]
-    c, a = rotate(back, c - s.object_trans * z[..., 9:12], a)
-    mu_s = np.maximum(mu + s.friction * z[..., 12], np.float32(0.0)).reshape(-1)
+    # The perturbed grasp seen from the perturbed object T = (R, t) is T^-1 applied to the noisy
+    # gripper: c' = R^T (c + s_g z_g - s_o z_o), a' = R^T R_g a. z_g and z_o are independent
+    # isotropic Gaussians, so s_g z_g - s_o z_o is one with std sqrt(s_g^2 + s_o^2): drawn as one.
+    trans = float(np.hypot(s.gripper_trans, s.object_trans))
+    a = rotate(s.gripper_rot * z[..., 0:3], a0[:, None, :])
+    back = -s.object_rot * z[..., 3:6]
+    c, a = rotate(back, c0[:, None, :] + trans * z[..., 6:9], a)
+    mu_s = np.maximum(mu + s.friction * z[..., 9], np.float32(0.0)).reshape(-1)
     c, a = c.reshape(-1, 3), a.reshape(-1, 3)
     fc = np.empty(n * S, dtype=bool)
     step = max(1, max_rays_per_call // 2)

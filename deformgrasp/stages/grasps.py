@@ -109,12 +109,13 @@ class GraspsParams(Params):
 
 
 def closed_volume(vertices: np.ndarray, faces: np.ndarray):
-    """(volume, centre of mass (3,)) of a watertight, consistently wound mesh of positive
-    volume (trimesh's `is_volume`), or None when it is not one.
+    """(volume, centre of mass (3,), face cross products (F, 3)) of a watertight, consistently
+    wound mesh of positive volume (trimesh's `is_volume`), or None when it is not one.
 
     vertices (V, 3) float64, faces (F, 3) int64 (indices already checked). Watertight and
     consistently wound together mean: every directed edge occurs once and so does its
-    reverse. O(F log F) with three sorts, no trimesh caches (several times faster).
+    reverse. O(F log F) with one sort, no trimesh caches (several times faster). The cross
+    products (v1 - v0) x (v2 - v0) come with it (areas, normals) at the cost of one subtraction.
     """
     v, f = vertices, faces
     if ((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])).any():
@@ -136,7 +137,7 @@ def closed_volume(vertices: np.ndarray, faces: np.ndarray):
     if not (np.isfinite(vol) and vol > 0.0):
         return None
     com = ref + (six[:, None] * (p0 + p1 + p2)).sum(axis=0) / (4.0 * six.sum())
-    return vol, com
+    return vol, com, np.cross(p1 - p0, p2 - p0)
 
 
 def checked_mesh(vertices, faces, warn=lambda m: None):
@@ -158,8 +159,7 @@ def checked_mesh(vertices, faces, warn=lambda m: None):
     mesh = trimesh.Trimesh(v, f, process=False)
     fast = closed_volume(v, f)
     if fast is not None:  # the common case: a closed volume as written; skip trimesh's checks
-        tri = v[f]
-        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        cross = fast[2]
         area = 0.5 * np.linalg.norm(cross, axis=1)
         if np.isfinite(area).all() and area.sum() > 0:
             _warn_degenerate(area, warn)
