@@ -20,9 +20,10 @@ A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
 - Ferrari-Canny: one 6-D qhull per kept grasp (~0.3 ms each, 25-30 ms per object, often
   the largest single share; `ferrari_canny: false` skips it);
 - mesh checks (watertight + consistent winding from sorted directed edges, volume,
-  centre of mass) O(F log F), ~1 ms at 20k faces; trimesh's checks only when they fail,
+  centre of mass) O(F log F), ~3 ms at 20k faces; trimesh's checks only when they fail,
   for the message.
-Measured on one core: 60-100 ms per object with defaults (benchmarks/bench_grasps.py).
+Measured on one core: ~37 ms for the 20k-face blob with defaults, 17-52 ms on bundled objects
+(benchmarks/bench_grasps.py).
 Every random choice comes from `obj.rng`, so a seed gives identical rows.
 """
 from __future__ import annotations
