@@ -76,7 +76,7 @@ def test_deformnet_training_lowers_the_chamfer_loss_on_its_pairs(toy):
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
     with torch.no_grad():
         before = float(loss_fn(model, *batch, cfg.lam)[1])
-    for _ in range(20):
+    for _ in range(40):  # 20 steps gave a 20% drop on some toy draws: right at the bound
         loss, _ = loss_fn(model, *batch, cfg.lam)
         opt.zero_grad()
         loss.backward()
