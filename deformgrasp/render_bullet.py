@@ -34,6 +34,9 @@ import numpy as np
 from .geometry import camera
 
 PIXEL_SHIFT = {"tiny": (0.5, -0.5), "egl": (0.0, 0.0)}
+# What each renderer leaves where nothing was drawn (measured; tests check it). Where it is the
+# background asked for, the stage skips compositing the background in.
+CLEAR_RGB = {"tiny": (255, 255, 255), "egl": (178, 178, 204)}
 # TinyRenderer clears depth to just below 1.0 (far plane); anything under this hit a surface.
 ZBUF_HIT = 1.0 - 1e-6
 

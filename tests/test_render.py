@@ -1,6 +1,7 @@
 """The `render` stage: exact cameras, depth/mask agreement, determinism, and bad inputs that never crash."""
 from __future__ import annotations
 
+import io
 import shutil
 from pathlib import Path
 
@@ -216,11 +217,20 @@ def test_grid_mode_spaces_azimuths_evenly():
     assert np.allclose(np.diff(az), 90.0) and len({r["elevation_deg"] for r in rows}) == 2
 
 
-def test_background_colour_fills_outside_mask():
-    rows, _ = render(DATA, "objects/mug.obj", params=RenderParams(num_views=2, background_rgb=(10, 20, 30)))
-    v = decode_view(rows[0])
-    assert (v["rgb"][~v["mask"]] == [10, 20, 30]).all()
-    assert not (v["rgb"][v["mask"]] == [10, 20, 30]).all(-1).any()
+@pytest.mark.parametrize("renderer", ["tiny", "egl"])
+def test_background_colour_fills_outside_mask(renderer):
+    """The background asked for, also when it is the renderer's own clear colour (then not composited,
+    which CLEAR_RGB must state truly)."""
+    from deformgrasp.render_bullet import CLEAR_RGB
+
+    if renderer == "egl":
+        _egl_or_skip()
+    for bg in [(10, 20, 30), CLEAR_RGB[renderer]]:
+        rows, _ = render(DATA, "objects/mug.obj", params=RenderParams(num_views=2, background_rgb=bg,
+                                                                        renderer=renderer))
+        v = decode_view(rows[0])
+        assert (v["rgb"][~v["mask"]] == bg).all()
+        assert not (v["rgb"][v["mask"]] == bg).all(-1).any()
 
 
 def test_duck_texture_is_used():
@@ -355,3 +365,12 @@ def test_fast_png_encoders_match_the_plain_definition():
         png, clipped = depth_to_png(depth, mask)
         assert png == encode_png(q) and np.array_equal(decode_png(png), q)
         assert clipped == bool((np.rint(depth / 1e-4)[mask] > 65535).any())
+        # the 1-bit mask: PIL reads it as mode "1", numpy as the very bool mask; no alpha leaks into RGB
+        from PIL import Image
+
+        from deformgrasp.render_io import encode_mask_png
+
+        m_png = encode_mask_png(mask)
+        assert Image.open(io.BytesIO(m_png)).mode == "1"
+        assert np.array_equal(decode_png(m_png), mask)
+        assert np.array_equal(decode_png(encode_rgb_png(rgba, None, bg)), rgba[..., :3])

@@ -191,7 +191,7 @@ def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
 
 
 def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
-    from ..render_bullet import ZBUF_HIT
+    from ..render_bullet import CLEAR_RGB, ZBUF_HIT
 
     warnings: list[str] = []
 
@@ -204,6 +204,8 @@ def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
     W, H = params.width, params.height
     bg = np.asarray(params.background_rgb, np.uint8)
     scene = load_scene(parts, params)
+    # the renderer's clear colour never shows: the background is composited in, unless it is that colour
+    composite = tuple(params.background_rgb) != CLEAR_RGB[scene.renderer]
     rows = []
     clipped = False
     for i, cam in enumerate(cams):
@@ -212,9 +214,8 @@ def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
         depth, c = render_io.depth_values_scanlines(camera.linear_depth(zbuf[mask], cam.near, cam.far), mask)
         clipped |= c
         rows.append(dict(object_id=obj.object_id, view=i,
-                         rgb=render_io.encode_rgb_png(rgba, mask, bg),  # the renderer's clear colour never shows
-                         depth=render_io.finish_png(depth),
-                         mask=render_io.encode_png(mask.view(np.uint8) * np.uint8(255)), intrinsics=K,
+                         rgb=render_io.encode_rgb_png(rgba, mask if composite else None, bg),
+                         depth=render_io.finish_png(depth), mask=render_io.encode_mask_png(mask), intrinsics=K,
                          extrinsics=cam.T, azimuth_deg=cam.azimuth_deg, elevation_deg=cam.elevation_deg,
                          distance=cam.distance, width=W, height=H, renderer=scene.renderer, warnings=None))
     if clipped:
