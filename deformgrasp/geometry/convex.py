@@ -1,12 +1,17 @@
-"""Convex decomposition with CoACD, isolated in a child process.
+"""Convex decomposition with CoACD, isolated in a long-lived child process.
 
 CoACD's assertion failures call abort() and take the whole Python process with them
-(issues #23, #35), and fine settings can run for minutes. So each decomposition runs in
-a fresh `python -m deformgrasp.geometry.convex IN.npz OUT.npz` child started with
-subprocess (not multiprocessing: dask worker processes are daemonic and may not have
-multiprocessing children; a plain subprocess works under loky, dask and the shell).
-A child that dies by a signal or overruns its time limit becomes a `CoacdFailed` with a
-one-line reason; the parent carries on.
+(issues #23, #35), and fine settings can run for minutes. So decompositions run in a
+`python -m deformgrasp.geometry.convex --serve` child started with subprocess (not
+multiprocessing: dask worker processes are daemonic and may not have multiprocessing
+children; a plain subprocess works under loky, dask and the shell). The child is kept
+for the next object of the same process and thread: starting Python and importing CoACD
+took ~0.25 s per object, a third of the whole stage. Requests and replies are one line
+each over its stdin/stdout; the meshes travel as .npz files. A child that dies by a
+signal or overruns its time limit becomes a `CoacdFailed` with a one-line reason, and
+the next object gets a fresh child; the parent carries on. CoACD keeps no state between
+runs (checked: an object decomposes to the same hulls before and after another one), so
+reusing the child changes no result.
 
 Hulls come back re-hulled with qhull (trimesh.convex.convex_hull) so each is a closed,
 outward-wound convex mesh whatever CoACD's triangulation, and are returned as
@@ -40,37 +45,82 @@ def _signal_name(code: int) -> str:
         return f"signal {-code}"
 
 
+class _Child:
+    """One `--serve` child: its process, and a file collecting its stderr (a pipe could fill
+    up over thousands of objects and block it)."""
+
+    def __init__(self, env: dict):
+        self.err = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen([sys.executable, "-m", "deformgrasp.geometry.convex", "--serve"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.err, env=env,
+                                     start_new_session=True)
+
+    def request(self, src: Path, dst: Path, timeout_s: float) -> None:
+        """Ask for one decomposition; raises CoacdFailed (the child is then gone) on a crash or timeout."""
+        import select
+
+        start = self.err.seek(0, os.SEEK_END)
+        try:
+            self.proc.stdin.write(f"{src}\t{dst}\n".encode())
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError):
+            pass  # died before reading: reported below from its exit status
+        ready, _, _ = select.select([self.proc.stdout], [], [], timeout_s)
+        if not ready:
+            self.close()
+            raise CoacdFailed(f"CoACD timed out after {timeout_s:g} s")
+        line = self.proc.stdout.readline().decode(errors="replace").strip()
+        if line == "ok":
+            return
+        if line.startswith("error "):  # a Python exception in the child; the child lives on
+            raise CoacdFailed(f"CoACD failed: {line[6:][:200]}")
+        code = self.proc.wait()
+        self.err.seek(start)
+        tail = self.err.read().decode(errors="replace").strip().splitlines()[-1:]
+        self.close()
+        how = f"exit code {code} / {_signal_name(code)}" if code < 0 else f"exit code {code}"
+        # No elapsed time in the message: errors rows must be the same on every run.
+        raise CoacdFailed(f"CoACD crashed ({how})" + (f": {tail[0][:200]}" if tail else ""))
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def close(self) -> None:
+        _kill(self.proc)
+        self.err.close()
+
+
+_CHILDREN: dict = {}  # (pid, thread id, child environment) -> _Child
+
+
+def _child_for(env: dict) -> _Child:
+    import threading
+
+    key = (os.getpid(), threading.get_ident(), tuple(sorted(env.items())))
+    child = _CHILDREN.get(key)
+    if child is None or not child.alive():
+        child = _CHILDREN[key] = _Child(env)
+    return child
+
+
 def decompose(vertices: np.ndarray, faces: np.ndarray, options: dict, timeout_s: float,
               threads: int = 1, workdir: str | Path | None = None, env: dict | None = None):
-    """Run CoACD on a mesh in a child process.
+    """Run CoACD on a mesh in this process's (and thread's) child process.
 
     vertices : (V, 3) float
     faces    : (F, 3) int
     options  : keyword arguments of coacd.run_coacd (threshold, max_convex_hull, ...)
-    timeout_s: wall-clock limit for the child, seconds
+    timeout_s: wall-clock limit for this decomposition, seconds
     threads  : OpenMP threads the child may use (1: the pipeline parallelises objects)
     Returns a list of (vertices (v, 3) float64, faces (f, 3) int64) convex hulls.
     Raises CoacdFailed on a crash, a timeout or an empty result.
     """
+    child_env = dict(os.environ, OMP_NUM_THREADS=str(threads), **(env or {}))
     with tempfile.TemporaryDirectory(prefix="coacd-", dir=workdir) as tmp:
         src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
         np.savez(src, vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces, np.int32),
                  options=np.array(json.dumps(options)))
-        child_env = dict(os.environ, OMP_NUM_THREADS=str(threads), **(env or {}))
-        proc = subprocess.Popen([sys.executable, "-m", "deformgrasp.geometry.convex", str(src), str(dst)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=child_env,
-                                start_new_session=True)
-        try:
-            _, err = proc.communicate(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            _kill(proc)
-            raise CoacdFailed(f"CoACD timed out after {timeout_s:g} s") from None
-        if proc.returncode != 0:
-            tail = err.decode(errors="replace").strip().splitlines()[-1:] if err else []
-            how = (f"exit code {proc.returncode} / {_signal_name(proc.returncode)}" if proc.returncode < 0
-                   else f"exit code {proc.returncode}")
-            # No elapsed time in the message: errors rows must be the same on every run.
-            raise CoacdFailed(f"CoACD crashed ({how})" + (f": {tail[0][:200]}" if tail else ""))
+        _child_for(child_env).request(src, dst, timeout_s)
         with np.load(dst) as out:
             verts, fcs, voff, foff = out["vertices"], out["faces"], out["voff"], out["foff"]
     parts = [(verts[voff[i]:voff[i + 1]], fcs[foff[i]:foff[i + 1]]) for i in range(len(voff) - 1)]
@@ -128,12 +178,9 @@ def coverage(points: np.ndarray, hulls, tol: float) -> float:
     return float(np.mean(best <= tol)) if len(p) else 1.0
 
 
-def _child(src: str, dst: str) -> None:
-    if os.environ.get(ABORT_ENV):
-        os.abort()
+def _decompose_file(src: str, dst: str) -> None:
     import coacd
 
-    coacd.set_log_level("error")  # CoACD logs every iteration at 'info'
     with np.load(src) as inp:
         mesh = coacd.Mesh(inp["vertices"], inp["faces"])
         options = json.loads(str(inp["options"]))
@@ -148,5 +195,24 @@ def _child(src: str, dst: str) -> None:
     os.replace(tmp, dst)
 
 
+def _serve() -> None:
+    """The child: one 'SRC<TAB>DST' request per stdin line, one 'ok' / 'error MESSAGE' reply per
+    stdout line; exits when stdin closes (the parent is gone)."""
+    import coacd
+
+    coacd.set_log_level("error")  # CoACD logs every iteration at 'info'
+    out = sys.stdout
+    for line in sys.stdin:
+        if os.environ.get(ABORT_ENV):
+            os.abort()
+        src, dst = line.rstrip("\n").split("\t")
+        try:
+            _decompose_file(src, dst)
+            out.write("ok\n")
+        except Exception as e:  # CoACD's Python-level errors: report, stay up
+            out.write(f"error {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}\n")
+        out.flush()
+
+
 if __name__ == "__main__":
-    _child(sys.argv[1], sys.argv[2])
+    _serve()
