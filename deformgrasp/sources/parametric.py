@@ -12,9 +12,16 @@ Parts are separate watertight solids joined with manifold3d unions; each part is
 `as_original()` before the union, so every output triangle knows the part it came from
 (`MeshGL.run_original_id`), with no nearest-surface guessing at seams.
 
-Sizes are metric and already in the ranges a ~0.085 m parallel-jaw gripper can use:
-mug 0.08-0.12 m tall, remote 0.15-0.20 m long, knife 0.20-0.30 m, hammer 0.25-0.35 m
-(the longest side of each). Frames: z up for mugs (opening at +z, handle toward +x);
+Sizes are metric, at the scale of real objects a 0.05 m parallel-jaw opening can hold
+somewhere (wall, handle, thickness): longest side mug 0.07-0.16 m, remote 0.12-0.24 m,
+knife 0.17-0.32 m, hammer 0.22-0.39 m. The parameters of a family vary independently
+(mug height vs radius vs handle height and reach; remote length vs width vs thickness;
+knife blade length vs handle length vs blade height; hammer handle length vs head length
+vs where the head sits), so members differ by more than a uniform scale: a template's
+grasps placed rigidly on another member often miss, land on another part, or meet a
+width beyond the opening, and deformation has real work to do. (Version 1 drew narrower,
+nearly scale-like ranges; the nearest template was then a few millimetres off, below the
+RFC's own 1 cm pose noise, and rigid transfer scored as well as deformation.) Frames: z up for mugs (opening at +z, handle toward +x);
 the long axis is x for remote, knife and hammer. Everything is fixed by (count, seed):
 object i of a family uses numpy Generator seeded with (seed, family index, i).
 
@@ -30,12 +37,12 @@ from pathlib import Path
 
 import numpy as np
 
-VERSION = 1
+VERSION = 2
 FAMILIES = ("mug", "remote", "knife", "hammer")
 PART_NAMES = {"mug": ("body", "handle"), "remote": ("body", "buttons"),
               "knife": ("blade", "handle"), "hammer": ("head", "handle")}
 # Longest side (m) of each family, for the watertight stage's size rules.
-SIZE_RANGES = {"mug": (0.08, 0.125), "remote": (0.15, 0.20), "knife": (0.20, 0.30), "hammer": (0.25, 0.35)}
+SIZE_RANGES = {"mug": (0.07, 0.16), "remote": (0.12, 0.24), "knife": (0.17, 0.32), "hammer": (0.22, 0.39)}
 DEFAULT_COUNT = 40  # per family
 DEFAULT_SEED = 0
 SEGMENTS = 40  # circle segments of round parts
@@ -79,18 +86,18 @@ def _labelled_union(parts: list, labels: list[int]) -> tuple[np.ndarray, np.ndar
 def mug(rng: np.random.Generator):
     """Revolved cup with a bottom, plus a half-ring handle on +x. Parts: body 0, handle 1."""
     M = _m3d()
-    H = rng.uniform(0.08, 0.12)
-    Rb = rng.uniform(0.027, 0.038)  # outer radius at the bottom
-    Rt = Rb * rng.uniform(0.9, 1.2)  # and at the rim
-    t = rng.uniform(0.004, 0.007)
-    tb = rng.uniform(0.006, 0.01)
+    H = rng.uniform(0.07, 0.13)  # height and radius independent: squat cups to tall, narrow mugs
+    Rb = rng.uniform(0.025, 0.042)  # outer radius at the bottom
+    Rt = Rb * rng.uniform(0.8, 1.3)  # and at the rim (tapered either way)
+    t = rng.uniform(0.0035, 0.008)
+    tb = rng.uniform(0.006, 0.012)
     profile = M.CrossSection([[(0.0, 0.0), (Rb, 0.0), (Rt, H), (Rt - t, H), (Rb - t + (Rt - Rb) * tb / H, tb), (0.0, tb)]])
     body = M.Manifold.revolve(profile, circular_segments=2 * SEGMENTS)
     # Handle: an elliptic half-ring in the x-z plane, its ends buried in the wall.
-    zc = H * rng.uniform(0.45, 0.58)
-    half_h = min(H * rng.uniform(0.25, 0.36), min(zc, H - zc) - 0.004)
-    reach = rng.uniform(0.018, 0.03)
-    r_tube = rng.uniform(0.004, 0.0065)
+    zc = H * rng.uniform(0.38, 0.65)  # the handle sits low, centred or high on the wall
+    half_h = min(H * rng.uniform(0.2, 0.4), min(zc, H - zc) - 0.004)
+    reach = rng.uniform(0.014, 0.038)
+    r_tube = rng.uniform(0.0035, 0.0075)
     if rng.uniform() < 0.5:
         tube = M.CrossSection.circle(r_tube, circular_segments=SEGMENTS // 2)
     else:
@@ -111,10 +118,10 @@ def mug(rng: np.random.Generator):
 def remote(rng: np.random.Generator):
     """Flat, slightly tapered rounded slab with a grid of buttons on top. Parts: body 0, buttons 1."""
     M = _m3d()
-    L = rng.uniform(0.15, 0.2)
-    W = rng.uniform(0.04, 0.055)
-    W2 = W * rng.uniform(0.75, 1.0)  # width at the +x end
-    T = rng.uniform(0.015, 0.024)
+    L = rng.uniform(0.12, 0.24)  # length, width and thickness independent
+    W = rng.uniform(0.035, 0.062)  # the wider ones do not fit the 0.05 m opening across
+    W2 = W * rng.uniform(0.6, 1.0)  # width at the +x end
+    T = rng.uniform(0.012, 0.03)
     r = rng.uniform(0.004, 0.012)
     circles = [M.CrossSection.circle(r, circular_segments=SEGMENTS).translate((x, y))
                for x, w in ((-L / 2 + r, W), (L / 2 - r, W2)) for y in (-(w / 2 - r), w / 2 - r)]
@@ -142,14 +149,14 @@ def remote(rng: np.random.Generator):
 def knife(rng: np.random.Generator):
     """Thin blade (straight spine, curved edge, pointed tip) and a rounded handle. Parts: blade 0, handle 1."""
     M = _m3d()
-    total = rng.uniform(0.2, 0.3)
-    Lh = total * rng.uniform(0.38, 0.48)
+    total = rng.uniform(0.17, 0.32)
+    Lh = total * rng.uniform(0.3, 0.55)  # the handle/blade split moves along the knife
     Lb = total - Lh
-    hh = rng.uniform(0.018, 0.026)  # handle height (z)
-    th = rng.uniform(0.012, 0.018)  # handle thickness (y)
-    hb = rng.uniform(0.02, 0.034)  # blade height at its base
-    tb = rng.uniform(0.0025, 0.004)
-    drop = rng.uniform(0.0, 0.6)  # how far the tip sits below the spine, in blade heights
+    hh = rng.uniform(0.015, 0.03)  # handle height (z)
+    th = rng.uniform(0.01, 0.022)  # handle thickness (y)
+    hb = rng.uniform(0.016, 0.046)  # blade height at its base: paring knife to chef's knife
+    tb = rng.uniform(0.0025, 0.0045)
+    drop = rng.uniform(0.0, 0.7)  # how far the tip sits below the spine, in blade heights
     spine = hh * 0.35
     # Blade outline in the x-z plane: spine on top, the edge curving up to the tip.
     s = np.linspace(0, 1, 16)
@@ -168,16 +175,16 @@ def knife(rng: np.random.Generator):
 def hammer(rng: np.random.Generator):
     """Tapered elliptic handle along x with a box or round head across it along z. Parts: head 0, handle 1."""
     M = _m3d()
-    Lh = rng.uniform(0.25, 0.35)
-    a = rng.uniform(0.024, 0.034)  # handle width (z) at the grip end
-    b = a * rng.uniform(0.6, 0.85)  # handle thickness (y)
-    taper = rng.uniform(0.65, 0.9)  # size at the head end relative to the grip end
+    Lh = rng.uniform(0.22, 0.38)
+    a = rng.uniform(0.022, 0.036)  # handle width (z) at the grip end
+    b = a * rng.uniform(0.55, 0.85)  # handle thickness (y)
+    taper = rng.uniform(0.6, 0.95)  # size at the head end relative to the grip end
     ell = M.CrossSection.circle(0.5, circular_segments=SEGMENTS).scale((a, b))  # a ends up along z, b along y
     handle = M.Manifold.extrude(ell, Lh, scale_top=(taper, taper)).rotate((0.0, 90.0, 0.0))
     handle = handle.translate((-Lh / 2, 0.0, 0.0))
-    Hl = rng.uniform(0.085, 0.13)  # head length (z)
-    s = rng.uniform(0.024, 0.036)  # head cross-section
-    up = rng.uniform(0.3, 0.5)  # share of the head above the handle
+    Hl = rng.uniform(0.07, 0.15)  # head length (z)
+    s = rng.uniform(0.022, 0.04)  # head cross-section
+    up = rng.uniform(0.2, 0.6)  # share of the head above the handle: moves the handle within the bbox
     if rng.uniform() < 0.5:
         head = M.Manifold.cube((s, s * rng.uniform(0.8, 1.0), Hl), center=True)
     else:
