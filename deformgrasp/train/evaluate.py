@@ -9,6 +9,11 @@ its grasps (and the rigid baseline), and the summary:
   fewer than 50 grasps averages the ones it has.
 - semantic retention: among transferred grasps whose template grasp holds one labelled part
   (not 'mixed'/'unlabeled') and that close on the target, the share holding the same part there.
+- paired comparison: deformed - rigid of each Table 1 figure, the mean over objects and its
+  standard error (the two transfers of an object share the template and the noise draws), and
+  for both transfers the share of grasps whose jaws close on the target and the mean rfc over
+  all transferred grasps (the top-k figures pick the best of them on the true shape, so they
+  hide grasps that miss).
 - retrieval: recall@K (the best template by true Chamfer distance is among the K retrieved),
   the category agreement of the picked template, and the Chamfer distance to the truth of the
   retrieved template, of the deformed template, and of the oracle template.
@@ -79,11 +84,18 @@ def summarize(rows: list[dict]) -> dict:
         for name, _ in TOPS:
             g = s[f"generated_{name}"]
             s[f"{src}_ratio_{name}"] = s[f"{src}_{name}"] / g if g > 0 else float("nan")
+        if src == "deformed":  # paired over objects (same template, same noise draws): deformed - rigid
+            for name, _ in TOPS:
+                d = np.array([r[f"deformed_{name}"] - r[f"rigid_{name}"] for r in rows], np.float64)
+                s[f"deformed_minus_rigid_{name}"] = float(d.mean()) if len(d) else float("nan")
+                se = d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+                s[f"deformed_minus_rigid_{name}_se"] = float(se)
         kept = sum(r[f"{src}_semantic_retained"] for r in rows)
         cnt = sum(r[f"{src}_semantic_counted"] for r in rows)
         s[f"{src}_semantic_retention"] = kept / cnt if cnt else float("nan")
         s[f"{src}_semantic_counted"] = cnt
-    for k in ("recall_at_k", "category_match", "chamfer_retrieved", "chamfer_deformed", "chamfer_oracle"):
+    for k in ("deformed_closed", "rigid_closed", "deformed_mean", "rigid_mean", "recall_at_k", "category_match",
+              "chamfer_retrieved", "chamfer_deformed", "chamfer_oracle"):
         s[k] = float(np.mean([r[k] for r in rows])) if rows else float("nan")
     return s
 
@@ -100,7 +112,12 @@ def write_markdown(path: Path, s: dict, per_category: dict, cfg) -> None:
     for src in ("deformed", "rigid"):
         L.append(f"| ratio {src}/generated | {s[f'{src}_ratio_top50']:.3f} | {s[f'{src}_ratio_top5']:.3f} | "
                  f"{s[f'{src}_ratio_best']:.3f} |")
+    L.append("| deformed - rigid, mean over objects (± standard error) | " + " | ".join(
+        f"{s[f'deformed_minus_rigid_{name}']:+.3f} ± {s[f'deformed_minus_rigid_{name}_se']:.3f}" for name, _ in TOPS) + " |")
     L += ["", "| measure | deformed | rigid |", "|---|---|---|",
+          f"| transferred grasps whose jaws close on the target | {s['deformed_closed']:.3f} | "
+          f"{s['rigid_closed']:.3f} |",
+          f"| mean rfc over all transferred grasps | {s['deformed_mean']:.3f} | {s['rigid_mean']:.3f} |",
           f"| semantic retention (same part on the target) | {s['deformed_semantic_retention']:.3f} | "
           f"{s['rigid_semantic_retention']:.3f} |",
           f"| labelled grasps counted | {s['deformed_semantic_counted']} | {s['rigid_semantic_counted']} |", "",
@@ -223,6 +240,7 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
             row[f"{src}_semantic_retained"], row[f"{src}_semantic_counted"] = semantic_retention(
                 tr[src]["template_part"], tr[src]["part"], tr[src]["ok"])
             row[f"{src}_closed"] = float(np.mean(tr[src]["ok"])) if len(tr[src]["ok"]) else 0.0
+            row[f"{src}_mean"] = float(np.mean(rfc[src])) if len(rfc[src]) else 0.0
         rows.append(row)
         log(f"{oid}: template {sid}, top-5 generated {row['generated_top5']:.3f} deformed {row['deformed_top5']:.3f} "
             f"rigid {row['rigid_top5']:.3f}")
