@@ -17,12 +17,12 @@ somewhere (wall, handle, thickness): longest side mug 0.07-0.16 m, remote 0.12-0
 knife 0.17-0.32 m, hammer 0.22-0.39 m. The parameters of a family vary independently
 (mug height vs radius vs handle height and reach; remote length vs width vs thickness;
 knife blade length vs handle length vs blade height; hammer handle length vs head length
-vs where the head sits), so members differ by more than a uniform scale: a template's
-grasps placed rigidly on another member often miss, land on another part, or meet a
-width beyond the opening, and deformation has real work to do. (Version 1 drew narrower,
-nearly scale-like ranges; the nearest template was then a few millimetres off, below the
-RFC's own 1 cm pose noise, and rigid transfer scored as well as deformation.) Frames: z up for mugs (opening at +z, handle toward +x);
-the long axis is x for remote, knife and hammer. Everything is fixed by (count, seed):
+vs where the head sits), so members differ by more than a uniform scale and a template's
+grasps placed rigidly on another member can miss, land on another part, or meet a width
+beyond the opening. (Version 1 drew narrower, nearly scale-like ranges: with 40 per family
+the retrieved template was ~5 mm RMS from the truth, below the RFC's own 1 cm pose noise.)
+Frames: z up for mugs (opening at +z, handle toward +x); the long axis is x for remote,
+knife and hammer. Everything is fixed by (count, seed):
 object i of a family uses numpy Generator seeded with (seed, family index, i).
 
 Does not own: the object frame (the watertight stage recentres and may rescale by its
@@ -43,7 +43,7 @@ PART_NAMES = {"mug": ("body", "handle"), "remote": ("body", "buttons"),
               "knife": ("blade", "handle"), "hammer": ("head", "handle")}
 # Longest side (m) of each family, for the watertight stage's size rules.
 SIZE_RANGES = {"mug": (0.07, 0.16), "remote": (0.12, 0.24), "knife": (0.17, 0.32), "hammer": (0.22, 0.39)}
-DEFAULT_COUNT = 40  # per family
+DEFAULT_COUNT = 80  # per family: ~32 test objects (40 gave 14: too few to compare transfers)
 DEFAULT_SEED = 0
 SEGMENTS = 40  # circle segments of round parts
 
