@@ -3,7 +3,7 @@
 stage : run_one(render) per object, everything the stage does: reading the meshes row, loading the
         textured source visual (trimesh), writing/loading its textures, creating the pybullet bodies,
         every view's camera + getCameraImage, depth linearisation and quantisation, background
-        compositing, three PNG encodes (zlib) and the row dicts.
+        compositing, three PNG encodes (ISA-L deflate) and the row dicts.
 bare  : the renderer's ceiling. The same bodies are loaded once (untimed), and the exact
         getCameraImage calls the stage makes (same arguments: size, view/projection matrices, clip
         planes, light; replayed from the stage's own camera plan) are timed alone, nothing else.
@@ -122,11 +122,14 @@ def measure(rels, params: RenderParams, repeats: int) -> Result:
     return Result(out, params.num_views)
 
 
-def zlib_share(rows, repeats: int = 3) -> float:
-    """Seconds per image of the three zlib compressions alone (re-encoding the rows' own images)."""
-    from deformgrasp.render_io import decode_png, finish_png, scanlines
+def deflate_share(rows, repeats: int = 3) -> float:
+    """Seconds per image of the three PNG compressions alone (re-encoding the rows' own images)."""
+    from deformgrasp.render_io import decode_png, finish_png, mask_scanlines, scanlines
 
-    lines = [scanlines(decode_png(r[k])) for r in rows for k in ("rgb", "depth", "mask")]
+    def lines_of(a):
+        return mask_scanlines(a) if a.dtype == bool else scanlines(a)
+
+    lines = [lines_of(decode_png(r[k])) for r in rows for k in ("rgb", "depth", "mask")]
     best = float("inf")
     for _ in range(repeats):
         t = time.perf_counter()
@@ -160,9 +163,9 @@ def main():
     print("  per object ms (stage/bare): " + ", ".join(f"{Path(r[0]).stem} {r[1] * 1e3:.0f}/{r[2] * 1e3:.0f}"
                                                     for r in res.per_object))
     over = (res.stage - res.bare) / res.n
-    z = zlib_share(res.rows)
-    print(f"  stage overhead over bare: {over * 1e3:.2f} ms/image, of which zlib (3 PNGs) {z * 1e3:.2f} ms "
-          f"-> ratio ceiling with zlib as the only overhead {res.bare / (res.bare + z * res.n):.2f}")
+    z = deflate_share(res.rows)
+    print(f"  stage overhead over bare: {over * 1e3:.2f} ms/image, of which deflate (ISA-L, 3 PNGs) "
+          f"{z * 1e3:.2f} ms -> ratio ceiling with deflate as the only overhead {res.bare / (res.bare + z * res.n):.2f}")
     t = time.perf_counter()
     tab = rows_to_table(get("renders"), res.rows)
     tt = time.perf_counter() - t
