@@ -352,3 +352,21 @@ def test_draw_grasps_writes_a_png(tmp_path, duck_rows):
     table = rows_to_table(get("grasps"), rows)
     out = draw_grasps(mesh.vertices, mesh.faces, table, tmp_path / "duck.png", top=10)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_rotate_is_scipys_rotation_and_broadcasts():
+    """The RFC's Rodrigues rotation (written out for speed) equals scipy's, in float64 and float32,
+    with rotations and vectors broadcast either way, and several vectors turned at once."""
+    from scipy.spatial.transform import Rotation
+
+    from deformgrasp.geometry.grasp_quality import rotate
+
+    rng = np.random.default_rng(5)
+    rv, v = rng.normal(size=(7, 4, 3)), rng.normal(size=(7, 1, 3))
+    want = Rotation.from_rotvec(rv.reshape(-1, 3)).apply(np.repeat(v, 4, 1).reshape(-1, 3)).reshape(7, 4, 3)
+    np.testing.assert_allclose(rotate(rv, v), want, atol=1e-12)
+    a, b = rotate(rv, v, 2 * v)
+    np.testing.assert_allclose(b, 2 * want, atol=1e-12)
+    np.testing.assert_allclose(rotate(rv.astype(np.float32), v.astype(np.float32)), want, atol=1e-5)
+    np.testing.assert_allclose(rotate(rv[0, 0], v[:, 0]), Rotation.from_rotvec(rv[0, 0]).apply(v[:, 0]), atol=1e-12)
+    np.testing.assert_array_equal(rotate(np.zeros(3), v[:, 0]), v[:, 0])

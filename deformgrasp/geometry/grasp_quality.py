@@ -52,15 +52,23 @@ def rotate(rotvec: np.ndarray, v: np.ndarray, *more: np.ndarray):
     more   : further (..., 3) vectors turned by the same rotations (its trigonometry done once)
     returns: (..., 3) float, or a tuple of them when `more` is given
     """
-    theta = np.linalg.norm(rotvec, axis=-1, keepdims=True)
+    # written out (einsum dots, cross by components) rather than np.linalg.norm / np.cross: the
+    # Monte Carlo arrays are (grasps, samples, 3), where those generic paths cost ~1.5x as much
+    rotvec = np.asarray(rotvec)
+    theta = np.sqrt(np.einsum("...i,...i->...", rotvec, rotvec))[..., None]
     safe = np.where(theta > 0, theta, 1.0)
     k = rotvec / safe
     cos, sin = np.cos(theta), np.sin(theta)
     one_minus_cos = 1.0 - cos
+    k0, k1, k2 = k[..., 0], k[..., 1], k[..., 2]
 
     def turn(x):
-        kv = np.sum(k * x, axis=-1, keepdims=True)
-        return x * cos + np.cross(k, x) * sin + k * (kv * one_minus_cos)
+        x = np.asarray(x)
+        x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+        kx = np.stack([k1 * x2 - k2 * x1, k2 * x0 - k0 * x2, k0 * x1 - k1 * x0], axis=-1)
+        shape = np.broadcast_shapes(k.shape, x.shape)
+        kv = np.einsum("...i,...i->...", np.broadcast_to(k, shape), np.broadcast_to(x, shape))[..., None]
+        return x * cos + kx * sin + k * (kv * one_minus_cos)
 
     return tuple(turn(x) for x in (v,) + more) if more else turn(v)
 
