@@ -178,7 +178,7 @@ def main() -> None:
     print("  ratio raw Embree / stage (target >= 0.25), same rays, same mesh, one core:")
     print(f"    {'':34s} {'whole stage':>12s} {'minus BVH build':>16s}")
     for label, t in (("defaults (ferrari_canny off)", t_stage), ("ferrari_canny=True", t_fc)):
-        print(f"    {label:34s} {raw_all / t:12.2f} {raw_all / (t - t_build):16.2f}")
+        print(f"    {label:34s} {raw_all / t:12.3f} {raw_all / (t - t_build):16.3f}")
 
     print("\ntime vs face count (RFC of 1000 grasps, S=25; whole stage with defaults):")
     print(f"  {'faces':>7s} {'build ms':>9s} {'rfc ms':>8s} {'grasps/s':>9s} {'raw/rfc':>8s} "

@@ -90,14 +90,13 @@ def force_closure(c_a: np.ndarray, c_b: np.ndarray, n_a: np.ndarray, n_b: np.nda
       and angle(-n_b, c_a - c_b) <= atan(mu).
     """
     line = np.subtract(c_b, c_a, dtype=np.result_type(c_a, c_b, np.float32))  # float32 stays float32
-    length = np.linalg.norm(line, axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = line / length[..., None]
-        # cos of the angle between each inward normal and the line toward the other contact
-        cos_a = -np.sum(n_a * u, axis=-1)
-        cos_b = np.sum(n_b * u, axis=-1)
-        cos_max = np.cos(np.arctan(np.maximum(mu, 0.0)))
-        fc = (length > 0) & (cos_a >= cos_max) & (cos_b >= cos_max)
+    with np.errstate(invalid="ignore"):
+        length = np.sqrt(np.einsum("...i,...i->...", line, line))
+        # angle(n, line) <= atan(mu)  <=>  n . line >= |line| cos(atan(mu)) = |line| / sqrt(1 + mu^2),
+        # for the inward normals: no division by |line|, and one sqrt instead of arctan and cos
+        bound = length / np.sqrt(1.0 + np.square(np.maximum(mu, 0.0)))
+        fc = ((length > 0) & (-np.einsum("...i,...i->...", np.asarray(n_a, line.dtype), line) >= bound)
+              & (np.einsum("...i,...i->...", np.asarray(n_b, line.dtype), line) >= bound))
     return np.asarray(fc & np.isfinite(length), dtype=bool)
 
 

@@ -167,7 +167,7 @@ class RayCaster:
         self.rays_cast += n
         tri = res["primID"].astype(np.int64)
         hit = tri >= 0
-        t = res["tfar"].astype(ft)
+        t = res["tfar"].astype(ft, copy=False)  # embreex's own fresh array: finished in place
         t /= ft(self._k)
         points = d * t[:, None]
         points += o
@@ -258,9 +258,10 @@ def contacts_along_axis(caster: RayCaster, centers: np.ndarray, axes: np.ndarray
     front = hit & (np.einsum("ij,ij->i", nrm, dirs) < 0.0)
     ok = front[:n] & front[n:]
     c_a, c_b = p[:n], p[n:]
-    width = np.linalg.norm(c_b - c_a, axis=1)
+    line = c_b - c_a
+    width = np.sqrt(np.einsum("ij,ij->i", line, line))
     # The fingers must meet the surface in the right order (a before b along the axis).
-    ok &= np.einsum("ij,ij->i", c_b - c_a, a) > 0.0
+    ok &= np.einsum("ij,ij->i", line, a) > 0.0
     ok &= width <= max_width  # the jaw cannot open past max_width, margin or not
     c_a = np.where(ok[:, None], c_a, ft(np.nan))
     c_b = np.where(ok[:, None], c_b, ft(np.nan))
