@@ -27,10 +27,15 @@ Cost: 3 rays per sampled axis (1 exit ray + 2 jaw rays), O(log F) each.
 """
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from .grasp_quality import contact_angles, force_closure
 from .raycast import RayCaster, contacts_along_axis
+
+
+_AREA_CDF: "weakref.WeakKeyDictionary[RayCaster, np.ndarray]" = weakref.WeakKeyDictionary()
 
 
 def sample_surface(caster: RayCaster, count: int, rng: np.random.Generator):
@@ -41,8 +46,14 @@ def sample_surface(caster: RayCaster, count: int, rng: np.random.Generator):
     points : (count, 3) float64
     face : (count,) int64       face each point lies on
     """
-    p = caster.face_areas / caster.face_areas.sum()
-    face = rng.choice(len(p), size=count, p=p)
+    # rng.choice(F, count, p=areas/sum) draws exactly this (its CDF, then rng.random + searchsorted);
+    # the CDF is built once per mesh instead of once per round
+    cdf = _AREA_CDF.get(caster)
+    if cdf is None:
+        cdf = (caster.face_areas / caster.face_areas.sum()).cumsum()
+        cdf /= cdf[-1]
+        _AREA_CDF[caster] = cdf
+    face = cdf.searchsorted(rng.random(count), side="right")
     r = rng.random((count, 2))
     s = np.sqrt(r[:, :1])
     tri = caster.vertices[caster.faces[face]]

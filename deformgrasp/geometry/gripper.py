@@ -35,6 +35,7 @@ one is free.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -227,15 +228,10 @@ class _VertexCells:
         self.vertices_h = np.concatenate([v, np.ones((len(v), 1))], axis=1).astype(np.float32)
 
 
-_CELLS: "weakref.WeakKeyDictionary" = None  # RayCaster -> _VertexCells, built on first use
+_CELLS: "weakref.WeakKeyDictionary[RayCaster, _VertexCells]" = weakref.WeakKeyDictionary()  # built on first use
 
 
 def _cells_of(caster: RayCaster) -> _VertexCells:
-    global _CELLS
-    import weakref
-
-    if _CELLS is None:
-        _CELLS = weakref.WeakKeyDictionary()
     cells = _CELLS.get(caster)
     if cells is None:
         cells = _CELLS[caster] = _VertexCells(caster.vertices)
