@@ -205,7 +205,8 @@ def main() -> None:
         ts, out = stage_seconds(m, repeats)
         rfc = np.array([r["rfc"] for r in out])
         free = np.mean([r["collision_free"] for r in out])
-        print(f"  {name:26s} {len(m.faces):6d} faces {ts * 1e3:7.1f} ms  {len(out)} grasps  "
+        print(f"  {name:26s} {len(m.faces):6d} faces {ts * 1e3:7.1f} ms  {len(out)} grasps "
+              f"({len(out) / ts:,.0f} finished grasps/s)  "
               f"top-5 rfc {rfc[:5].mean():.2f}  top-50 {rfc[:50].mean():.2f}  "
               f"collision-free {free:.0%}")
 

@@ -12,8 +12,8 @@ A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
   one element at a time through Python-level indexing (see geometry.raycast._embree_scene,
   which halves that); Embree's own BVH build is ~3.4 ms of it at 20k faces;
 - 3·C + 2·G·S + K·A·R rays, O(log F) each, in about ten Embree calls (defaults on a
-  20k-face blob: 6k + 29k + 29k rays); RFC runs at ~1/3 of raw Embree speed, about
-  30k RFC-scored grasps per second on one core;
+  20k-face blob: 6k + 29k + 28k rays); RFC runs at ~0.47 of raw Embree speed, about
+  60k RFC-scored grasps per second on one core;
 - the vertex half of the collision test: O(K·A·C) over grid cells of vertices, plus exact
   tests of the vertices in the cells a column grazes (geometry.gripper);
 - RFC, its noise and its contacts in float32 (half the memory traffic of float64);
@@ -22,7 +22,7 @@ A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
 - mesh checks (watertight + consistent winding from sorted directed edges, volume,
   centre of mass) O(F log F), ~3 ms at 20k faces; trimesh's checks only when they fail,
   for the message.
-Measured on one core: ~37 ms for the 20k-face blob with defaults, 17-52 ms on bundled objects
+Measured on one core: ~36 ms for the 20k-face blob with defaults, 15-56 ms on bundled objects
 (benchmarks/bench_grasps.py).
 Every random choice comes from `obj.rng`, so a seed gives identical rows.
 """
