@@ -224,7 +224,8 @@ class _VertexCells:
                       cells % (cells_per_side + 1)], axis=1)
         centres = lo + (c + 0.5) * h
         self.centres_h = np.concatenate([centres, np.ones((len(c), 1))], axis=1).astype(np.float32)
-        self.radius = float(h * np.sqrt(3) / 2 * (1 + 1e-6) + 1e-9)
+        # margin over float32 rounding of the coarse pass (~1e-8 m at these sizes)
+        self.radius = float(h * np.sqrt(3) / 2 * (1 + 1e-4) + 1e-7)
         self.vertices_h = np.concatenate([v, np.ones((len(v), 1))], axis=1).astype(np.float32)
 
 
