@@ -69,12 +69,15 @@ class _Child:
         if not ready:
             self.close()
             raise CoacdFailed(f"CoACD timed out after {timeout_s:g} s")
+        # one reply line; the child keeps its own stdout (where CoACD's C++ logger writes) off
+        # this pipe, so anything else here means it died mid-line or before answering
         line = self.proc.stdout.readline().decode(errors="replace").strip()
         if line == "ok":
             return
         if line.startswith("error "):  # a Python exception in the child; the child lives on
             raise CoacdFailed(f"CoACD failed: {line[6:][:200]}")
-        code = self.proc.wait()
+        _kill(self.proc)  # no answer: it is dead (EOF), or confused; either way gone
+        code = self.proc.returncode
         self.err.seek(start)
         tail = self.err.read().decode(errors="replace").strip().splitlines()[-1:]
         self.close()
@@ -198,10 +201,17 @@ def _decompose_file(src: str, dst: str) -> None:
 def _serve() -> None:
     """The child: one 'SRC<TAB>DST' request per stdin line, one 'ok' / 'error MESSAGE' reply per
     stdout line; exits when stdin closes (the parent is gone)."""
+    # Replies go out on a private copy of the stdout pipe; fd 1 itself is pointed at /dev/null,
+    # so whatever CoACD's C++ side prints cannot be mistaken for a reply.
+    out = os.fdopen(os.dup(1), "w")
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.close(devnull)
+    sys.stdout = open(os.devnull, "w")
+
     import coacd
 
     coacd.set_log_level("error")  # CoACD logs every iteration at 'info'
-    out = sys.stdout
     for line in sys.stdin:
         if os.environ.get(ABORT_ENV):
             os.abort()
