@@ -1,9 +1,12 @@
 """Render stage throughput against a bare getCameraImage loop on the same meshes, cameras and image size.
 
 stage : run_one(render) per object, everything the stage does: reading the meshes row, loading the
-        textured source visual (trimesh), writing/loading its textures, creating the pybullet bodies,
-        every view's camera + getCameraImage, depth linearisation and quantisation, background
-        compositing, three PNG encodes (ISA-L deflate) and the row dicts.
+        textured source visual (tinyobjloader for OBJ), writing/loading its textures, creating the
+        pybullet bodies, every view's camera + getCameraImage, depth linearisation and quantisation,
+        background compositing, three PNG encodes (ISA-L deflate) and the row dicts.
+write : what the pipeline's worker then does with the rows: rows_to_table per object and one
+        Parquet chunk (atomic_write_parquet, fsync included) for all objects, as one task writes.
+        The headline ratio counts stage + write; the stage alone is printed beside it.
 bare  : the renderer's ceiling. The same bodies are loaded once (untimed), and the exact
         getCameraImage calls the stage makes (same arguments: size, view/projection matrices, clip
         planes, light; replayed from the stage's own camera plan) are timed alone, nothing else.
@@ -92,14 +95,35 @@ class Case:
         return time.perf_counter() - t, time.process_time() - c
 
 
-class Result:
-    """Sums over objects of per-object best-of-N times (wall and process CPU), stage and bare."""
+def write_seconds(rows_per_object: list[list[dict]], repeats: int) -> tuple[float, float]:
+    """(wall, CPU) best-of-N seconds of rows_to_table per object plus one chunk write of them all."""
+    import tempfile
 
-    def __init__(self, per_object, views):
+    import pyarrow as pa
+
+    from deformgrasp.pipeline.store import atomic_write_parquet
+
+    best = (float("inf"), float("inf"))
+    schema = get("renders")
+    with tempfile.TemporaryDirectory() as d:
+        for _ in range(repeats):
+            t, c = time.perf_counter(), time.process_time()
+            tables = [rows_to_table(schema, rows) for rows in rows_per_object]
+            atomic_write_parquet(Path(d) / "chunk.parquet", pa.concat_tables(tables))
+            best = min(best[0], time.perf_counter() - t), min(best[1], time.process_time() - c)
+    return best
+
+
+class Result:
+    """Sums over objects of per-object best-of-N times (wall and process CPU), stage and bare;
+    `write` / `write_cpu`: the rows' table conversion and chunk write (write_seconds)."""
+
+    def __init__(self, per_object, views, repeats: int = 3):
         self.per_object, self.views = per_object, views
         self.n = views * len(per_object)
         self.stage, self.bare, self.stage_cpu, self.bare_cpu = (sum(r[i] for r in per_object) for i in (1, 2, 3, 4))
         self.rows = [row for r in per_object for row in r[5]]
+        self.write, self.write_cpu = write_seconds([r[5] for r in per_object], repeats)
 
 
 def measure(rels, params: RenderParams, repeats: int) -> Result:
@@ -119,7 +143,7 @@ def measure(rels, params: RenderParams, repeats: int) -> Result:
         assert V == [camera.gl_matrix_list(camera.gl_view(np.asarray(r["extrinsics"]))) for r in rows]
         out.append((rel, min(w for w, _ in st), min(w for w, _ in bt), min(c for _, c in st),
                     min(c for _, c in bt), rows))
-    return Result(out, params.num_views)
+    return Result(out, params.num_views, repeats)
 
 
 def deflate_share(rows, repeats: int = 3) -> float:
@@ -156,21 +180,22 @@ def main():
 
     res = measure(objs, RenderParams(num_views=views), rep)
     print(f"render stage 137x137: {len(objs)} objects x {views} views = {res.n} images, best of {rep} per object")
-    print(f"  stage (load + render + PNG + rows): {res.n / res.stage:7.1f} images/s")
-    print(f"  bare getCameraImage loop          : {res.n / res.bare:7.1f} images/s")
-    print(f"  ratio stage / bare                : {res.bare / res.stage:7.2f}  (target >= 0.80)")
-    print(f"  same in process CPU time          : {res.bare_cpu / res.stage_cpu:7.2f}  (less sensitive to other users)")
+    sw, sw_cpu = res.stage + res.write, res.stage_cpu + res.write_cpu
+    print(f"  stage + write (load, render, PNG, rows, Parquet chunk): {res.n / sw:7.1f} images/s")
+    print(f"  bare getCameraImage loop                              : {res.n / res.bare:7.1f} images/s")
+    print(f"  ratio (stage + write) / bare                          : {res.bare / sw:7.2f}  (target >= 0.80)")
+    print(f"  same in process CPU time                              : {res.bare_cpu / sw_cpu:7.2f}  "
+          f"(less sensitive to other users)")
+    print(f"  stage alone (no write): {res.n / res.stage:7.1f} images/s, ratio {res.bare / res.stage:.2f}; "
+          f"write {res.write / res.n * 1e3:.3f} ms/image")
     print("  per object ms (stage/bare): " + ", ".join(f"{Path(r[0]).stem} {r[1] * 1e3:.0f}/{r[2] * 1e3:.0f}"
                                                     for r in res.per_object))
     over = (res.stage - res.bare) / res.n
     z = deflate_share(res.rows)
     print(f"  stage overhead over bare: {over * 1e3:.2f} ms/image, of which deflate (ISA-L, 3 PNGs) "
           f"{z * 1e3:.2f} ms -> ratio ceiling with deflate as the only overhead {res.bare / (res.bare + z * res.n):.2f}")
-    t = time.perf_counter()
     tab = rows_to_table(get("renders"), res.rows)
-    tt = time.perf_counter() - t
-    print(f"  rows_to_table (pipeline, not in stage time): {tt / res.n * 1e3:.2f} ms/image; "
-          f"{tab.nbytes / res.n / 1024:.1f} KiB/row")
+    print(f"  {tab.nbytes / res.n / 1024:.1f} KiB/row in memory")
 
     # per-view cost alone: the marginal time of extra views on one loaded object (no per-object load)
     nv = 24 if a.quick else 96
@@ -182,11 +207,13 @@ def main():
 
     o = objs[:2] if a.quick else objs[:4]
     r2 = rep
-    print(f"size   stage img/s   bare img/s   ratio   cpu ratio   ({len(o)} objects x {views} views, best of {r2})")
+    print(f"size   stage+write img/s   bare img/s   ratio   cpu ratio   ({len(o)} objects x {views} views, "
+          f"best of {r2})")
     for size in (137, 224, 512):
         res = measure(o, RenderParams(num_views=views, width=size, height=size), r2)
-        print(f"{size:4d}   {res.n / res.stage:11.1f}   {res.n / res.bare:10.1f}   {res.bare / res.stage:5.2f}"
-              f"   {res.bare_cpu / res.stage_cpu:9.2f}")
+        sw, sw_cpu = res.stage + res.write, res.stage_cpu + res.write_cpu
+        print(f"{size:4d}   {res.n / sw:17.1f}   {res.n / res.bare:10.1f}   {res.bare / sw:5.2f}"
+              f"   {res.bare_cpu / sw_cpu:9.2f}")
     print(f"after: {load()}")
 
 

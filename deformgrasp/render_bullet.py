@@ -42,11 +42,12 @@ ZBUF_HIT = 1.0 - 1e-6
 
 _CLIENT: dict = {}  # pid -> (client id, renderer name, requested renderer); per process, never shared
 # What earlier scenes left in the client: removing bodies is ~0.6 ms cheaper per object than
-# resetSimulation, but it frees neither textures nor visual-shape meshes, so the client is reset
-# once they add up (or at once when textures were loaded; and always under EGL, whose plugin
+# resetSimulation (1.4 ms for the textured duck), but it frees neither textures nor visual-shape
+# meshes, so the client is reset once they add up (always under EGL, whose plugin
 # crashes on changeVisualShape of a body id reused after removeBody, bullet3 #2782).
-_RESIDUE: dict = {}  # pid -> dict(bodies=[...], vertices=int, textures=bool)
+_RESIDUE: dict = {}  # pid -> dict(cid=int, bodies=[...], vertices=int, texels=int)
 RESET_AFTER_VERTICES = 1_000_000
+RESET_AFTER_TEXELS = 16_000_000  # ~48 MB of RGB textures: 16 to 64 typical ShapeNet ones
 
 
 def _egl_devices() -> bool:
@@ -183,10 +184,16 @@ class Scene:
         self._clear()
         self.bodies = []
         textures = {k: p.loadTexture(f, physicsClientId=self.cid) for k, f in (texture_files or {}).items()}
-        if texture_files is None:
+        texels = 0
+        if texture_files is not None:
+            from PIL import Image
+
+            texels = sum(int(np.prod(Image.open(f).size)) for f in texture_files.values())  # headers only
+        else:
             for part in parts:
                 if part.texture is not None and id(part.texture) not in textures:
                     textures[id(part.texture)] = load_texture(p, self.cid, part.texture)
+                    texels += int(np.prod(part.texture.size))
         for part in parts:
             # TinyRenderer reads UVs even for untextured shapes; zeros keep it defined
             uvs = part.uvs if part.uvs is not None else np.zeros((len(part.vertices), 2))
@@ -207,16 +214,16 @@ class Scene:
         left = _RESIDUE[os.getpid()]
         left["bodies"] = list(self.bodies)
         left["vertices"] += sum(len(part.vertices) for part in parts)
-        left["textures"] |= bool(textures)
+        left["texels"] += texels
 
     def _clear(self) -> None:
         """Drop the previous object's bodies (see _RESIDUE): removeBody while cheap and safe, else reset."""
         p, pid = self.p, os.getpid()
         left = _RESIDUE.get(pid)
-        if (left is None or left.get("cid") != self.cid or left["textures"] or self.renderer == "egl"
-                or left["vertices"] > RESET_AFTER_VERTICES):
+        if (left is None or left.get("cid") != self.cid or self.renderer == "egl"
+                or left["vertices"] > RESET_AFTER_VERTICES or left["texels"] > RESET_AFTER_TEXELS):
             p.resetSimulation(physicsClientId=self.cid)
-            _RESIDUE[pid] = dict(cid=self.cid, bodies=[], vertices=0, textures=False)
+            _RESIDUE[pid] = dict(cid=self.cid, bodies=[], vertices=0, texels=0)
             return
         for b in left["bodies"]:
             p.removeBody(b, physicsClientId=self.cid)

@@ -68,29 +68,37 @@ def _check_image(data: bytes, name: str, warn) -> None:
         raise
 
 
+def read_beside(model_dir: Path, root: Path, name: str, warn: Callable[[str], None]) -> bytes:
+    """The bytes of a material or texture file named relative to the model folder.
+
+    Refuses anything that resolves outside the source root (ShapeNet has `map_Kd ../x.png`);
+    missing or refused files are passed to `warn` and raise FileNotFoundError.
+    """
+    name = str(name).strip().replace("\\", "/")
+    # `map_Kd -s 1 1 1 tex.png`: options before the file name; the file is the last token
+    candidates = [name] + ([name.split()[-1]] if " " in name else [])
+    kind = "material file" if name.lower().endswith(".mtl") else "texture"
+    for c in candidates:
+        p = model_dir / c
+        if not _inside(p, root):
+            warn(f"{kind} {c!r} points outside the source root: dropped")
+            raise FileNotFoundError(c)
+        if p.is_file():
+            data = p.read_bytes()
+            if kind == "texture":
+                _check_image(data, c, warn)
+            return data
+    warn(f"{kind} {name!r} not found beside {model_dir.name}/: rendered without it")
+    raise FileNotFoundError(name)
+
+
 def _resolver(model_dir: Path, root: Path, warn: Callable[[str], None]):
-    """A trimesh resolver that reads material and texture files relative to the model folder and
-    refuses anything that resolves outside the source root (ShapeNet has `map_Kd ../x.png`)."""
+    """A trimesh resolver that reads material and texture files through read_beside."""
     from trimesh.resolvers import FilePathResolver
 
     class SafeResolver(FilePathResolver):
         def get(self, name):
-            name = str(name).strip().replace("\\", "/")
-            # `map_Kd -s 1 1 1 tex.png`: options before the file name; the file is the last token
-            candidates = [name] + ([name.split()[-1]] if " " in name else [])
-            kind = "material file" if name.lower().endswith(".mtl") else "texture"
-            for c in candidates:
-                p = model_dir / c
-                if not _inside(p, root):
-                    warn(f"{kind} {c!r} points outside the source root: dropped")
-                    raise FileNotFoundError(c)
-                if p.is_file():
-                    data = p.read_bytes()
-                    if kind == "texture":
-                        _check_image(data, c, warn)
-                    return data
-            warn(f"{kind} {name!r} not found beside {model_dir.name}/: rendered without it")
-            raise FileNotFoundError(name)
+            return read_beside(model_dir, root, name, warn)
 
     return SafeResolver(str(model_dir))
 
@@ -164,6 +172,13 @@ def load_visual(path: Path, root: Path, scale: float, offset: np.ndarray, warn: 
     if not path.is_file():
         raise ValueError(f"source file missing: {path.name}")
     suffix = path.suffix.lower().lstrip(".")
+    if suffix == "obj":
+        from .render_obj import load_obj_parts
+
+        fast = load_obj_parts(path, root, scale, offset, warn, textures,
+                              lambda name: read_beside(path.parent, root, name, warn))
+        if fast is not None:
+            return [q for part in fast for q in _split(part, max_vertices, max_indices)]
     kwargs = {}
     if suffix == "obj":
         kwargs = dict(resolver=_resolver(path.parent, root, warn), skip_materials=not textures)

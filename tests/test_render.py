@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import io
+import os
 import shutil
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import pybullet_data
 import pytest
 import trimesh
 from scipy.ndimage import binary_dilation
+from scipy.spatial import cKDTree
 
 from deformgrasp.geometry import camera
 from deformgrasp.pipeline.rows import rows_to_table, table_to_rows
@@ -201,6 +203,23 @@ def test_rows_fit_schema_and_round_trip(rendered):
     assert rows[0]["renderer"] == "tiny"  # no GPU on the test machines: auto must fall back
 
 
+def test_png_columns_are_stored_without_a_second_compression(rendered, tmp_path):
+    """PNG bytes are deflated already: the shard stores them as they are, everything else zstd."""
+    import pyarrow.parquet as pq
+
+    from deformgrasp.pipeline.store import atomic_write_parquet
+
+    rows, _ = rendered["duck.obj"]
+    table = rows_to_table(get("renders"), rows)
+    atomic_write_parquet(tmp_path / "r.parquet", table)
+    md = pq.ParquetFile(tmp_path / "r.parquet").metadata.row_group(0)
+    codec = {md.column(i).path_in_schema.split(".")[0]: md.column(i).compression for i in range(md.num_columns)}
+    assert {codec[c] for c in ("rgb", "depth", "mask")} == {"UNCOMPRESSED"}
+    assert {v for k, v in codec.items() if k not in ("rgb", "depth", "mask")} == {"ZSTD"}
+    back = pq.read_table(tmp_path / "r.parquet")
+    assert back.equals(table) and back.schema.field("rgb").metadata == table.schema.field("rgb").metadata
+
+
 def test_same_seed_identical_bytes_other_object_other_views():
     a, _ = render(DATA, "random_urdfs/001/001.obj", "bundled-random-001")
     b, _ = render(DATA, "random_urdfs/001/001.obj", "bundled-random-001")
@@ -209,6 +228,26 @@ def test_same_seed_identical_bytes_other_object_other_views():
         assert ra["rgb"] == rb["rgb"] and ra["depth"] == rb["depth"] and ra["mask"] == rb["mask"]
         assert np.array_equal(ra["extrinsics"], rb["extrinsics"])
     assert [r["azimuth_deg"] for r in a] != [r["azimuth_deg"] for r in c]
+
+
+def test_bytes_do_not_depend_on_what_the_client_rendered_before():
+    """Bodies are removed (not reset) between objects while textures and meshes stay under a
+    budget: an object's bytes must be the same after a textured one, a plain one, or a fresh reset."""
+    from deformgrasp import render_bullet
+
+    def bytes_of(rel):
+        rows, _ = render(DATA, rel, params=RenderParams(num_views=2))
+        return [(r["rgb"], r["depth"], r["mask"]) for r in rows]
+
+    render_bullet._RESIDUE.clear()  # the next scene starts from resetSimulation
+    fresh = {rel: bytes_of(rel) for rel in ("duck.obj",)}
+    render_bullet._RESIDUE.clear()
+    fresh["objects/mug.obj"] = bytes_of("objects/mug.obj")
+    seq = ["duck.obj", "objects/mug.obj", "duck.obj", "duck.obj", "objects/mug.obj"]
+    for rel in seq:
+        assert bytes_of(rel) == fresh[rel], rel
+    left = render_bullet._RESIDUE[os.getpid()]
+    assert left["texels"] > 0 and len(left["bodies"]) >= 1  # the sequence really ran without resets
 
 
 def test_grid_mode_spaces_azimuths_evenly():
@@ -374,3 +413,38 @@ def test_fast_png_encoders_match_the_plain_definition():
         assert Image.open(io.BytesIO(m_png)).mode == "1"
         assert np.array_equal(decode_png(m_png), mask)
         assert np.array_equal(decode_png(encode_rgb_png(rgba, None, bg)), rgba[..., :3])
+
+
+@pytest.mark.parametrize("rel", ["duck.obj", "objects/mug.obj", "table_square/table.obj", "random_urdfs/000/000.obj",
+                                 "torus/torus_textured.obj", "urdf/mug.obj"])
+def test_fast_obj_reader_matches_trimesh(rel, monkeypatch):
+    """tinyobjloader parts (render_obj) against the trimesh path on the same file: the same surface
+    (area, bounds, triangle count, vertex positions), the same textured-ness, outward normals."""
+    from deformgrasp import render_obj, render_visual
+
+    warn = []
+    fast = render_visual.load_visual(DATA / rel, DATA, 0.01, np.array([0.1, 0.2, 0.3]), warn.append)
+    monkeypatch.setattr(render_obj, "load_obj_parts", lambda *a, **k: None)
+    slow = render_visual.load_visual(DATA / rel, DATA, 0.01, np.array([0.1, 0.2, 0.3]), warn.append)
+
+    def stats(parts):
+        tri = np.concatenate([p.vertices[p.faces] for p in parts])
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+        pts = np.concatenate([p.vertices for p in parts])
+        return area, pts.min(0), pts.max(0), len(tri), pts
+
+    (af, lof, hif, nf, vf), (a_s, los, his, ns, vs) = stats(fast), stats(slow)
+    assert abs(af - a_s) <= 1e-6 * a_s and nf == ns
+    assert np.allclose(lof, los, atol=1e-12) and np.allclose(hif, his, atol=1e-12)
+    tf, ts = cKDTree(vf), cKDTree(vs)
+    assert ts.query(vf)[0].max() < 1e-9 and tf.query(vs)[0].max() < 1e-9  # the same positions
+    assert any(p.texture is not None for p in fast) == any(p.texture is not None for p in slow)
+    for p in fast:
+        assert np.allclose(np.linalg.norm(p.normals, axis=1), 1, atol=1e-6)
+        if p.uvs is not None:
+            assert p.uvs.shape == (len(p.vertices), 2)
+    # vertex normals agree with trimesh's on the same positions (area vs angle weights: close, not equal)
+    sn = np.concatenate([p.normals for p in slow])
+    fn = np.concatenate([p.normals for p in fast])
+    cos = np.einsum("ij,ij->i", fn, sn[ts.query(vf)[1]])
+    assert np.median(cos) > 0.9  # hard-edged files (the cube of table_square) differ most

@@ -52,6 +52,29 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
+PRECOMPRESSED_KEY = b"deformgrasp.precompressed"  # = schemas.table.PRECOMPRESSED_KEY, read generically here
+_CODEC_CACHE: dict[str, object] = {}
+
+
+def parquet_compression(schema: pa.Schema, codec: str = "zstd"):
+    """`codec` for every Parquet leaf column, except "none" under fields whose Arrow metadata marks
+    them precompressed (PNG bytes: zstd would cost time and save ~4%). A plain codec string when
+    nothing is marked."""
+    marked = {f.name for f in schema if (f.metadata or {}).get(PRECOMPRESSED_KEY) == b"true"}
+    if not marked:
+        return codec
+    key = schema.to_string(show_field_metadata=False) + "|" + ",".join(sorted(marked)) + "|" + codec
+    if key not in _CODEC_CACHE:
+        import io
+
+        buf = io.BytesIO()  # the leaf paths as the writer names them, from an empty file
+        pq.write_table(schema.empty_table(), buf)
+        leaves = pq.ParquetFile(io.BytesIO(buf.getvalue())).schema
+        _CODEC_CACHE[key] = {leaves.column(i).path: ("none" if leaves.column(i).path.split(".")[0] in marked
+                                                     else codec) for i in range(len(leaves))}
+    return _CODEC_CACHE[key]
+
+
 def atomic_write_parquet(path: Path, table: pa.Table, metadata: dict[str, str] | None = None) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     if metadata:
@@ -60,7 +83,7 @@ def atomic_write_parquet(path: Path, table: pa.Table, metadata: dict[str, str] |
         table = table.replace_schema_metadata(meta)
     tmp = _tmp_name(path)
     # Row groups of modest size keep filtered reads by object_id cheap.
-    pq.write_table(table, tmp, compression="zstd", row_group_size=2048)
+    pq.write_table(table, tmp, compression=parquet_compression(table.schema), row_group_size=2048)
     with open(tmp, "rb+") as f:
         os.fsync(f.fileno())
     os.replace(tmp, path)

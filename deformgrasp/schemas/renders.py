@@ -13,10 +13,13 @@ SCHEMA = TableSchema(
     columns=[
         column("object_id", string, "the object rendered"),
         column("view", i32, "view index 0..n-1 within the object"),
-        column("rgb", binary, "RGB PNG (H, W, 3) 8-bit; background pixels set to the stage's background_rgb"),
+        column("rgb", binary, "RGB PNG (H, W, 3) 8-bit; background pixels set to the stage's background_rgb",
+               precompressed=True),
         column("depth", binary, "16-bit greyscale PNG (H, W): z-depth (camera z, along the optical axis, not "
-               "ray length) in units of 0.1 mm, i.e. metres = value * 1e-4; 0 = no surface", "1e-4 m"),
-        column("mask", binary, "1-bit greyscale PNG (H, W): 1 (white) where the object is seen, 0 elsewhere"),
+               "ray length) in units of 0.1 mm, i.e. metres = value * 1e-4; 0 = no surface", "1e-4 m",
+               precompressed=True),
+        column("mask", binary, "1-bit greyscale PNG (H, W): 1 (white) where the object is seen, 0 elsewhere",
+               precompressed=True),
         column("intrinsics", mat3, "K (3, 3) in pixels, OpenCV: u = fx x/z + cx, pixel centres at integers "
                "(image centre ((W-1)/2, (H-1)/2))", "px"),
         column("extrinsics", mat4, "T (4, 4) world(object frame)-to-camera, OpenCV camera axes x right, y down, "

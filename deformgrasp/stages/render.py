@@ -225,5 +225,5 @@ def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
     return rows
 
 
-STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=2,
+STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=3,
               doc="multi-view RGB/depth/mask renders of the textured source mesh, exact OpenCV cameras")

@@ -1,0 +1,177 @@
+"""Wavefront OBJ sources as render VisualParts, parsed by tinyobjloader (the C++ parser pybullet uses).
+
+Why not trimesh for OBJ: trimesh parses face lines in Python; a file that mixes triangles and
+quads (the bundled mug) takes its per-line fallback, 6 ms for 456 faces, and the duck's 4212
+faces take 10 ms. tinyobjloader takes 0.6 and 3.5 ms. A 137 px view renders in ~1 ms, so at 24
+views the parse alone was 4-25% of the render time, the largest per-object cost of the stage.
+Other formats, and any OBJ this parser rejects, still go through trimesh (render_visual).
+
+What the trimesh path did and this keeps:
+- one part per material; faces without a material get the plain default colour;
+- corners sharing (v, vt, vn) become one vertex (vt only in textured parts, vn only where
+  every corner of the part has one);
+- normals from the file, else face normals summed per position (trimesh weights them by angle,
+  this by area, the common cheaper choice; summed over the whole mesh, so they do not break at
+  UV seams or material borders);
+- material and texture files are read only through render_visual.read_beside (inside the
+  source root, same warnings); textures decoded by PIL and checked the same way.
+Polygons are fan-triangulated, as trimesh does.
+
+tinyobjloader 2.0.0rc13's `numpy_indices()` repeats the vertex index (measured), so the
+per-kind index accessors are used; tests compare the parts with trimesh's on real files.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+
+def _decode(data: bytes) -> str:
+    # pybind11 takes str; odd bytes in a material file must not stop the parse
+    return data.decode("utf-8", "replace")
+
+
+_MTLLIB = re.compile(r"^[ \t]*mtllib[ \t]+(.*?)[ \t]*$", re.MULTILINE)
+
+
+def _mtllibs(obj_text: str) -> list[str]:
+    # a regex over the whole file costs 1 ms on the duck; the word is rare, so look for it first
+    out, at = [], obj_text.find("mtllib")
+    while at >= 0:
+        start = obj_text.rfind("\n", 0, at) + 1
+        end = obj_text.find("\n", at)
+        out += [m for m in _MTLLIB.findall(obj_text[start:end if end >= 0 else len(obj_text)]) if m]
+        at = obj_text.find("mtllib", end) if end >= 0 else -1
+    return out
+
+
+def area_weighted_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(n, 3) unit vertex normals: the sum of the adjacent faces' normals, each weighted by its area
+    (the cross product's length). Vertices on no face, or only degenerate ones, get zeros."""
+    tri = points[faces]  # (m, 3, 3)
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    idx = faces.reshape(-1)
+    out = np.stack([np.bincount(idx, np.repeat(fn[:, c], 3), minlength=len(points)) for c in range(3)], 1)
+    out /= np.maximum(np.linalg.norm(out, axis=1), 1e-300)[:, None]
+    return out
+
+
+def load_obj_parts(path: Path, root: Path, scale: float, offset: np.ndarray, warn: Callable[[str], None],
+                   textures: bool, read) -> list | None:
+    """VisualParts of an OBJ (object frame: source * scale + offset), or None when tinyobjloader
+    cannot parse it (the caller then uses trimesh).
+
+    read : read(name) -> bytes of a file named relative to the model folder, raising
+           FileNotFoundError (after warning) for missing or refused files (render_visual.read_beside).
+    """
+    try:
+        import tinyobjloader
+    except ImportError:
+        return None
+    from .render_visual import DEFAULT_RGBA, VisualPart
+
+    text = _decode(path.read_bytes())
+    mtl = []
+    if textures:
+        for name in _mtllibs(text):
+            try:
+                mtl.append(_decode(read(name)))
+            except FileNotFoundError:
+                pass
+    reader = tinyobjloader.ObjReader()
+    config = tinyobjloader.ObjReaderConfig()
+    config.triangulate = True
+    try:
+        if not reader.ParseFromString(text, "\n".join(mtl), config):
+            return None
+    except Exception:  # the binding's own failures: trimesh decides
+        return None
+    attrib = reader.GetAttrib()
+    V = np.asarray(attrib.vertices, np.float64).reshape(-1, 3)
+    VN = np.asarray(attrib.normals, np.float64).reshape(-1, 3)
+    VT = np.asarray(attrib.texcoords, np.float64).reshape(-1, 2)
+    vi, ti, ni, mi = [], [], [], []
+    for shape in reader.GetShapes():
+        m = shape.mesh
+        nfv = np.asarray(m.num_face_vertices, np.int64)
+        if len(nfv) and (nfv != 3).any():
+            return None
+        vi.append(np.asarray(m.vertex_indices(), np.int64))
+        ti.append(np.asarray(m.texcoord_indices(), np.int64))
+        ni.append(np.asarray(m.normal_indices(), np.int64))
+        mi.append(np.asarray(m.material_ids, np.int64))
+    if not vi:
+        raise ValueError(f"{path.name} has no faces")
+    vi, ti, ni, mi = (np.concatenate(a) for a in (vi, ti, ni, mi))
+    if len(vi) == 0:
+        raise ValueError(f"{path.name} has no faces")
+    if len(vi) % 3 or len(mi) * 3 != len(vi) or vi.min() < 0 or vi.max() >= len(V) or ti.max() >= len(VT) \
+            or ni.max() >= len(VN):
+        return None  # something this reading does not understand: trimesh decides
+    normals_all = None
+    materials = reader.GetMaterials() if textures else []
+    images: dict[str, object] = {}
+    parts = []
+    offset = np.asarray(offset, np.float64).reshape(3)
+    for mat_id in np.unique(mi):
+        sel = np.flatnonzero(mi == mat_id)
+        corners = (sel[:, None] * 3 + np.arange(3)).reshape(-1)
+        cv, ct, cn = vi[corners], ti[corners], ni[corners]
+        img, rgba = None, DEFAULT_RGBA
+        if 0 <= mat_id < len(materials):
+            img, rgba = _material(materials[mat_id], images, read, warn)
+        if img is not None and (ct < 0).any():
+            warn(f"a textured part of {path.name} has no per-vertex UVs: rendered without its texture")
+            img = None
+        use_t = img is not None
+        use_n = bool(len(cn)) and (cn >= 0).all()
+        key = cv
+        if use_t:
+            key = key * (len(VT) + 1) + ct
+        if use_n:
+            key = key * (len(VN) + 1) + cn
+        uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        pos = cv[first]
+        if use_n:
+            nrm = VN[cn[first]]
+            nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1), 1e-300)[:, None]
+        else:
+            if normals_all is None:
+                normals_all = area_weighted_normals(V, vi.reshape(-1, 3))
+            nrm = normals_all[pos]
+        parts.append(VisualPart(V[pos] * float(scale) + offset, inv.reshape(-1, 3).astype(np.int32), nrm,
+                                VT[ct[first]] if use_t else None, img, rgba))
+    return parts
+
+
+def _material(mat, images: dict, read, warn) -> tuple[object | None, tuple]:
+    """(texture image or None, rgba) of a tinyobjloader material (see render_visual._material)."""
+    kd = [float(c) for c in mat.diffuse]
+    alpha = float(mat.dissolve)
+    rgba = (kd[0], kd[1], kd[2], alpha if 0 < alpha <= 1 else 1.0)
+    name = str(mat.diffuse_texname).strip()
+    if not name:
+        return None, rgba
+    if name not in images:
+        images[name] = _texture(name, read, warn)
+    img = images[name]
+    return img, ((1.0, 1.0, 1.0, rgba[3]) if img is not None else rgba)
+
+
+def _texture(name: str, read, warn):
+    import io
+
+    from PIL import Image
+
+    try:
+        data = read(name)
+    except Exception:  # missing, refused or unreadable: read() has said which
+        return None
+    try:
+        return Image.open(io.BytesIO(data)).convert("RGB")  # the whole decode: a corrupt file fails here
+    except Exception as e:
+        warn(f"texture image unreadable ({type(e).__name__}): rendered without it")
+        return None
