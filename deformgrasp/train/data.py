@@ -202,7 +202,8 @@ def image_tensor(images: np.ndarray):
     """(..., H, W, 3) uint8 -> (..., 3, H, W) float32 tensor in [-1, 1]."""
     import torch
 
-    t = torch.as_tensor(np.ascontiguousarray(images)).float().div_(127.5).sub_(1.0)
+    # the float32 copy is made by numpy: a read-only array (a Parquet buffer) never reaches torch
+    t = torch.from_numpy(np.asarray(images, np.float32)).div_(127.5).sub_(1.0)
     return t.movedim(-1, -3)
 
 
