@@ -34,6 +34,7 @@ def _decode(data: bytes) -> str:
     return data.decode("utf-8", "replace")
 
 
+PACKED_LIMIT = 2 ** 62
 _MTLLIB = re.compile(r"^[ \t]*mtllib[ \t]+(.*?)[ \t]*$", re.MULTILINE)
 
 
@@ -112,6 +113,11 @@ def load_obj_parts(path: Path, root: Path, scale: float, offset: np.ndarray, war
             or ni.max() >= len(VN):
         return None  # something this reading does not understand: trimesh decides
     normals_all = None
+    # per-vertex colours (`v x y z r g b`); tinyobjloader fills 1.0 where a file has none
+    colours = np.asarray(attrib.colors, np.float64).reshape(-1, 3) if textures else np.zeros((0, 3))
+    coloured = len(colours) == len(V) and bool(len(V)) and not np.all(colours == 1.0)
+    # (v, vt, vn) as one int64 key while it fits, else rows
+    packed = (len(V) + 1) * (len(VT) + 1) * (len(VN) + 1) < PACKED_LIMIT
     materials = reader.GetMaterials() if textures else []
     images: dict[str, object] = {}
     parts = []
@@ -123,17 +129,25 @@ def load_obj_parts(path: Path, root: Path, scale: float, offset: np.ndarray, war
         img, rgba = None, DEFAULT_RGBA
         if 0 <= mat_id < len(materials):
             img, rgba = _material(materials[mat_id], images, read, warn)
+        elif coloured:
+            rgba = tuple(float(c) for c in colours[np.unique(cv)].mean(0).clip(0, 1)) + (1.0,)
+            warn(f"{path.name} has per-vertex/face colours; pybullet shapes take one colour, so they are averaged")
         if img is not None and (ct < 0).any():
             warn(f"a textured part of {path.name} has no per-vertex UVs: rendered without its texture")
             img = None
         use_t = img is not None
         use_n = bool(len(cn)) and (cn >= 0).all()
-        key = cv
-        if use_t:
-            key = key * (len(VT) + 1) + ct
-        if use_n:
-            key = key * (len(VN) + 1) + cn
-        uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        if packed:
+            key = cv
+            if use_t:
+                key = key * (len(VT) + 1) + ct
+            if use_n:
+                key = key * (len(VN) + 1) + cn
+            _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        else:
+            rows = np.stack([cv, ct if use_t else 0 * cv, cn if use_n else 0 * cv], 1)
+            _, first, inv = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+            inv = inv.reshape(-1)
         pos = cv[first]
         if use_n:
             nrm = VN[cn[first]]

@@ -448,3 +448,25 @@ def test_fast_obj_reader_matches_trimesh(rel, monkeypatch):
     fn = np.concatenate([p.normals for p in fast])
     cos = np.einsum("ij,ij->i", fn, sn[ts.query(vf)[1]])
     assert np.median(cos) > 0.9  # hard-edged files (the cube of table_square) differ most
+
+
+def test_fast_obj_reader_row_keys_equal_packed_keys(monkeypatch):
+    """Corners are merged by one packed int64 key while (v, vt, vn) counts allow, else by rows: same parts."""
+    from deformgrasp import render_obj, render_visual
+
+    packed = render_visual.load_visual(DATA / "duck.obj", DATA, 1.0, np.zeros(3), lambda m: None)
+    monkeypatch.setattr(render_obj, "PACKED_LIMIT", 0)
+    rows = render_visual.load_visual(DATA / "duck.obj", DATA, 1.0, np.zeros(3), lambda m: None)
+    for a, b in zip(packed, rows, strict=True):
+        assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+        assert np.array_equal(a.uvs, b.uvs) and np.array_equal(a.normals, b.normals)
+
+
+def test_obj_vertex_colours_are_averaged_with_a_warning(tmp_path):
+    verts = "v 0 0 0 1 0 0\nv 1 0 0 1 0 0\nv 0 1 0 0.5 0 0\nv 0 0 1 1 0 0\n"
+    (tmp_path / "c.obj").write_text(verts + "f 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    rows, _ = render(tmp_path, "c.obj", params=RenderParams(num_views=1))
+    assert "averaged" in rows[0]["warnings"][0]
+    v = decode_view(rows[0])
+    rgb = v["rgb"][v["mask"]].astype(float).mean(0)
+    assert rgb[0] > 100 and rgb[1] < 40 and rgb[2] < 40  # red, as its vertices
