@@ -349,11 +349,11 @@ def recipe(config: Optional[Path] = _CONFIG, set_: Optional[List[str]] = _SET):
     out_console.print(yaml.safe_dump(r.model_dump(mode="json"), sort_keys=False), highlight=False)
 
 
-def _train_call(fn_name: str, *args):
+def _train_call(fn_name: str, *args, **kw):
     import deformgrasp.train as T
 
     try:
-        return getattr(T, fn_name)(*args)
+        return getattr(T, fn_name)(*args, **kw)
     except T.TorchMissing as e:
         _fail(str(e))
     except FileNotFoundError as e:
@@ -388,9 +388,23 @@ def transfer(checkpoint: Path = typer.Argument(..., help="checkpoint written by 
 @app.command()
 def evaluate(checkpoint: Path = typer.Argument(..., help="checkpoint written by `deformgrasp train`"),
              dataset: Path = typer.Argument(Path("dataset"), help="the dataset (its test split is used)"),
-             out: Path = typer.Argument(Path("runs/evaluate"), help="folder for results.md, results.parquet, plots")):
+             out: Path = typer.Argument(Path("runs/evaluate"), help="folder for results.md, results.parquet, plots"),
+             set_: Optional[List[str]] = typer.Option(None, "--set", help="KEY=VALUE (YAML value) replacing a "
+                                                      "test-time setting of the checkpoint's config, e.g. "
+                                                      "--set silhouette_refine=false; repeatable")):
     """Table 1 of the paper on the test split: generated vs deformed vs rigid-only grasps, and semantic retention."""
-    res = _train_call("evaluate", checkpoint, dataset, out)
+    import yaml
+
+    overrides = {}
+    for kv in set_ or []:
+        if "=" not in kv:
+            _fail(f"--set wants KEY=VALUE, got {kv!r}")
+        k, v = kv.split("=", 1)
+        overrides[k.strip()] = yaml.safe_load(v)
+    try:
+        res = _train_call("evaluate", checkpoint, dataset, out, overrides=overrides or None)
+    except ValueError as e:
+        _fail(str(e))
     md = Path(out) / "results.md"
     out_console.print(md.read_text() if md.is_file() else res, highlight=False)
 

@@ -4,7 +4,8 @@
 - transfer(checkpoint, dataset_dir, query) -> pyarrow Table of transferred grasps for one
   object id of the dataset (closed and scored on its true mesh) or an image file (deformed
   grasps only: there is no true mesh to close the jaws on, so rfc is null).
-- evaluate(checkpoint, dataset_dir, out_dir) -> summary dict; writes results.md, results.parquet, plots.
+- evaluate(checkpoint, dataset_dir, out_dir, overrides=None) -> summary dict; writes results.md,
+  results.parquet, plots; overrides replace test-time settings of the checkpoint's config.
 A checkpoint holds the config, the dataset manifest's sha256 and the template ids (the
 dataset's train split); transfer and evaluate warn when the dataset's manifest differs.
 """
@@ -143,7 +144,10 @@ def transfer(checkpoint, dataset_dir, query):
     q = embed(models["retrieval"], image[None], dev, absolute_view_features(camera, sil)[None])[0]
     sid = index.pick(q, cfg.k, cfg.pick, seed_key=qid, exclude=qid)
     S = templates[sid]
-    offsets, box = deform(models["deformnet"], S, image, camera, cfg, sil)
+    from .data import view_camera_mask
+
+    offsets, box = deform(models["deformnet"], S, image, camera, cfg, sil,
+                          view_camera_mask(target, v) if target is not None else None)
     rng = np.random.default_rng(object_seed(cfg.seed, "transfer", qid))
     if target is not None:
         parts = (target.face_part, target.part_names) if target.face_part is not None else None
@@ -173,12 +177,26 @@ def transfer(checkpoint, dataset_dir, query):
     return pa.table({k: A.to_arrow(v, t) for k, (v, t) in cols.items()})
 
 
-def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say) -> dict:
+EVAL_OVERRIDES = ("k", "pick", "max_template_grasps", "eval_view", "eval_points", "silhouette_refine",
+                  "silhouette_steps", "silhouette_lr", "silhouette_scale_prior", "silhouette_translate")
+
+
+def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | None = None) -> dict:
+    """overrides : test-time settings replacing the checkpoint's (keys of EVAL_OVERRIDES), e.g.
+    {"silhouette_refine": False} for the figures without silhouette refinement."""
+    import dataclasses
+
     from .data import grasp_settings
     from .evaluate import evaluate_objects
 
     models, cfg, ckpt = load_checkpoint(checkpoint, dataset_dir)
+    bad = sorted(set(overrides or {}) - set(EVAL_OVERRIDES))
+    if bad:
+        raise ValueError(f"{bad[0]!r} cannot be set at evaluation; settable: {', '.join(EVAL_OVERRIDES)}")
+    if overrides:
+        cfg = dataclasses.replace(cfg, **overrides)
     objs, templates = _templates(dataset_dir, cfg, ckpt)
     summary = evaluate_objects(models, objs, templates, cfg, grasp_settings(dataset_dir), Path(out_dir), log_fn)
+    summary["overrides"] = dict(overrides or {})
     (Path(out_dir) / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary

@@ -41,6 +41,13 @@ class TrainConfig:
     # transfer / evaluation
     max_template_grasps: int = 100  # template grasps transferred, best by their template rfc first
     eval_view: int = 0  # the render of each test object used as the query image
+    # test-time silhouette refinement (train/silhouette.py): per-axis scale of the deformed lattice fitted to the
+    # query view's object mask with its known camera; needs the renders' intrinsics/extrinsics
+    silhouette_refine: bool = True
+    silhouette_steps: int = 80  # Adam steps
+    silhouette_lr: float = 0.02
+    silhouette_scale_prior: float = 1e-4  # weight of sum(log scale)^2, pull towards DeformNet's prediction
+    silhouette_translate: bool = False  # also fit a translation (both frames are bbox-centred: off by default)
 
     def torch_device(self):
         import torch

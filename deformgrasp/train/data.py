@@ -30,6 +30,21 @@ class ObjectData:
     grasps: dict = field(default_factory=dict)  # center, axis, contact_a, contact_b (g, 3), width, rfc (g,), grasp_id
     face_part: np.ndarray | None = None  # (F,) int
     part_names: list = field(default_factory=list)
+    # the query views' full-resolution object masks and exact cameras (for test-time silhouette refinement)
+    masks: np.ndarray | None = None  # (views, ceil(H * W / 8)) uint8: np.packbits of each (H, W) bool mask
+    mask_hw: tuple | None = None  # (H, W) of the masks
+    intrinsics: np.ndarray | None = None  # (views, 3, 3) float64 K, pixels (OpenCV)
+    extrinsics: np.ndarray | None = None  # (views, 4, 4) float64 object-frame-to-camera T (OpenCV)
+
+
+def view_camera_mask(obj: ObjectData, v: int) -> dict | None:
+    """dict(mask (H, W) bool, K (3, 3), T (4, 4)) of view v of obj at the renders' resolution; None when the
+    renders table had no intrinsics / extrinsics."""
+    if obj.masks is None or obj.intrinsics is None or obj.extrinsics is None:
+        return None
+    h, w = obj.mask_hw
+    m = np.unpackbits(obj.masks[v], count=h * w).reshape(h, w).astype(bool)
+    return dict(mask=m, K=obj.intrinsics[v], T=obj.extrinsics[v])
 
 
 def manifest_sha256(dataset_dir) -> str:
@@ -145,7 +160,7 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
         if r["object_id"] not in vox or r["resolution"] == 32:
             vox[r["object_id"]] = unpack(r)[0]
     pts = _by_object(ds.to_table("points", columns=["object_id", "surface"], filter=flt), ["surface"])
-    rcols = ["object_id", "view", "rgb", "mask", "intrinsics", "distance", "azimuth_deg", "elevation_deg"]
+    rcols = ["object_id", "view", "rgb", "mask", "intrinsics", "extrinsics", "distance", "azimuth_deg", "elevation_deg"]
     rt = ds.to_table("renders", columns=[c for c in rcols if c in ds["renders"].schema.names], filter=flt)
     renders: dict[str, list] = {}
     for r in rt.to_pylist():
@@ -162,7 +177,14 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
         imgs = np.stack([_decode_resize(r["rgb"], image_size) for r in views])
         cams = np.array([[r.get("distance", 0.0) or 0.0, np.radians(r.get("azimuth_deg", 0.0) or 0.0),
                           np.radians(r.get("elevation_deg", 0.0) or 0.0)] for r in views], np.float32)
-        sils = np.stack([_view_silhouette(r) for r in views])
+        sm = [_view_silhouette(r) for r in views]
+        sils = np.stack([x[0] for x in sm])
+        hw = sm[0][1].shape
+        same = all(x[1].shape == hw for x in sm)
+        masks = np.stack([np.packbits(x[1].ravel()) for x in sm]) if same else None
+        have_cam = same and all(r.get("intrinsics") is not None and r.get("extrinsics") is not None for r in views)
+        Ks = np.stack([np.asarray(r["intrinsics"], np.float64).reshape(3, 3) for r in views]) if have_cam else None
+        Ts = np.stack([np.asarray(r["extrinsics"], np.float64).reshape(4, 4) for r in views]) if have_cam else None
         g = {k: np.asarray(v) for k, v in grasps[oid].items()}
         if "center" not in g:
             g["center"] = (g["contact_a"] + g["contact_b"]) / 2
@@ -176,14 +198,16 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
                               np.asarray(meshes[oid]["faces"][0], np.int32), np.asarray(pts[oid]["surface"][0], np.float32),
                               vox[oid], imgs, cams, sils, g,
                               None if p is None else np.asarray(p["face_part"][0]),
-                              [] if p is None else [str(n) for n in p["part_names"][0]])
+                              [] if p is None else [str(n) for n in p["part_names"][0]],
+                              masks, hw if masks is not None else None, Ks, Ts)
     if not out:
         raise ValueError(f"no object of {dataset_dir} has rows in all of {need}" + (f" in splits {sorted(splits)}" if splits else ""))
     return out
 
 
-def _view_silhouette(r: dict) -> np.ndarray:
-    """Silhouette features of one renders row: its mask (or the RGB against its background) and camera."""
+def _view_silhouette(r: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(silhouette features, mask (H, W) bool) of one renders row: its mask (or the RGB against its
+    background) and camera."""
     import io
 
     from PIL import Image
@@ -195,7 +219,7 @@ def _view_silhouette(r: dict) -> np.ndarray:
     K = r.get("intrinsics")
     f = float(np.asarray(K, np.float64).reshape(3, 3)[0, 0]) if K is not None else \
         0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2)
-    return silhouette_features(m, f, r.get("distance", 0.0) or 0.0)
+    return silhouette_features(m, f, r.get("distance", 0.0) or 0.0), m
 
 
 def image_tensor(images: np.ndarray):

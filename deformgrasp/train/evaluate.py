@@ -95,7 +95,7 @@ def summarize(rows: list[dict]) -> dict:
         s[f"{src}_semantic_retention"] = kept / cnt if cnt else float("nan")
         s[f"{src}_semantic_counted"] = cnt
     for k in ("deformed_closed", "rigid_closed", "deformed_mean", "rigid_mean", "recall_at_k", "category_match",
-              "chamfer_retrieved", "chamfer_deformed", "chamfer_oracle"):
+              "chamfer_retrieved", "chamfer_deformed", "chamfer_oracle", "silhouette_seconds"):
         s[k] = float(np.mean([r[k] for r in rows])) if rows else float("nan")
     return s
 
@@ -126,7 +126,9 @@ def write_markdown(path: Path, s: dict, per_category: dict, cfg) -> None:
           f"| picked template of the same category | {s['category_match']:.3f} |",
           f"| Chamfer, retrieved template vs truth (m^2) | {s['chamfer_retrieved']:.3e} |",
           f"| Chamfer, deformed template vs truth (m^2) | {s['chamfer_deformed']:.3e} |",
-          f"| Chamfer, oracle template vs truth (m^2) | {s['chamfer_oracle']:.3e} |", "",
+          f"| Chamfer, oracle template vs truth (m^2) | {s['chamfer_oracle']:.3e} |",
+          f"| silhouette refinement ({'on' if getattr(cfg, 'silhouette_refine', False) else 'off'}), "
+          f"seconds per object | {s['silhouette_seconds']:.3f} |", "",
           "| category | objects | generated top-5 | deformed top-5 | rigid top-5 | generated best | deformed best | "
           "rigid best | deformed retention |", "|---|---|---|---|---|---|---|---|---|"]
     for cat, c in sorted(per_category.items()):
@@ -194,6 +196,7 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
 
     from ..pipeline.hashing import object_seed
     from .chamfer import chamfer_np
+    from .data import view_camera_mask
     from .retrieval import TemplateIndex, embed, object_views
     from .transfer import deform, ffd_np, transfer_grasps
 
@@ -217,8 +220,9 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
         oracle = nearest_by_chamfer(T.points, others, tpl_sub)
         tp = subsample(T.points, cfg.eval_points, oid)
         cds = {t: chamfer_np(subsample(templates[t].points, cfg.eval_points, t), tp) for t in {sid, oracle}}
+        sil_info: dict = {}
         offsets, box = deform(models["deformnet"], S, T.images[v], T.cameras[v], cfg,
-                              None if T.silhouettes is None else T.silhouettes[v])
+                              None if T.silhouettes is None else T.silhouettes[v], view_camera_mask(T, v), sil_info)
         deformed_pts = ffd_np(subsample(S.points, cfg.eval_points, sid), offsets, box)
         parts = (T.face_part, T.part_names) if T.face_part is not None else None
         # Common random numbers: both transfers score their grasps under the same noise draws, so
@@ -231,7 +235,11 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
         row = dict(object_id=oid, category=T.category, template_id=sid, template_category=S.category,
                    recall_at_k=float(oracle in knn), category_match=float(S.category == T.category),
                    chamfer_retrieved=cds[sid], chamfer_deformed=chamfer_np(deformed_pts, tp),
-                   chamfer_oracle=cds[oracle], oracle_template_id=oracle)
+                   chamfer_oracle=cds[oracle], oracle_template_id=oracle,
+                   silhouette_seconds=float(sil_info.get("seconds", 0.0)),
+                   silhouette_log_scale=[float(x) for x in sil_info.get("log_scale", np.zeros(3))],
+                   silhouette_loss_before=float(sil_info.get("loss_before", np.nan)),
+                   silhouette_loss_after=float(sil_info.get("loss_after", np.nan)))
         for src in SOURCES:
             pooled[src].append(rfc[src])
             for name, k in TOPS:

@@ -25,11 +25,16 @@ torch = require_torch()
 
 
 @torch.no_grad()
-def deform(model, template, image: np.ndarray, camera: np.ndarray, cfg, silhouette: np.ndarray | None = None):
+def deform(model, template, image: np.ndarray, camera: np.ndarray, cfg, silhouette: np.ndarray | None = None,
+           query: dict | None = None, info: dict | None = None):
     """Offsets (l, m, n, 3) metres and the lattice box (2, 3) that deform `template` toward the imaged shape.
 
     silhouette : (5,) data.silhouette_features of the view; None: measured on `image` against its
     background with the render stage's default field of view.
+    query : optional dict(mask (H, W) bool, K (3, 3), T (4, 4)) of the query view (data.view_camera_mask);
+    with cfg.silhouette_refine, DeformNet's offsets are refined by a per-axis scale (and, with
+    cfg.silhouette_translate, a translation) fitted to the mask (silhouette.refine).
+    info : optional dict that receives the refinement's figures (silhouette.refine's info, seconds).
     """
     from .data import DEFAULT_FOV_DEG, image_tensor, mask_from_rgb, silhouette_features
     from .deformnet import predict_offsets, template_box, view_features
@@ -44,7 +49,19 @@ def deform(model, template, image: np.ndarray, camera: np.ndarray, cfg, silhouet
     vox = torch.as_tensor(template.voxels, dtype=torch.float32)[None, None].to(dev)
     model.eval()
     off, _ = predict_offsets(model, x, vox, view, torch.as_tensor(box)[None].to(dev))
-    return off[0].cpu().numpy(), box
+    off = off[0].cpu().numpy()
+    if query is not None and getattr(cfg, "silhouette_refine", False):
+        import time
+
+        from .silhouette import refine
+
+        t0 = time.perf_counter()
+        off, r = refine(template.vertices, template.faces, off, box, query["mask"], query["K"], query["T"],
+                        steps=cfg.silhouette_steps, lr=cfg.silhouette_lr, scale_prior=cfg.silhouette_scale_prior,
+                        translate=cfg.silhouette_translate)
+        if info is not None:
+            info.update(r, seconds=time.perf_counter() - t0)
+    return off, box
 
 
 def ffd_np(points: np.ndarray, offsets: np.ndarray, box: np.ndarray) -> np.ndarray:

@@ -1,0 +1,72 @@
+"""Test-time silhouette refinement: a known per-axis scale is recovered from the target's own mask."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+
+def _scene(extent, scale, az, el, size=137):
+    import trimesh
+
+    from deformgrasp.geometry.camera import intrinsics_from_fov, look_at, spherical_eye
+    from deformgrasp.geometry.raycast import RayCaster
+    from deformgrasp.train.toy import render_view
+
+    tgt = trimesh.creation.box(np.asarray(extent) * scale)
+    d = 1.75 * np.linalg.norm(np.asarray(extent) * scale) * 0.8
+    T = look_at(spherical_eye(az, el, d), np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    K = intrinsics_from_fov(size, size, 49.134)
+    _, _, mask = render_view(RayCaster(tgt.vertices, tgt.faces), K, T, size, size)
+    return mask, K, T
+
+
+@pytest.mark.parametrize("scale,az", [((1.2, 0.8, 1.15), 40.0), ((0.85, 1.25, 0.8), 130.0), ((1.1, 1.2, 0.85), 250.0)])
+def test_refine_recovers_per_axis_scale_of_a_box(scale, az):
+    import trimesh
+
+    from deformgrasp.train.ffd import lattice_box
+    from deformgrasp.train.silhouette import refine
+    from deformgrasp.train.transfer import ffd_np
+
+    extent = np.array([0.2, 0.06, 0.04])
+    tpl = trimesh.creation.box(extent)
+    mask, K, T = _scene(extent, np.array(scale), az, 27.0)
+    box = lattice_box(tpl.vertices, 0.15)
+    off, info = refine(tpl.vertices, tpl.faces, np.zeros((4, 4, 4, 3), np.float32), box, mask, K, T)
+    got = np.exp(info["log_scale"])
+    assert np.all(np.abs(np.log(got / np.array(scale))) < 0.06), (got, scale)
+    assert info["loss_after"] < 0.1 * info["loss_before"]
+    # the returned offsets are that scaling, as FFD offsets (what grasp contacts are moved with)
+    moved = ffd_np(tpl.vertices, off, box)
+    np.testing.assert_allclose(moved, tpl.vertices * got, atol=1e-5)
+
+
+def test_compose_offsets_is_scale_after_deformation():
+    from deformgrasp.train.ffd import lattice_box
+    from deformgrasp.train.silhouette import compose_offsets
+    from deformgrasp.train.transfer import ffd_np
+
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(200, 3)) * [0.1, 0.03, 0.02]
+    box = lattice_box(p, 0.15)
+    off = rng.normal(size=(4, 4, 4, 3)).astype(np.float32) * 0.005
+    ls, t = np.array([0.2, -0.3, 0.1]), np.array([0.01, -0.02, 0.005])
+    c = box.astype(np.float64).mean(0)
+    want = c + np.exp(ls) * (ffd_np(p, off, box) - c) + t
+    np.testing.assert_allclose(ffd_np(p, compose_offsets(off, box, ls, t), box), want, atol=1e-6)
+
+
+def test_refine_leaves_offsets_alone_on_an_empty_mask():
+    import trimesh
+
+    from deformgrasp.train.ffd import lattice_box
+    from deformgrasp.train.silhouette import refine
+
+    tpl = trimesh.creation.box([0.1, 0.05, 0.03])
+    off = np.full((4, 4, 4, 3), 0.001, np.float32)
+    out, info = refine(tpl.vertices, tpl.faces, off, lattice_box(tpl.vertices), np.zeros((64, 64), bool),
+                       np.eye(3), np.eye(4))
+    np.testing.assert_array_equal(out, off)
+    assert np.all(info["log_scale"] == 0)
