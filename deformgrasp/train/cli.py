@@ -178,7 +178,7 @@ def transfer(checkpoint, dataset_dir, query):
 
 
 EVAL_OVERRIDES = ("k", "pick", "max_template_grasps", "eval_view", "eval_points", "silhouette_refine",
-                  "silhouette_steps", "silhouette_lr", "silhouette_scale_prior", "silhouette_translate")
+                  "silhouette_steps", "silhouette_scale_prior", "silhouette_translate")
 
 
 def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | None = None) -> dict:

@@ -44,9 +44,8 @@ class TrainConfig:
     # test-time silhouette refinement (train/silhouette.py): per-axis scale of the deformed lattice fitted to the
     # query view's object mask with its known camera; needs the renders' intrinsics/extrinsics
     silhouette_refine: bool = True
-    silhouette_steps: int = 80  # Adam steps
-    silhouette_lr: float = 0.02
-    silhouette_scale_prior: float = 1e-4  # weight of sum(log scale)^2, pull towards DeformNet's prediction
+    silhouette_steps: int = 20  # Levenberg-Marquardt iterations (at most)
+    silhouette_scale_prior: float = 1e-2  # weight of sum(log scale)^2, pull towards DeformNet's prediction
     silhouette_translate: bool = False  # also fit a translation (both frames are bbox-centred: off by default)
 
     def torch_device(self):

@@ -2,7 +2,7 @@
 
 Owns: projecting the deformed template's surface points with the query view's known camera
 (OpenCV K and world(object)-to-camera T, geometry.camera conventions) and fitting, with a few
-dozen Adam steps, a per-axis scale s (about the lattice box centre c) and a translation t
+Levenberg-Marquardt iterations, a per-axis scale s (about the lattice box centre c) and a translation t
 applied on top of DeformNet's deformation, so that the projected points match the query
 image's object mask:
 
@@ -123,7 +123,7 @@ def contour_samples(V, faces, edges, adj, eye, K, T, spacing_px: float = 1.0, ma
 
 
 def refine(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray, box: np.ndarray, mask: np.ndarray,
-           K: np.ndarray, T: np.ndarray, steps: int = 80, lr: float = 0.02, scale_prior: float = 1e-4,
+           K: np.ndarray, T: np.ndarray, steps: int = 20, scale_prior: float = 1e-3,
            translation_prior: float = 1e-2, translate: bool = False, max_log_scale: float = 1.0
            ) -> tuple[np.ndarray, dict]:
     """Refined offsets (l, m, n, 3) and a dict (log_scale (3,), translation (3,) m, loss_before, loss_after).
@@ -134,8 +134,11 @@ def refine(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray, box: np
     chosen anew each step) is matched to the mask's outline: contour points outside the mask cost
     their squared distance to it, outline points of the mask the squared distance to the nearest
     contour point, both in units of the mask's size sqrt(area). scale_prior / translation_prior
-    weigh sum(log s)^2 and sum(t / L)^2 (L the box's longest side). Adam, cosine-decayed learning
-    rate. An empty mask returns the offsets unchanged.
+    weigh sum(log s)^2 and sum(t / L)^2 (L the box's longest side). Levenberg-Marquardt on the
+    3 (6 with translate) parameters, `steps` iterations: a Gauss-Newton step is scaled by the
+    curvature the silhouette has in each direction, so an axis the view hardly sees (a blade's
+    thickness) stays where the prior holds it instead of drifting. An empty mask returns the
+    offsets unchanged.
     """
     mask = np.asarray(mask, bool)
     info = dict(log_scale=np.zeros(3), translation=np.zeros(3), loss_before=float("nan"), loss_after=float("nan"))
@@ -154,37 +157,58 @@ def refine(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray, box: np
     size = float(np.sqrt(mask.sum()))  # pixels
     edt = (torch.as_tensor(outside_distance(mask), dtype=dt) - 0.5).clamp_min(0)  # to the mask pixels' squares
     bnd = torch.as_tensor(target, dtype=dt)
-    a = torch.zeros(3, dtype=dt, requires_grad=True)
-    t = torch.zeros(3, dtype=dt, requires_grad=True)
-    params = [a, t] if translate else [a]
+    n_par = 6 if translate else 3
+    prior = torch.tensor([scale_prior] * 3 + [translation_prior] * (n_par - 3), dtype=dt).sqrt()
 
-    def loss_fn():
-        s = torch.exp(a.clamp(-max_log_scale, max_log_scale))
-        with torch.no_grad():  # the contour at the current pose, as points of the unscaled mesh
-            idx, frac = contour_samples(c + s * (q0 - c) + t * L, f, e, adj, eye, Kt, Tt)
-            p0 = q0 if len(idx) == 0 else q0[e[idx, 0]] * (1 - frac)[:, None] + q0[e[idx, 1]] * frac[:, None]
-        uv, _ = project(c + s * (p0 - c) + t * L, Kt, Tt)
-        out = _sample(edt, uv) / size  # contour -> mask
-        with torch.no_grad():  # nearest contour point of each outline point; the distance keeps its gradient
-            nn_idx = torch.cdist(bnd, uv).argmin(1)
-        d2 = (bnd - uv[nn_idx]).norm(dim=1) / size  # mask outline -> contour
-        sil = (out ** 2).mean() + (d2 ** 2).mean()
-        return sil + scale_prior * (a ** 2).sum() + translation_prior * (t ** 2).sum(), sil
+    def pose(theta):
+        a = theta[:3].clamp(-max_log_scale, max_log_scale)
+        t = theta[3:] * L if translate else torch.zeros(3, dtype=dt)
+        return torch.exp(a), t
 
-    opt = torch.optim.Adam(params, lr=lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(1, steps), eta_min=0.05 * lr)
-    with torch.enable_grad():
-        for k in range(steps):
-            opt.zero_grad()
-            loss, sil = loss_fn()
-            if k == 0:
-                info["loss_before"] = float(sil.detach())
-            loss.backward()
-            opt.step()
-            sched.step()
+    def setup(theta):
+        """Contour samples (as points of the unscaled mesh) and the outline's nearest ones at theta."""
         with torch.no_grad():
-            _, sil = loss_fn()
-    ls = a.detach().clamp(-max_log_scale, max_log_scale).numpy().copy()
-    tr = (t.detach() * L).numpy().copy()
-    info.update(log_scale=ls, translation=tr, loss_after=float(sil))
+            s, t = pose(theta)
+            idx, frac = contour_samples(c + s * (q0 - c) + t, f, e, adj, eye, Kt, Tt)
+            p0 = q0 if len(idx) == 0 else q0[e[idx, 0]] * (1 - frac)[:, None] + q0[e[idx, 1]] * frac[:, None]
+            uv, _ = project(c + s * (p0 - c) + t, Kt, Tt)
+            nn_idx = torch.cdist(bnd, uv).argmin(1)
+        return p0, nn_idx
+
+    def residuals(theta, p0, nn_idx):
+        s, t = pose(theta)
+        uv, _ = project(c + s * (p0 - c) + t, Kt, Tt)
+        r1 = _sample(edt, uv) / size / np.sqrt(len(uv))  # contour -> mask
+        r2 = (bnd - uv[nn_idx]).norm(dim=1) / size / np.sqrt(len(bnd))  # mask outline -> contour
+        return torch.cat([r1, r2, prior * theta])
+
+    def cost(theta):
+        r = residuals(theta, *setup(theta))
+        return float((r ** 2).sum()), float((r[:-n_par] ** 2).sum())
+
+    theta = torch.zeros(n_par, dtype=dt)
+    cur, sil = cost(theta)
+    info["loss_before"] = sil
+    lam = 1e-3
+    for _ in range(steps):
+        p0, nn_idx = setup(theta)
+        r = residuals(theta, p0, nn_idx)
+        J = torch.autograd.functional.jacobian(lambda th: residuals(th, p0, nn_idx), theta,
+                                               strategy="forward-mode", vectorize=True)
+        H, g = J.T @ J, J.T @ r
+        improved = False
+        for _ in range(6):
+            step = -torch.linalg.solve(H + lam * torch.diag(H.diagonal() + 1e-12), g)
+            new = theta + step
+            new[:3] = new[:3].clamp(-max_log_scale, max_log_scale)
+            c_new, s_new = cost(new)
+            if c_new < cur:
+                theta, cur, sil, lam, improved = new, c_new, s_new, max(lam / 3, 1e-6), True
+                break
+            lam *= 10
+        if not improved or float(step.abs().max()) < 1e-4:
+            break
+    ls = theta[:3].numpy().copy()
+    tr = (theta[3:] * L).numpy().copy() if translate else np.zeros(3)
+    info.update(log_scale=ls, translation=tr, loss_after=sil)
     return compose_offsets(offsets, box, ls, tr), info

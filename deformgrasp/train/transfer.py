@@ -57,7 +57,7 @@ def deform(model, template, image: np.ndarray, camera: np.ndarray, cfg, silhouet
 
         t0 = time.perf_counter()
         off, r = refine(template.vertices, template.faces, off, box, query["mask"], query["K"], query["T"],
-                        steps=cfg.silhouette_steps, lr=cfg.silhouette_lr, scale_prior=cfg.silhouette_scale_prior,
+                        steps=cfg.silhouette_steps, scale_prior=cfg.silhouette_scale_prior,
                         translate=cfg.silhouette_translate)
         if info is not None:
             info.update(r, seconds=time.perf_counter() - t0)
