@@ -70,3 +70,21 @@ def test_refine_leaves_offsets_alone_on_an_empty_mask():
                        np.eye(3), np.eye(4))
     np.testing.assert_array_equal(out, off)
     assert np.all(info["log_scale"] == 0)
+
+
+def test_normal_axis_rule_keeps_an_antipodal_axis_on_the_stretched_normals():
+    """A slab's faces n.p = +-h stretched by S have normals S^-1 n: the 'normal' rule's axis, J^-T n."""
+    from deformgrasp.train.ffd import lattice_box
+    from deformgrasp.train.silhouette import compose_offsets
+    from deformgrasp.train.transfer import ffd_jacobian
+
+    rng = np.random.default_rng(1)
+    box = lattice_box(rng.normal(size=(50, 3)) * 0.05, 0.15)
+    s = np.array([1.6, 0.7, 1.1])
+    off = compose_offsets(np.zeros((4, 4, 4, 3)), box, np.log(s), np.zeros(3))
+    J = ffd_jacobian(np.array([[0.01, -0.02, 0.005]]), off, box)[0]
+    np.testing.assert_allclose(J, np.diag(s), atol=1e-6)
+    n = np.array([1.0, 1.0, 0.5]) / 1.5
+    want = n / s / np.linalg.norm(n / s)
+    got = np.linalg.solve(J.T, n)
+    np.testing.assert_allclose(got / np.linalg.norm(got), want, atol=1e-6)

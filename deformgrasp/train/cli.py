@@ -177,7 +177,7 @@ def transfer(checkpoint, dataset_dir, query):
     return pa.table({k: A.to_arrow(v, t) for k, (v, t) in cols.items()})
 
 
-EVAL_OVERRIDES = ("k", "pick", "max_template_grasps", "eval_view", "eval_points", "silhouette_refine",
+EVAL_OVERRIDES = ("k", "pick", "max_template_grasps", "eval_view", "eval_points", "transfer_axis", "silhouette_refine",
                   "silhouette_steps", "silhouette_scale_prior", "silhouette_translate")
 
 

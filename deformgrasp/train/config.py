@@ -41,6 +41,7 @@ class TrainConfig:
     # transfer / evaluation
     max_template_grasps: int = 100  # template grasps transferred, best by their template rfc first
     eval_view: int = 0  # the render of each test object used as the query image
+    transfer_axis: str = "contacts"  # contacts | normal: deformed grasp axis, see transfer.transfer_grasps
     # test-time silhouette refinement (train/silhouette.py): per-axis scale of the deformed lattice fitted to the
     # query view's object mask with its known camera; needs the renders' intrinsics/extrinsics
     silhouette_refine: bool = True

@@ -228,7 +228,8 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
         # Common random numbers: both transfers score their grasps under the same noise draws, so
         # their difference is the grasps', not the Monte Carlo's.
         tr = {src: transfer_grasps(S, T.vertices, T.faces, off, box, settings, cfg.max_template_grasps,
-                                   np.random.default_rng(object_seed(cfg.seed, "evaluate", oid)), parts)
+                                   np.random.default_rng(object_seed(cfg.seed, "evaluate", oid)), parts,
+                                   getattr(cfg, "transfer_axis", "contacts"))
               for src, off in (("deformed", offsets), ("rigid", None))}
         rfc = {"generated": np.asarray(T.grasps["rfc"], np.float64), "deformed": tr["deformed"]["rfc"],
                "rigid": tr["rigid"]["rfc"]}

@@ -104,12 +104,25 @@ def close_on_target(target_vertices, target_faces, centers, axes, settings: dict
     return dict(ok=ok, contact_a=c_a, contact_b=c_b, width=width, rfc=np.where(ok, rfc, 0.0))
 
 
+def ffd_jacobian(points: np.ndarray, offsets: np.ndarray, box: np.ndarray, eps: float = 1e-4) -> np.ndarray:
+    """(n, 3, 3) Jacobian d ffd(p) / d p at each point (central differences; the FFD is a polynomial)."""
+    p = np.asarray(points, np.float64)
+    h = eps * np.eye(3)
+    q = ffd_np(np.concatenate([p[:, None] + h, p[:, None] - h], 1).reshape(-1, 3), offsets, box).reshape(len(p), 2, 3, 3)
+    return np.transpose((q[:, 0] - q[:, 1]) / (2 * eps), (0, 2, 1))  # [i, :, k] = d q / d p_k
+
+
 def transfer_grasps(template, target_vertices, target_faces, offsets, box, settings: dict, n_max: int,
-                    rng: np.random.Generator, target_parts=None) -> dict:
+                    rng: np.random.Generator, target_parts=None, axis_rule: str = "contacts") -> dict:
     """Template grasps deformed by (offsets, box) and closed on the target mesh.
 
     offsets : (l, m, n, 3) metres, or None for the rigid baseline (identity).
     target_parts : optional (face_part (F,), names) of the target mesh.
+    axis_rule : 'contacts': the closing axis runs from deformed contact a to deformed contact b;
+    'normal': the template axis is carried like a surface normal, J^-T axis with J the FFD's
+    Jacobian at the template grasp's centre (an antipodal axis lies along the contact normals, and
+    normals map by J^-T, so a stretch does not tilt it off them); centres are the deformed
+    contacts' midpoint either way.
     Returns dict of arrays over the transferred grasps: template_grasp_id, deformed_contact_a/b (g, 3),
     center, axis (g, 3), deformed_width (g,), ok, contact_a/b, width, rfc, template_part, part.
     """
@@ -123,6 +136,13 @@ def transfer_grasps(template, target_vertices, target_faces, offsets, box, setti
     w = np.linalg.norm(d, axis=1)
     axes = d / np.maximum(w, 1e-12)[:, None]
     centers = (ca + cb) / 2
+    if offsets is not None and axis_rule == "normal" and len(idx):
+        c0 = (np.asarray(g["contact_a"], np.float64)[idx] + np.asarray(g["contact_b"], np.float64)[idx]) / 2
+        a0 = np.asarray(g["contact_b"], np.float64)[idx] - np.asarray(g["contact_a"], np.float64)[idx]
+        n = np.linalg.solve(np.transpose(ffd_jacobian(c0, offsets, box), (0, 2, 1)), a0[..., None])[..., 0]
+        axes = n / np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
+    elif axis_rule not in ("contacts", "normal"):
+        raise ValueError(f"unknown axis_rule {axis_rule!r}")
     res = close_on_target(target_vertices, target_faces, centers, axes, settings, rng)
     tpl_ok = np.ones(len(idx), bool)
     tpl_part = contact_parts(template.vertices, template.faces, template.face_part, template.part_names,
