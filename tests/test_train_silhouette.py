@@ -88,3 +88,22 @@ def test_normal_axis_rule_keeps_an_antipodal_axis_on_the_stretched_normals():
     want = n / s / np.linalg.norm(n / s)
     got = np.linalg.solve(J.T, n)
     np.testing.assert_allclose(got / np.linalg.norm(got), want, atol=1e-6)
+
+
+def test_evaluate_with_silhouette_refinement_and_normal_axes(tmp_path):
+    from deformgrasp.train import evaluate, train
+    from deformgrasp.train.data import load, view_camera_mask
+    from deformgrasp.train.toy import build_toy_dataset
+
+    ds = build_toy_dataset(tmp_path / "ds", per_family=5, views=2, n_points=512, n_grasps=10, families=["mug", "hammer"])
+    q = view_camera_mask(load(ds)["parametric-mug-0005"], 0)
+    assert q["mask"].any() and q["K"].shape == (3, 3) and q["T"].shape == (4, 4)
+    ck = train(ds, tmp_path / "run", dict(retrieval_epochs=1, deform_epochs=1, batch_size=4, train_points=128,
+                                          eval_points=256, max_template_grasps=10), log_fn=lambda s: None)
+    with pytest.raises(ValueError, match="cannot be set"):
+        evaluate(ck, ds, tmp_path / "bad", log_fn=lambda s: None, overrides={"lam": 1.0})
+    s = evaluate(ck, ds, tmp_path / "eval", log_fn=lambda s: None,
+                 overrides={"silhouette_refine": True, "transfer_axis": "normal"})
+    assert s["silhouette_seconds"] > 0 and s["overrides"]["silhouette_refine"] is True
+    assert 0 <= s["deformed_top50"] <= s["deformed_top5"] <= s["deformed_best"] <= 1
+    assert "silhouette refinement (on)" in (tmp_path / "eval" / "results.md").read_text()

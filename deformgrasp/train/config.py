@@ -43,8 +43,10 @@ class TrainConfig:
     eval_view: int = 0  # the render of each test object used as the query image
     transfer_axis: str = "contacts"  # contacts | normal: deformed grasp axis, see transfer.transfer_grasps
     # test-time silhouette refinement (train/silhouette.py): per-axis scale of the deformed lattice fitted to the
-    # query view's object mask with its known camera; needs the renders' intrinsics/extrinsics
-    silhouette_refine: bool = True
+    # query view's object mask with its known camera; needs the renders' intrinsics/extrinsics. Off by default:
+    # on the parametric families it lowers the Chamfer to the truth (3.3e-5 -> 2.6e-5 m^2 on the test split)
+    # but not Table 1 (deformed - rigid -0.004 +- 0.008 top-50, see README)
+    silhouette_refine: bool = False
     silhouette_steps: int = 20  # Levenberg-Marquardt iterations (at most)
     silhouette_scale_prior: float = 1e-2  # weight of sum(log scale)^2, pull towards DeformNet's prediction
     silhouette_translate: bool = False  # also fit a translation (both frames are bbox-centred: off by default)
