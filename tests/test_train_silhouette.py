@@ -91,7 +91,7 @@ def test_normal_axis_rule_keeps_an_antipodal_axis_on_the_stretched_normals():
 
 
 def test_evaluate_with_silhouette_refinement_and_normal_axes(tmp_path):
-    from deformgrasp.train import evaluate, train
+    from deformgrasp.train.cli import evaluate, train
     from deformgrasp.train.data import load, view_camera_mask
     from deformgrasp.train.toy import build_toy_dataset
 

@@ -22,7 +22,7 @@ def test_train_transfer_evaluate_end_to_end(tmp_path):
     pytest.importorskip("torch")
     import pyarrow.parquet as pq
 
-    from deformgrasp.train import evaluate, train, transfer
+    from deformgrasp.train.cli import evaluate, train, transfer  # the package names are shadowed once its submodules evaluate/transfer are imported
     from deformgrasp.train.toy import build_toy_dataset
 
     ds = build_toy_dataset(tmp_path / "ds", per_family=5, views=3, n_points=1024, n_grasps=20, families=["mug", "hammer"])

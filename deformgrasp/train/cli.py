@@ -152,17 +152,18 @@ def transfer(checkpoint, dataset_dir, query):
     if target is not None:
         parts = (target.face_part, target.part_names) if target.face_part is not None else None
         tr = transfer_grasps(S, target.vertices, target.faces, offsets, box, grasp_settings(dataset_dir),
-                             cfg.max_template_grasps, rng, parts)
+                             cfg.max_template_grasps, rng, parts, cfg.transfer_axis)
     else:
-        from .transfer import ffd_np, template_grasps
+        from .transfer import deformed_axes, ffd_np, template_grasps
 
         idx = template_grasps(S, cfg.max_template_grasps)
         ca = ffd_np(np.asarray(S.grasps["contact_a"])[idx], offsets, box)
         cb = ffd_np(np.asarray(S.grasps["contact_b"])[idx], offsets, box)
         w = np.linalg.norm(cb - ca, axis=1)
+        axis = deformed_axes(S, idx, offsets, box, cfg.transfer_axis, ca, cb)
         nan = np.full(len(idx), np.nan)
         tr = dict(template_grasp_id=np.asarray(S.grasps["grasp_id"])[idx], deformed_contact_a=ca, deformed_contact_b=cb,
-                  center=(ca + cb) / 2, axis=(cb - ca) / np.maximum(w, 1e-12)[:, None], deformed_width=w,
+                  center=(ca + cb) / 2, axis=axis, deformed_width=w,
                   template_rfc=np.asarray(S.grasps["rfc"])[idx], ok=np.zeros(len(idx), bool), contact_a=ca, contact_b=cb,
                   width=w, rfc=nan, template_part=np.full(len(idx), "", object), part=np.full(len(idx), "", object))
     n = len(tr["rfc"])

@@ -41,7 +41,9 @@ class TrainConfig:
     # transfer / evaluation
     max_template_grasps: int = 100  # template grasps transferred, best by their template rfc first
     eval_view: int = 0  # the render of each test object used as the query image
-    transfer_axis: str = "contacts"  # contacts | normal: deformed grasp axis, see transfer.transfer_grasps
+    # deformed grasps' closing axis (transfer.transfer_grasps): normal = the template axis carried like a surface
+    # normal (J^-T axis, J the FFD's Jacobian at the grasp centre); contacts = deformed contact a -> deformed b
+    transfer_axis: str = "normal"
     # test-time silhouette refinement (train/silhouette.py): per-axis scale of the deformed lattice fitted to the
     # query view's object mask with its known camera; needs the renders' intrinsics/extrinsics. Off by default:
     # on the parametric families it lowers the Chamfer to the truth (3.3e-5 -> 2.6e-5 m^2 on the test split)

@@ -229,7 +229,7 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
         # their difference is the grasps', not the Monte Carlo's.
         tr = {src: transfer_grasps(S, T.vertices, T.faces, off, box, settings, cfg.max_template_grasps,
                                    np.random.default_rng(object_seed(cfg.seed, "evaluate", oid)), parts,
-                                   getattr(cfg, "transfer_axis", "contacts"))
+                                   cfg.transfer_axis)
               for src, off in (("deformed", offsets), ("rigid", None))}
         rfc = {"generated": np.asarray(T.grasps["rfc"], np.float64), "deformed": tr["deformed"]["rfc"],
                "rigid": tr["rigid"]["rfc"]}

@@ -1,8 +1,11 @@
 """Grasp transfer: move a template's grasps with its FFD deformation and close them on the target.
 
 Owns: deforming each template grasp's two contacts with the same FFD as the surface
-points, re-deriving its closing axis (contact a -> contact b), centre (midpoint) and width,
-and then putting it on the target the way a parallel-jaw gripper would: the jaws close along
+points, re-deriving its centre (midpoint) and width, and its closing axis: by default the
+template axis carried like a surface normal, J^-T axis with J the FFD's Jacobian at the grasp
+centre (an antipodal axis lies along the contact normals, and normals map by J^-T, so a
+stretch or a local lattice mode does not tilt it off them; `axis_rule='contacts'` is the
+deformed contact a -> deformed contact b line), and then putting it on the target the way a parallel-jaw gripper would: the jaws close along
 the deformed axis through the deformed centre on the TRUE target mesh
 (`geometry.raycast.contacts_along_axis`), and the grasp is scored with the same robust force
 closure as the grasps stage (`geometry.grasp_quality.robust_force_closure`, same friction,
@@ -112,8 +115,25 @@ def ffd_jacobian(points: np.ndarray, offsets: np.ndarray, box: np.ndarray, eps: 
     return np.transpose((q[:, 0] - q[:, 1]) / (2 * eps), (0, 2, 1))  # [i, :, k] = d q / d p_k
 
 
+def deformed_axes(template, idx, offsets, box, axis_rule: str, ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
+    """(g, 3) unit closing axes of template grasps idx under the deformation (offsets None: identity).
+
+    ca, cb : the deformed contacts. 'contacts': ca -> cb. 'normal': J^-T (template axis), J the FFD's
+    Jacobian at the template grasp's centre (see transfer_grasps).
+    """
+    if axis_rule not in ("contacts", "normal"):
+        raise ValueError(f"unknown axis_rule {axis_rule!r}")
+    d = np.asarray(cb, np.float64) - np.asarray(ca, np.float64)
+    if offsets is not None and axis_rule == "normal" and len(idx):
+        g = template.grasps
+        a, b = np.asarray(g["contact_a"], np.float64)[idx], np.asarray(g["contact_b"], np.float64)[idx]
+        J = ffd_jacobian((a + b) / 2, offsets, box)
+        d = np.linalg.solve(np.transpose(J, (0, 2, 1)), (b - a)[..., None])[..., 0]
+    return d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
+
+
 def transfer_grasps(template, target_vertices, target_faces, offsets, box, settings: dict, n_max: int,
-                    rng: np.random.Generator, target_parts=None, axis_rule: str = "contacts") -> dict:
+                    rng: np.random.Generator, target_parts=None, axis_rule: str = "normal") -> dict:
     """Template grasps deformed by (offsets, box) and closed on the target mesh.
 
     offsets : (l, m, n, 3) metres, or None for the rigid baseline (identity).
@@ -132,17 +152,9 @@ def transfer_grasps(template, target_vertices, target_faces, offsets, box, setti
     if offsets is not None:
         moved = ffd_np(np.concatenate([ca, cb]), offsets, box)
         ca, cb = moved[:len(idx)], moved[len(idx):]
-    d = cb - ca
-    w = np.linalg.norm(d, axis=1)
-    axes = d / np.maximum(w, 1e-12)[:, None]
+    w = np.linalg.norm(cb - ca, axis=1)
+    axes = deformed_axes(template, idx, offsets, box, axis_rule, ca, cb)
     centers = (ca + cb) / 2
-    if offsets is not None and axis_rule == "normal" and len(idx):
-        c0 = (np.asarray(g["contact_a"], np.float64)[idx] + np.asarray(g["contact_b"], np.float64)[idx]) / 2
-        a0 = np.asarray(g["contact_b"], np.float64)[idx] - np.asarray(g["contact_a"], np.float64)[idx]
-        n = np.linalg.solve(np.transpose(ffd_jacobian(c0, offsets, box), (0, 2, 1)), a0[..., None])[..., 0]
-        axes = n / np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
-    elif axis_rule not in ("contacts", "normal"):
-        raise ValueError(f"unknown axis_rule {axis_rule!r}")
     res = close_on_target(target_vertices, target_faces, centers, axes, settings, rng)
     tpl_ok = np.ones(len(idx), bool)
     tpl_part = contact_parts(template.vertices, template.faces, template.face_part, template.part_names,
