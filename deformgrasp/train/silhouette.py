@@ -1,0 +1,214 @@
+"""Test-time silhouette refinement: fit a per-axis scale and translation of the deformed lattice to the query mask.
+
+Owns: projecting the deformed template's surface points with the query view's known camera
+(OpenCV K and world(object)-to-camera T, geometry.camera conventions) and fitting, with a few
+Levenberg-Marquardt iterations, a per-axis scale s (about the lattice box centre c) and a translation t
+applied on top of DeformNet's deformation, so that the projected points match the query
+image's object mask:
+
+    q' = c + s * (ffd(p, offsets, box) - c) + t
+
+Objective (pixels, divided by the mask's size sqrt(area) so that it does not depend on the
+image's scale): a 2D Chamfer of the deformed template MESH's silhouette outline and the
+mask's outline, both directions — the outline candidates are the mesh's contour generator
+edges (one adjacent face towards the camera, one away; chosen anew each step, sampled about
+every pixel), contour -> mask is the distance transform of the mask's outside sampled at
+each contour point (zero inside, so contours hidden inside the silhouette cost nothing),
+mask -> contour the distance of each sub-pixel outline point of the mask to the nearest
+contour point — squared and averaged, plus a quadratic pull towards the network's
+prediction (log s = 0, t = 0, t in units of the box's longest side): one silhouette does not
+see every axis (a knife's thickness, a translation along the optical axis), and the prior
+keeps what it cannot see where DeformNet put it.
+
+The result is again FFD offsets (the composition is exact: scaling and translating every
+control point scales and translates every point the lattice moves), so grasp contacts follow
+the refined deformation with the same `ffd` call as before. Inputs at test time: the query
+view's mask, K and T, and the template; never the target's shape.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import require_torch
+from .ffd import ffd
+
+torch = require_torch()
+
+
+def mask_contour(mask: np.ndarray) -> np.ndarray:
+    """(n, 2) float64 (u, v) points of the mask's outline at sub-pixel precision: the 0.5 level of the mask
+    (skimage find_contours, the image padded so that outlines touching its border close), i.e. halfway
+    between inside and outside pixel centres, where the rasterised silhouette's edge lies on average."""
+    from skimage.measure import find_contours
+
+    m = np.pad(np.asarray(mask, np.float64), 1)
+    cs = find_contours(m, 0.5)
+    if not cs:
+        return np.zeros((0, 2))
+    rc = np.concatenate(cs) - 1.0
+    return np.ascontiguousarray(rc[:, ::-1])
+
+
+def outside_distance(mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32: distance in pixels from each pixel to the nearest mask pixel (0 inside the mask)."""
+    from scipy.ndimage import distance_transform_edt
+
+    return distance_transform_edt(~np.asarray(mask, bool)).astype(np.float32)
+
+
+def _sample(img, uv):
+    """Bilinear samples of img (H, W) tensor at uv (n, 2) pixel coordinates (pixel centres at integers),
+    clamped to the border; outside the image the distance keeps growing linearly with the overshoot."""
+    H, W = img.shape
+    u = uv[:, 0].clamp(0, W - 1)
+    v = uv[:, 1].clamp(0, H - 1)
+    over = (uv[:, 0] - u).abs() + (uv[:, 1] - v).abs()
+    u0 = u.detach().floor().clamp(0, W - 2).long()
+    v0 = v.detach().floor().clamp(0, H - 2).long()
+    fu, fv = u - u0, v - v0
+    a = img[v0, u0] * (1 - fu) + img[v0, u0 + 1] * fu
+    b = img[v0 + 1, u0] * (1 - fu) + img[v0 + 1, u0 + 1] * fu
+    return a * (1 - fv) + b * fv + over
+
+
+def project(points, K, T):
+    """points (n, 3) tensor, K (3, 3), T (4, 4) tensors -> (uv (n, 2) pixels, z (n,))."""
+    pc = points @ T[:3, :3].T + T[:3, 3]
+    z = pc[:, 2].clamp_min(1e-6)
+    uv = (pc[:, :2] / z[:, None]) @ K[:2, :2].T + K[:2, 2]
+    return uv, z
+
+
+def compose_offsets(offsets: np.ndarray, box: np.ndarray, log_scale: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """FFD offsets (l, m, n, 3) of 'ffd(., offsets, box), then scale by exp(log_scale) about the box centre, then
+    translate by translation (metres)': offsets * s + (s - 1) * (P - c) + t, exact."""
+    off = np.asarray(offsets, np.float64)
+    box = np.asarray(box, np.float64)
+    s = np.exp(np.asarray(log_scale, np.float64))
+    lat = off.shape[:3]
+    g = np.stack(np.meshgrid(*[np.linspace(0, 1, n) for n in lat], indexing="ij"), -1) - 0.5
+    rel = g * (box[1] - box[0])  # control points minus the box centre
+    return (off * s + (s - 1) * rel + np.asarray(translation, np.float64)).astype(np.float32)
+
+
+def edge_faces(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Interior edges of a triangle mesh: (E, 2) vertex indices and (E, 2) the two faces sharing each."""
+    import trimesh
+
+    m = trimesh.Trimesh(np.zeros((int(np.max(faces)) + 1, 3)), np.asarray(faces), process=False, validate=False)
+    return np.asarray(m.face_adjacency_edges), np.asarray(m.face_adjacency)
+
+
+def contour_samples(V, faces, edges, adj, eye, K, T, spacing_px: float = 1.0, max_samples: int = 4000):
+    """Where the silhouette outline of the mesh (V (n, 3) tensor, current pose) can lie: its contour
+    generator edges (one adjacent face turned towards the eye, the other away), sampled about every
+    `spacing_px` projected pixels. Returns (edge index (k,), fraction along the edge (k,)) as tensors."""
+    with torch.no_grad():
+        tri = V[faces]
+        n = torch.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], dim=1)
+        front = ((tri.mean(1) - eye) * n).sum(1) < 0
+        on = torch.nonzero(front[adj[:, 0]] != front[adj[:, 1]]).flatten()
+        if len(on) == 0:
+            return on, torch.zeros(0, dtype=V.dtype)
+        uv0, _ = project(V[edges[on, 0]], K, T)
+        uv1, _ = project(V[edges[on, 1]], K, T)
+        count = ((uv1 - uv0).norm(dim=1) / spacing_px).ceil().clamp_min(1).long() + 1
+        if int(count.sum()) > max_samples:
+            count = (count.double() * max_samples / float(count.sum())).ceil().clamp_min(2).long()
+        idx = torch.repeat_interleave(on, count)
+        start = torch.cumsum(count, 0) - count
+        k = torch.arange(int(count.sum())) - torch.repeat_interleave(start, count)
+        frac = k.double() / (torch.repeat_interleave(count, count) - 1).clamp_min(1).double()
+        return idx, frac.to(V.dtype)
+
+
+def refine(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray, box: np.ndarray, mask: np.ndarray,
+           K: np.ndarray, T: np.ndarray, steps: int = 20, scale_prior: float = 1e-3,
+           translation_prior: float = 1e-2, translate: bool = False, max_log_scale: float = 1.0
+           ) -> tuple[np.ndarray, dict]:
+    """Refined offsets (l, m, n, 3) and a dict (log_scale (3,), translation (3,) m, loss_before, loss_after).
+
+    vertices, faces : the template's mesh (object frame, m); offsets/box: DeformNet's deformation.
+    mask : (H, W) bool object mask of the query view; K (3, 3) and T (4, 4) its camera (OpenCV,
+    object frame to camera). The deformed mesh's silhouette outline (its contour generator edges,
+    chosen anew each step) is matched to the mask's outline: contour points outside the mask cost
+    their squared distance to it, outline points of the mask the squared distance to the nearest
+    contour point, both in units of the mask's size sqrt(area). scale_prior / translation_prior
+    weigh sum(log s)^2 and sum(t / L)^2 (L the box's longest side). Levenberg-Marquardt on the
+    3 (6 with translate) parameters, `steps` iterations: a Gauss-Newton step is scaled by the
+    curvature the silhouette has in each direction, so an axis the view hardly sees (a blade's
+    thickness) stays where the prior holds it instead of drifting. An empty mask returns the
+    offsets unchanged.
+    """
+    mask = np.asarray(mask, bool)
+    info = dict(log_scale=np.zeros(3), translation=np.zeros(3), loss_before=float("nan"), loss_after=float("nan"))
+    target = mask_contour(mask)
+    if mask.sum() < 4 or len(target) < 3:
+        return np.asarray(offsets, np.float32), info
+    dt = torch.float64
+    box_t = torch.as_tensor(np.asarray(box, np.float64))
+    q0 = ffd(torch.as_tensor(np.asarray(vertices, np.float64)), torch.as_tensor(np.asarray(offsets, np.float64)), box_t)
+    f = torch.as_tensor(np.asarray(faces, np.int64))
+    e, adj = (torch.as_tensor(np.array(x, np.int64)) for x in edge_faces(faces))
+    c = box_t.mean(0)
+    L = float((box_t[1] - box_t[0]).max())
+    Kt, Tt = torch.as_tensor(np.asarray(K, np.float64)), torch.as_tensor(np.asarray(T, np.float64))
+    eye = -Tt[:3, :3].T @ Tt[:3, 3]
+    size = float(np.sqrt(mask.sum()))  # pixels
+    edt = (torch.as_tensor(outside_distance(mask), dtype=dt) - 0.5).clamp_min(0)  # to the mask pixels' squares
+    bnd = torch.as_tensor(target, dtype=dt)
+    n_par = 6 if translate else 3
+    prior = torch.tensor([scale_prior] * 3 + [translation_prior] * (n_par - 3), dtype=dt).sqrt()
+
+    def pose(theta):
+        a = theta[:3].clamp(-max_log_scale, max_log_scale)
+        t = theta[3:] * L if translate else torch.zeros(3, dtype=dt)
+        return torch.exp(a), t
+
+    def setup(theta):
+        """Contour samples (as points of the unscaled mesh) and the outline's nearest ones at theta."""
+        with torch.no_grad():
+            s, t = pose(theta)
+            idx, frac = contour_samples(c + s * (q0 - c) + t, f, e, adj, eye, Kt, Tt)
+            p0 = q0 if len(idx) == 0 else q0[e[idx, 0]] * (1 - frac)[:, None] + q0[e[idx, 1]] * frac[:, None]
+            uv, _ = project(c + s * (p0 - c) + t, Kt, Tt)
+            nn_idx = torch.cdist(bnd, uv).argmin(1)
+        return p0, nn_idx
+
+    def residuals(theta, p0, nn_idx):
+        s, t = pose(theta)
+        uv, _ = project(c + s * (p0 - c) + t, Kt, Tt)
+        r1 = _sample(edt, uv) / size / np.sqrt(len(uv))  # contour -> mask
+        r2 = (bnd - uv[nn_idx]).norm(dim=1) / size / np.sqrt(len(bnd))  # mask outline -> contour
+        return torch.cat([r1, r2, prior * theta])
+
+    def cost(theta):
+        r = residuals(theta, *setup(theta))
+        return float((r ** 2).sum()), float((r[:-n_par] ** 2).sum())
+
+    theta = torch.zeros(n_par, dtype=dt)
+    cur, sil = cost(theta)
+    info["loss_before"] = sil
+    lam = 1e-3
+    for _ in range(steps):
+        p0, nn_idx = setup(theta)
+        r = residuals(theta, p0, nn_idx)
+        J = torch.autograd.functional.jacobian(lambda th: residuals(th, p0, nn_idx), theta,
+                                               strategy="forward-mode", vectorize=True)
+        H, g = J.T @ J, J.T @ r
+        improved = False
+        for _ in range(6):
+            step = -torch.linalg.solve(H + lam * torch.diag(H.diagonal() + 1e-12), g)
+            new = theta + step
+            new[:3] = new[:3].clamp(-max_log_scale, max_log_scale)
+            c_new, s_new = cost(new)
+            if c_new < cur:
+                theta, cur, sil, lam, improved = new, c_new, s_new, max(lam / 3, 1e-6), True
+                break
+            lam *= 10
+        if not improved or float(step.abs().max()) < 1e-4:
+            break
+    ls = theta[:3].numpy().copy()
+    tr = (theta[3:] * L).numpy().copy() if translate else np.zeros(3)
+    info.update(log_scale=ls, translation=tr, loss_after=sil)
+    return compose_offsets(offsets, box, ls, tr), info
