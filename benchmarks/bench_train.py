@@ -22,7 +22,7 @@ def main(quick: bool) -> None:
     from deformgrasp.train.cli import load_checkpoint, train
     from deformgrasp.train.data import grasp_settings, load
     from deformgrasp.train.toy import build_toy_dataset
-    from deformgrasp.train.transfer import deform, transfer_grasps
+    from deformgrasp.train.grasp_transfer import deform, transfer_grasps
 
     with tempfile.TemporaryDirectory() as tmp:
         n = 5 if quick else 10

@@ -28,7 +28,7 @@ def test_refine_recovers_per_axis_scale_of_a_box(scale, az):
 
     from deformgrasp.train.ffd import lattice_box
     from deformgrasp.train.silhouette import refine
-    from deformgrasp.train.transfer import ffd_np
+    from deformgrasp.train.grasp_transfer import ffd_np
 
     extent = np.array([0.2, 0.06, 0.04])
     tpl = trimesh.creation.box(extent)
@@ -46,7 +46,7 @@ def test_refine_recovers_per_axis_scale_of_a_box(scale, az):
 def test_compose_offsets_is_scale_after_deformation():
     from deformgrasp.train.ffd import lattice_box
     from deformgrasp.train.silhouette import compose_offsets
-    from deformgrasp.train.transfer import ffd_np
+    from deformgrasp.train.grasp_transfer import ffd_np
 
     rng = np.random.default_rng(0)
     p = rng.normal(size=(200, 3)) * [0.1, 0.03, 0.02]
@@ -76,7 +76,7 @@ def test_normal_axis_rule_keeps_an_antipodal_axis_on_the_stretched_normals():
     """A slab's faces n.p = +-h stretched by S have normals S^-1 n: the 'normal' rule's axis, J^-T n."""
     from deformgrasp.train.ffd import lattice_box
     from deformgrasp.train.silhouette import compose_offsets
-    from deformgrasp.train.transfer import ffd_jacobian
+    from deformgrasp.train.grasp_transfer import ffd_jacobian
 
     rng = np.random.default_rng(1)
     box = lattice_box(rng.normal(size=(50, 3)) * 0.05, 0.15)
@@ -91,7 +91,7 @@ def test_normal_axis_rule_keeps_an_antipodal_axis_on_the_stretched_normals():
 
 
 def test_evaluate_with_silhouette_refinement_and_normal_axes(tmp_path):
-    from deformgrasp.train.cli import evaluate, train
+    from deformgrasp.train import evaluate, train
     from deformgrasp.train.data import load, view_camera_mask
     from deformgrasp.train.toy import build_toy_dataset
 

@@ -22,7 +22,7 @@ def test_train_transfer_evaluate_end_to_end(tmp_path):
     pytest.importorskip("torch")
     import pyarrow.parquet as pq
 
-    from deformgrasp.train.cli import evaluate, train, transfer  # the package names are shadowed once its submodules evaluate/transfer are imported
+    from deformgrasp.train import evaluate, train, transfer
     from deformgrasp.train.toy import build_toy_dataset
 
     ds = build_toy_dataset(tmp_path / "ds", per_family=5, views=3, n_points=1024, n_grasps=20, families=["mug", "hammer"])
@@ -55,3 +55,17 @@ def test_train_transfer_evaluate_end_to_end(tmp_path):
     assert pq.read_table(tmp_path / "eval" / "results.parquet").num_rows == 2
     assert (tmp_path / "eval" / "rfc_hist.png").stat().st_size > 1000
     assert (tmp_path / "eval" / "transfer_example.png").stat().st_size > 1000
+
+
+def test_package_entry_points_stay_functions_after_their_modules_load():
+    """`deformgrasp.train.evaluate` / `.transfer` are functions; no submodule of the same name may
+    replace them on import (a notebook calls train, then evaluate, in one process)."""
+    pytest.importorskip("torch")
+    import importlib
+
+    import deformgrasp.train as T
+
+    for mod in ("cli", "evaluation", "grasp_transfer", "retrieval", "deformnet", "data", "silhouette"):
+        importlib.import_module(f"deformgrasp.train.{mod}")
+    assert all(callable(getattr(T, name)) and not hasattr(getattr(T, name), "__path__") and
+               type(getattr(T, name)).__name__ == "function" for name in ("train", "transfer", "evaluate"))

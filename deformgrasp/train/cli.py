@@ -120,7 +120,7 @@ def transfer(checkpoint, dataset_dir, query):
     from .data import (DEFAULT_FOV_DEG, _decode_resize, absolute_view_features, grasp_settings, mask_from_rgb,
                        object_silhouettes, silhouette_features)
     from .retrieval import TemplateIndex, embed
-    from .transfer import deform, transfer_grasps
+    from .grasp_transfer import deform, transfer_grasps
 
     models, cfg, ckpt = load_checkpoint(checkpoint, dataset_dir)
     objs, templates = _templates(dataset_dir, cfg, ckpt)
@@ -154,7 +154,7 @@ def transfer(checkpoint, dataset_dir, query):
         tr = transfer_grasps(S, target.vertices, target.faces, offsets, box, grasp_settings(dataset_dir),
                              cfg.max_template_grasps, rng, parts, cfg.transfer_axis)
     else:
-        from .transfer import deformed_axes, ffd_np, template_grasps
+        from .grasp_transfer import deformed_axes, ffd_np, template_grasps
 
         idx = template_grasps(S, cfg.max_template_grasps)
         ca = ffd_np(np.asarray(S.grasps["contact_a"])[idx], offsets, box)
@@ -188,7 +188,7 @@ def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | No
     import dataclasses
 
     from .data import grasp_settings
-    from .evaluate import evaluate_objects
+    from .evaluation import evaluate_objects
 
     models, cfg, ckpt = load_checkpoint(checkpoint, dataset_dir)
     bad = sorted(set(overrides or {}) - set(EVAL_OVERRIDES))

@@ -41,7 +41,7 @@ class TrainConfig:
     # transfer / evaluation
     max_template_grasps: int = 100  # template grasps transferred, best by their template rfc first
     eval_view: int = 0  # the render of each test object used as the query image
-    # deformed grasps' closing axis (transfer.transfer_grasps): normal = the template axis carried like a surface
+    # deformed grasps' closing axis (grasp_transfer.transfer_grasps): normal = the template axis carried like a surface
     # normal (J^-T axis, J the FFD's Jacobian at the grasp centre); contacts = deformed contact a -> deformed b
     transfer_axis: str = "normal"
     # test-time silhouette refinement (train/silhouette.py): per-axis scale of the deformed lattice fitted to the

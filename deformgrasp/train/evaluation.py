@@ -54,12 +54,12 @@ def nearest_by_chamfer(target_points: np.ndarray, ids: list, clouds: dict, n: in
 
     from .chamfer import chamfer
 
-    t = torch.as_tensor(subsample(target_points, n, "oracle-target"), dtype=torch.float32)[None]
+    t = torch.tensor(subsample(target_points, n, "oracle-target"), dtype=torch.float32)[None]  # a copy: the cloud may be a read-only Parquet buffer
     best, best_d = None, float("inf")
     with torch.no_grad():
         for lo in range(0, len(ids), 32):
             chunk = ids[lo:lo + 32]
-            c = torch.stack([torch.as_tensor(clouds[i][:n], dtype=torch.float32) for i in chunk])
+            c = torch.stack([torch.tensor(clouds[i][:n], dtype=torch.float32) for i in chunk])
             d = chamfer(c, t.expand(len(chunk), -1, -1))
             j = int(d.argmin())
             if float(d[j]) < best_d:
@@ -168,7 +168,7 @@ def plot_example(path: Path, template, deformed_points, target, tr: dict, n: int
               ("deformed template", deformed_points, tr["deformed_contact_a"][order], tr["deformed_contact_b"][order]),
               ("target " + target.object_id + " (true shape)", target.points, tr["contact_a"][order], tr["contact_b"][order])]
     g = template.grasps
-    from .transfer import template_grasps
+    from .grasp_transfer import template_grasps
 
     ti = template_grasps(template, len(tr["rfc"]))[order]
     panels[0] = (panels[0][0], template.points, np.asarray(g["contact_a"])[ti], np.asarray(g["contact_b"])[ti])
@@ -198,7 +198,7 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
     from .chamfer import chamfer_np
     from .data import view_camera_mask
     from .retrieval import TemplateIndex, embed, object_views
-    from .transfer import deform, ffd_np, transfer_grasps
+    from .grasp_transfer import deform, ffd_np, transfer_grasps
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
