@@ -15,7 +15,8 @@ What the trimesh path did and this keeps:
   UV seams or material borders);
 - material and texture files are read only through render_visual.read_beside (inside the
   source root, same warnings); textures decoded by PIL and checked the same way.
-Polygons are fan-triangulated, as trimesh does.
+Polygons are triangulated by tinyobjloader: as trimesh's fan for convex ones; a concave cap
+(aliengo's calf.obj has a 30- and a 40-gon) no longer gets overlapping fan triangles.
 
 tinyobjloader 2.0.0rc13's `numpy_indices()` repeats the vertex index (measured), so the
 per-kind index accessors are used; tests compare the parts with trimesh's on real files.
@@ -75,6 +76,11 @@ def load_obj_parts(path: Path, root: Path, scale: float, offset: np.ndarray, war
     from .render_visual import DEFAULT_RGBA, VisualPart
 
     text = _decode(path.read_bytes())
+    low = text.lower()
+    if "nan" in low or "inf" in low:
+        # tinyobjloader reads an unparsable number as 0 (bundled random_urdfs/168 has NaN vertices:
+        # it became a point at the origin); trimesh keeps the NaN, which later checks report
+        return None
     mtl = []
     if textures:
         for name in _mtllibs(text):

@@ -470,3 +470,12 @@ def test_obj_vertex_colours_are_averaged_with_a_warning(tmp_path):
     v = decode_view(rows[0])
     rgb = v["rgb"][v["mask"]].astype(float).mean(0)
     assert rgb[0] > 100 and rgb[1] < 40 and rgb[2] < 40  # red, as its vertices
+
+
+def test_obj_with_nan_vertices_is_not_collapsed_to_the_origin(tmp_path):
+    """tinyobjloader reads 'nan' as 0; such files go to trimesh, which keeps the NaN for the checks to report."""
+    from deformgrasp import render_visual
+
+    (tmp_path / "n.obj").write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n")
+    parts = render_visual.load_visual(tmp_path / "n.obj", tmp_path, 1.0, np.zeros(3), lambda m: None)
+    assert np.isnan(np.concatenate([p.vertices for p in parts])).any()
