@@ -29,6 +29,8 @@ import pyarrow as pa
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 
+from ..schemas.table import PRECOMPRESSED_KEY  # a field-metadata flag: no knowledge of any table
+
 from .hashing import digest
 
 STATE = ".deformgrasp"
@@ -52,7 +54,6 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
-PRECOMPRESSED_KEY = b"deformgrasp.precompressed"  # = schemas.table.PRECOMPRESSED_KEY, read generically here
 _CODEC_CACHE: dict[str, object] = {}
 
 
@@ -60,7 +61,7 @@ def parquet_compression(schema: pa.Schema, codec: str = "zstd"):
     """`codec` for every Parquet leaf column, except "none" under fields whose Arrow metadata marks
     them precompressed (PNG bytes: zstd would cost time and save ~4%). A plain codec string when
     nothing is marked."""
-    marked = {f.name for f in schema if (f.metadata or {}).get(PRECOMPRESSED_KEY) == b"true"}
+    marked = {f.name for f in schema if (f.metadata or {}).get(PRECOMPRESSED_KEY.encode()) == b"true"}
     if not marked:
         return codec
     key = schema.to_string(show_field_metadata=False) + "|" + ",".join(sorted(marked)) + "|" + codec
