@@ -85,6 +85,7 @@ stages:
     diffuse: 0.35
     specular: 0.05
     shadow: false
+    png_level: 1          # ISA-L deflate level of the PNGs, 0-3: 0 is fastest with ~25% larger PNGs
     max_total_vertices: 2000000
   parts:
     warn_distance: 0.005    # m; a watertight face farther than this from every labelled source face is warned about

@@ -15,7 +15,9 @@ ratio = bare time / stage time = stage images/s / bare images/s (target >= 0.8).
 Both are timed per object as the best of --repeats runs, stage and bare alternating, so that a
 burst of load from other users of the (shared) cores hits both alike and is mostly filtered out;
 the load average is printed with the results. Default views per object = the stage default (24).
-Then the same at 137, 224 and 512 px, and the marginal per-view cost on one object.
+Also printed: the ceiling a stage would reach if its only overhead were what no stage can skip
+(pybullet's upload of the shapes and textures, the three deflates, the write), the ratio at
+png_level=0, then the same at 137, 224 and 512 px, and the marginal per-view cost on one object.
 
     python benchmarks/bench_render.py [--quick] [--repeats N]
 """
@@ -81,7 +83,9 @@ class Case:
         inp = ObjectInput(object_id=self.oid, object=dict(self.row), tables=self.tables,
                           rng=np.random.default_rng(s), seed=s, source_root=DATA)
         parts, cams, K = _prepare(inp, self.params, lambda m: None)
+        t = time.perf_counter()
         scene = load_scene(parts, self.params)
+        self.upload = time.perf_counter() - t  # pybullet's own need: shapes from lists, textures from files
         W, H = self.params.width, self.params.height
         return [scene.camera_args(K, c.T, W, H, c.near, c.far, c.light) for c in cams]
 
@@ -123,6 +127,7 @@ class Result:
         self.n = views * len(per_object)
         self.stage, self.bare, self.stage_cpu, self.bare_cpu = (sum(r[i] for r in per_object) for i in (1, 2, 3, 4))
         self.rows = [row for r in per_object for row in r[5]]
+        self.upload = sum(r[6] for r in per_object)
         self.write, self.write_cpu = write_seconds([r[5] for r in per_object], repeats)
 
 
@@ -131,18 +136,19 @@ def measure(rels, params: RenderParams, repeats: int) -> Result:
     out = []
     for rel in rels:
         case = Case(rel, params)
-        st, bt = [], []
+        st, bt, up = [], [], []
         for _ in range(repeats):
             w, c, rows = case.stage()
             st.append((w, c))
             bt.append(case.bare())
+            up.append(case.upload)
         # the replay is the stage's own cameras: its view matrices are those of the stored extrinsics
         from deformgrasp.geometry import camera
 
         V = [kw["viewMatrix"] for kw in case.bare_setup()]
         assert V == [camera.gl_matrix_list(camera.gl_view(np.asarray(r["extrinsics"]))) for r in rows]
         out.append((rel, min(w for w, _ in st), min(w for w, _ in bt), min(c for _, c in st),
-                    min(c for _, c in bt), rows))
+                    min(c for _, c in bt), rows, min(up)))
     return Result(out, params.num_views, repeats)
 
 
@@ -192,8 +198,21 @@ def main():
                                                     for r in res.per_object))
     over = (res.stage - res.bare) / res.n
     z = deflate_share(res.rows)
+    floor = res.bare + z * res.n + res.upload + res.write
     print(f"  stage overhead over bare: {over * 1e3:.2f} ms/image, of which deflate (ISA-L, 3 PNGs) "
           f"{z * 1e3:.2f} ms -> ratio ceiling with deflate as the only overhead {res.bare / (res.bare + z * res.n):.2f}")
+    # the work no stage can skip: pybullet takes shapes as Python lists and textures as files,
+    # the PNGs must be deflated and the rows written; everything else (parsing, normals, cameras,
+    # depth quantisation, filters, rows) has to fit in what is left under the 0.8 target
+    spare = (res.bare / 0.8 - floor) / res.n
+    print(f"  ceiling with only pybullet's upload ({res.upload / len(res.per_object) * 1e3:.1f} ms/object), "
+          f"deflate and the write as overhead: {res.bare / floor:.2f}; left for all other work under 0.8: "
+          f"{spare * 1e3:.3f} ms/image (it takes {(res.stage + res.write - floor) / res.n * 1e3:.3f})")
+    fast = measure(objs, RenderParams(num_views=views, png_level=0), rep)
+    print(f"  png_level=0 (fastest deflate, larger PNGs): ratio (stage + write) / bare "
+          f"{fast.bare / (fast.stage + fast.write):.2f}, "
+          f"{sum(len(r[k]) for r in fast.rows for k in ('rgb', 'depth', 'mask')) / fast.n / 1024:.1f} KiB of PNG/image "
+          f"against {sum(len(r[k]) for r in res.rows for k in ('rgb', 'depth', 'mask')) / res.n / 1024:.1f} at level 1")
     tab = rows_to_table(get("renders"), res.rows)
     print(f"  {tab.nbytes / res.n / 1024:.1f} KiB/row in memory")
 

@@ -6,7 +6,7 @@ Encodings (also in the `renders` schema docs):
           0 = no surface. z-depth is the camera-frame z (along the optical axis), not the ray length.
 - mask  : 1-bit greyscale PNG, 1 (white) = object, 0 = background (a mask needs one bit; the
           encode is 3x cheaper and the file half the size of an 8-bit one).
-PNGs are written by `encode_png` (Up filter, deflate by ISA-L level 1). The stage's per-view paths
+PNGs are written by `encode_png` (Up filter, none on 1-bit masks; deflate by ISA-L level 1). The stage's per-view paths
 (`rgb_scanlines`, `depth_scanlines` + `finish_png`) give the same bytes with fewer numpy passes.
 Why ISA-L (python-isal) and not zlib: at 137 px the three compressions were the largest cost after
 the render itself (zlib level 1 + Z_RLE 0.20 ms per view against ~1 ms of rendering); ISA-L level 1
@@ -134,17 +134,28 @@ def _png_head(width: int, height: int, bit_depth: int, colour: int) -> bytes:
 _PNG_TAIL = _chunk(b"IEND", b"")
 
 
+_IDAT_CRC = zlib.crc32(b"IDAT")
+
+
 def finish_png(s: Scanlines, level: int = PNG_LEVEL) -> bytes:
     """Compress scanlines into PNG bytes (one IDAT, ISA-L `level` 0-3). ISA-L releases the GIL while it works."""
     idat = isal_zlib.compress(s.raw, level)  # raw is C-contiguous: no bytes copy
-    return _png_head(s.width, s.height, s.bit_depth, s.colour) + _chunk(b"IDAT", idat) + _PNG_TAIL
+    return b"".join((_png_head(s.width, s.height, s.bit_depth, s.colour), struct.pack(">I", len(idat)), b"IDAT",
+                     idat, struct.pack(">I", zlib.crc32(idat, _IDAT_CRC)), _PNG_TAIL))
 
 
 def mask_scanlines(mask: np.ndarray) -> Scanlines:
-    """(H, W) bool -> 1-bit greyscale scanlines (Up filter on the packed bytes), 1 = object."""
+    """(H, W) bool -> 1-bit greyscale scanlines (no filter: filter type 0), 1 = object.
+
+    Why no filter: on masks the Up filter made the deflate stream larger (297 against 231 bytes
+    a view at 137 px, measured on the bundled objects) and cost a numpy pass.
+    """
     m = np.asarray(mask, bool)
     h, w = m.shape
-    return Scanlines(w, h, 1, 0, _up_filtered(np.packbits(m, axis=1)))
+    raw = np.empty((h, (w + 7) // 8 + 1), np.uint8)
+    raw[:, 0] = 0
+    raw[:, 1:] = np.packbits(m, axis=1)
+    return Scanlines(w, h, 1, 0, raw)
 
 
 def encode_mask_png(mask: np.ndarray, level: int = PNG_LEVEL) -> bytes:

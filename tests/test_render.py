@@ -230,6 +230,20 @@ def test_same_seed_identical_bytes_other_object_other_views():
     assert [r["azimuth_deg"] for r in a] != [r["azimuth_deg"] for r in c]
 
 
+def test_png_level_changes_only_the_compression():
+    """png_level trades PNG size for speed; the decoded images must stay the same pixels."""
+    from deformgrasp.render_io import decode_view
+
+    fast, _ = render(DATA, "duck.obj", params=FEW.model_copy(update=dict(png_level=0)))
+    small, _ = render(DATA, "duck.obj", params=FEW.model_copy(update=dict(png_level=3)))
+    for a, b in zip(fast, small):
+        va, vb = decode_view(a), decode_view(b)
+        for k in ("rgb", "depth", "mask"):
+            assert np.array_equal(va[k], vb[k]), k
+    size = lambda rows: sum(len(r[k]) for r in rows for k in ("rgb", "depth", "mask"))  # noqa: E731
+    assert size(fast) > size(small)
+
+
 def test_bytes_do_not_depend_on_what_the_client_rendered_before():
     """Bodies are removed (not reset) between objects while textures and meshes stay under a
     budget: an object's bytes must be the same after a textured one, a plain one, or a fresh reset."""

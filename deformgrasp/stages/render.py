@@ -64,6 +64,8 @@ class RenderParams(Params):
     diffuse: float = Field(0.35, ge=0, description="diffuse coefficient (pybullet default 0.35)")
     specular: float = Field(0.05, ge=0, description="specular coefficient (pybullet default 0.05)")
     shadow: bool = Field(False, description="cast shadows (TinyRenderer shadow map)")
+    png_level: int = Field(1, ge=0, le=3, description="ISA-L deflate level of the rgb/depth/mask PNGs: 0 is "
+                           "fastest (~25% larger PNGs, ~+0.03 on bench_render's ratio), 3 smallest")
     max_total_vertices: int = Field(2_000_000, ge=3, description="source visuals with more vertices are replaced by "
                                     "the watertight mesh (untextured, with a warning)")
 
@@ -203,6 +205,7 @@ def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
     parts, cams, K = _prepare(obj, params, warn)
     W, H = params.width, params.height
     bg = np.asarray(params.background_rgb, np.uint8)
+    level = params.png_level
     scene = load_scene(parts, params)
     # the renderer's clear colour never shows: the background is composited in, unless it is that colour
     composite = tuple(params.background_rgb) != CLEAR_RGB[scene.renderer]
@@ -214,8 +217,9 @@ def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
         depth, c = render_io.depth_values_scanlines(camera.linear_depth(zbuf[mask], cam.near, cam.far), mask)
         clipped |= c
         rows.append(dict(object_id=obj.object_id, view=i,
-                         rgb=render_io.encode_rgb_png(rgba, mask if composite else None, bg),
-                         depth=render_io.finish_png(depth), mask=render_io.encode_mask_png(mask), intrinsics=K,
+                         rgb=render_io.encode_rgb_png(rgba, mask if composite else None, bg, level),
+                         depth=render_io.finish_png(depth, level), mask=render_io.encode_mask_png(mask, level),
+                         intrinsics=K,
                          extrinsics=cam.T, azimuth_deg=cam.azimuth_deg, elevation_deg=cam.elevation_deg,
                          distance=cam.distance, width=W, height=H, renderer=scene.renderer, warnings=None))
     if clipped:
@@ -225,5 +229,5 @@ def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
     return rows
 
 
-STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=3,
+STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=4,
               doc="multi-view RGB/depth/mask renders of the textured source mesh, exact OpenCV cameras")
