@@ -307,6 +307,24 @@ def test_retry_failed_reprocesses_a_fixed_file(tmp_path):
     assert validate(out) == []
 
 
+def test_time_limit_is_not_swallowed_by_a_broad_except():
+    """Stage and library code has `except Exception:` fallbacks; a per-object timeout raised
+    inside one must still end the object (it once ended as done, now and then)."""
+    import time
+
+    from deformgrasp.pipeline.worker import ObjectTimeout, time_limit
+
+    t0 = time.perf_counter()
+    with pytest.raises(ObjectTimeout):
+        with time_limit(0.05):
+            while time.perf_counter() - t0 < 3.0:
+                try:
+                    sum(range(2000))
+                except Exception:  # what a fallback in stage code does
+                    pass
+    assert time.perf_counter() - t0 < 1.5
+
+
 def test_per_object_timeout_is_an_error_row_and_the_batch_goes_on(tmp_path):
     src = make_mesh_folder(tmp_path / "meshes", n=2)
     out = tmp_path / "ds"

@@ -64,8 +64,13 @@ class ChunkResult:
     seconds: float = 0.0
 
 
-class ObjectTimeout(Exception):
-    pass
+class ObjectTimeout(BaseException):
+    """The per-object time limit ran out.
+
+    A BaseException, like KeyboardInterrupt: stage and library code is full of `except Exception:`
+    fallbacks (a repair method that failed, a file reader that gave up), and one of them caught
+    the timeout whenever the alarm landed inside it, so the object went on and was done.
+    """
 
 
 @contextmanager
