@@ -7,6 +7,7 @@ on which executor ran them, because every task writes deterministic rows of its 
 from __future__ import annotations
 
 import contextlib
+import warnings
 from typing import Callable, Iterable, Iterator
 
 from joblib import Parallel, delayed, parallel_config
@@ -48,7 +49,12 @@ def map_unordered(fn: Callable, tasks: Iterable, *, backend: str = "loky", worke
         return
     if backend == "loky":
         par = Parallel(n_jobs=workers, backend="loky", return_as="generator_unordered", max_nbytes=None)
-        yield from par(delayed(fn)(t) for t in tasks)
+        with warnings.catch_warnings():
+            # loky retires a worker whose memory grew 300 MB since it started (its leak guard) and
+            # starts another; no task is lost, yet it warns "A worker stopped ... memory leak" on
+            # every full run (the worker has run several stages by then). A real crash still raises.
+            warnings.filterwarnings("ignore", message="A worker stopped while some jobs", category=UserWarning)
+            yield from par(delayed(fn)(t) for t in tasks)
     elif backend == "dask":
         with _dask_client(scheduler) as client:
             with parallel_config(backend="dask", wait_for_workers_timeout=60, client=client):  # type: ignore[call-arg]
