@@ -51,6 +51,9 @@ SEGMENTS = 40  # circle segments of round parts
 # ---------------------------------------------------------------- building blocks
 
 def _m3d():
+    # Segment counts are passed by position everywhere below: manifold3d 3.x names the argument
+    # `circular_segments`, 4.x `quality` (an int there is still a segment count), and a keyword
+    # works on only one of them.
     import manifold3d
 
     return manifold3d
@@ -61,7 +64,7 @@ def _rounded_rect(w: float, h: float, r: float):
     M = _m3d()
     r = min(r, 0.49 * min(w, h))
     core = M.CrossSection.square((w - 2 * r, h - 2 * r), center=True)
-    return core.offset(r, M.JoinType.Round, circular_segments=SEGMENTS)
+    return core.offset(r, M.JoinType.Round, 2.0, SEGMENTS)
 
 
 def _labelled_union(parts: list, labels: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -92,20 +95,20 @@ def mug(rng: np.random.Generator):
     t = rng.uniform(0.0035, 0.008)
     tb = rng.uniform(0.006, 0.012)
     profile = M.CrossSection([[(0.0, 0.0), (Rb, 0.0), (Rt, H), (Rt - t, H), (Rb - t + (Rt - Rb) * tb / H, tb), (0.0, tb)]])
-    body = M.Manifold.revolve(profile, circular_segments=2 * SEGMENTS)
+    body = M.Manifold.revolve(profile, 2 * SEGMENTS)
     # Handle: an elliptic half-ring in the x-z plane, its ends buried in the wall.
     zc = H * rng.uniform(0.38, 0.65)  # the handle sits low, centred or high on the wall
     half_h = min(H * rng.uniform(0.2, 0.4), min(zc, H - zc) - 0.004)
     reach = rng.uniform(0.014, 0.038)
     r_tube = rng.uniform(0.0035, 0.0075)
     if rng.uniform() < 0.5:
-        tube = M.CrossSection.circle(r_tube, circular_segments=SEGMENTS // 2)
+        tube = M.CrossSection.circle(r_tube, SEGMENTS // 2)
     else:
         tube = _rounded_rect(2 * r_tube, 2.6 * r_tube, 0.5 * r_tube)
     # A torus of major radius R0 carrying the tube, scaled in x/z to an ellipse, +x half kept.
     n = SEGMENTS
     R0 = 0.5 * (reach + half_h)
-    torus = M.Manifold.revolve(tube.translate((R0, 0.0)), circular_segments=n)  # in the x-y plane
+    torus = M.Manifold.revolve(tube.translate((R0, 0.0)), n)  # in the x-y plane
     torus = torus.rotate((90.0, 0.0, 0.0))  # now in the x-z plane
     torus = torus.scale((reach / R0, 1.0, half_h / R0))
     r_wall = Rb + (Rt - Rb) * zc / H  # outer radius at the handle's height
@@ -123,7 +126,7 @@ def remote(rng: np.random.Generator):
     W2 = W * rng.uniform(0.6, 1.0)  # width at the +x end
     T = rng.uniform(0.012, 0.03)
     r = rng.uniform(0.004, 0.012)
-    circles = [M.CrossSection.circle(r, circular_segments=SEGMENTS).translate((x, y))
+    circles = [M.CrossSection.circle(r, SEGMENTS).translate((x, y))
                for x, w in ((-L / 2 + r, W), (L / 2 - r, W2)) for y in (-(w / 2 - r), w / 2 - r)]
     outline = M.CrossSection.batch_hull(circles)
     body = M.Manifold.extrude(outline, T).translate((0.0, 0.0, -T / 2))
@@ -179,7 +182,7 @@ def hammer(rng: np.random.Generator):
     a = rng.uniform(0.022, 0.036)  # handle width (z) at the grip end
     b = a * rng.uniform(0.55, 0.85)  # handle thickness (y)
     taper = rng.uniform(0.6, 0.95)  # size at the head end relative to the grip end
-    ell = M.CrossSection.circle(0.5, circular_segments=SEGMENTS).scale((a, b))  # a ends up along z, b along y
+    ell = M.CrossSection.circle(0.5, SEGMENTS).scale((a, b))  # a ends up along z, b along y
     handle = M.Manifold.extrude(ell, Lh, scale_top=(taper, taper)).rotate((0.0, 90.0, 0.0))
     handle = handle.translate((-Lh / 2, 0.0, 0.0))
     Hl = rng.uniform(0.07, 0.15)  # head length (z)
