@@ -25,7 +25,7 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from deformgrasp.geometry.watertight import check_volume, make_watertight  # noqa: E402
 from deformgrasp.sources.bundled import NAMED, data_root  # noqa: E402
-from deformgrasp.stages.ingest import load_mesh  # noqa: E402
+from deformgrasp.meshio.geometry import load_mesh  # noqa: E402
 
 FIXTURES = Path(__file__).resolve().parent.parent.parent / "shared" / "fixtures" / "meshes"
 

@@ -14,8 +14,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from deformgrasp.pipeline.runner import Selection, run
-from deformgrasp.recipe import load_recipe
+from deformgrasp.app.wiring import run_recipe as run
+from deformgrasp.pipeline.job import Selection
+from deformgrasp.app.recipe import load_recipe
 from deformgrasp.stages import REGISTRY
 
 

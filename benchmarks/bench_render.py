@@ -36,12 +36,13 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from deformgrasp.pipeline.hashing import object_seed  # noqa: E402
-from deformgrasp.pipeline.rows import rows_to_table  # noqa: E402
+from deformgrasp.core.hashing import object_seed  # noqa: E402
+from deformgrasp.schemas.rows import rows_to_table  # noqa: E402
 from deformgrasp.schemas import get  # noqa: E402
 from deformgrasp.stages import run_one  # noqa: E402
 from deformgrasp.stages.base import ObjectInput  # noqa: E402
-from deformgrasp.stages.render import STAGE, RenderParams, _prepare, load_scene  # noqa: E402
+from deformgrasp.render.bullet import Scene  # noqa: E402
+from deformgrasp.stages.render import STAGE, RenderParams, _prepare  # noqa: E402
 
 DATA = Path(pybullet_data.getDataPath())
 
@@ -84,7 +85,7 @@ class Case:
                           rng=np.random.default_rng(s), seed=s, source_root=DATA)
         parts, cams, K = _prepare(inp, self.params, lambda m: None)
         t = time.perf_counter()
-        scene = load_scene(parts, self.params)
+        scene = Scene(parts, None, self.params.renderer)
         self.upload = time.perf_counter() - t  # pybullet's own need: shapes from lists, textures from files
         W, H = self.params.width, self.params.height
         return [scene.camera_args(K, c.T, W, H, c.near, c.far, c.light) for c in cams]
@@ -154,7 +155,7 @@ def measure(rels, params: RenderParams, repeats: int) -> Result:
 
 def deflate_share(rows, repeats: int = 3) -> float:
     """Seconds per image of the three PNG compressions alone (re-encoding the rows' own images)."""
-    from deformgrasp.render_io import decode_png, finish_png, mask_scanlines, scanlines
+    from deformgrasp.render.png import decode_png, finish_png, mask_scanlines, scanlines
 
     def lines_of(a):
         return mask_scanlines(a) if a.dtype == bool else scanlines(a)

@@ -19,7 +19,7 @@ def main(quick: bool) -> None:
     import torch
 
     torch.set_num_threads(2)
-    from deformgrasp.train.cli import load_checkpoint, train
+    from deformgrasp.train.api import load_checkpoint, train
     from deformgrasp.train.data import grasp_settings, load
     from deformgrasp.train.toy import build_toy_dataset
     from deformgrasp.train.grasp_transfer import deform, transfer_grasps

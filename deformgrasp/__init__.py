@@ -3,7 +3,7 @@ __version__ = "0.1.0"
 
 
 def open_dataset(path, table=None):
-    """Each table of a deformgrasp output folder as a `pyarrow.dataset.Dataset` (see `deformgrasp.dataset`)."""
-    from .dataset import open_dataset as _open
+    """Each table of a deformgrasp output folder as a `pyarrow.dataset.Dataset` (see `deformgrasp.reader`)."""
+    from .reader import open_dataset as _open  # here, not at the top: `import deformgrasp` stays light
 
     return _open(path, table)

@@ -9,9 +9,10 @@ import pyarrow.dataset as pads
 import pytest
 
 import deformgrasp
-from deformgrasp.pipeline.runner import Selection, run
+from deformgrasp.app.wiring import run_recipe as run
+from deformgrasp.pipeline.job import Selection
 from deformgrasp.pipeline.validate import validate
-from deformgrasp.recipe import load_recipe
+from deformgrasp.app.recipe import load_recipe
 from deformgrasp.stages import REGISTRY
 
 from helpers import shapenet_layout

@@ -118,7 +118,7 @@ def test_child_process_works_inside_loky_and_daemonic_dask_workers():
 
 
 def test_collision_row_fits_schema_and_reads_back(annulus_row):
-    from deformgrasp.pipeline.rows import rows_to_table, table_to_rows
+    from deformgrasp.schemas.rows import rows_to_table, table_to_rows
     from deformgrasp.schemas import get
 
     t = rows_to_table(get("collision"), [annulus_row])

@@ -327,7 +327,7 @@ def test_points_same_seed_same_rows_other_seed_differs(shapes):
 
 
 def test_points_row_fits_schema(shapes, point_rows):
-    from deformgrasp.pipeline.rows import rows_to_table, table_to_rows
+    from deformgrasp.schemas.rows import rows_to_table, table_to_rows
     from deformgrasp.schemas import get
 
     t = rows_to_table(get("points"), [point_rows["box"]])

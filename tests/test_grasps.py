@@ -11,7 +11,7 @@ from deformgrasp.geometry.grasp_quality import (Sigmas, ferrari_canny, force_clo
                                                robust_force_closure)
 from deformgrasp.geometry.gripper import gripper_boxes
 from deformgrasp.geometry.raycast import RayCaster, contacts_along_axis
-from deformgrasp.pipeline.rows import rows_to_table
+from deformgrasp.schemas.rows import rows_to_table
 from deformgrasp.schemas import get
 from deformgrasp.schemas.arrow import f32, i32, ragged, to_arrow
 from deformgrasp.stages import BadInput, run_one

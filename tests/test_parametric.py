@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from deformgrasp.sources import SourceError, candidates, parametric as P, resolve
-from deformgrasp.stages.ingest import load_mesh
+from deformgrasp.meshio.geometry import load_mesh
 
 
 @pytest.fixture

@@ -17,13 +17,14 @@ import pyarrow.parquet as pq
 import pytest
 
 from deformgrasp.pipeline.plan import RunRefused
-from deformgrasp.pipeline.runner import Selection, run
+from deformgrasp.app.wiring import run_recipe as run
+from deformgrasp.pipeline.job import Selection
 from deformgrasp.pipeline.validate import validate
-from deformgrasp.recipe import RecipeError, load_recipe
+from deformgrasp.app.recipe import RecipeError, load_recipe
 
 from helpers import assert_same_tables, make_mesh_folder, read_tables, shapenet_layout
 
-CLI = [sys.executable, "-m", "deformgrasp.cli"]
+CLI = [sys.executable, "-m", "deformgrasp.app.cli"]
 
 
 def cli(*args, env=None, check=True):
@@ -272,8 +273,9 @@ def test_concurrent_array_tasks_into_one_folder_equal_one_run(tmp_path):
 
 
 def test_the_pipeline_never_imports_torch(tmp_path):
-    code = ("import sys, deformgrasp.cli, deformgrasp.stages, deformgrasp.pipeline.runner, deformgrasp.dataset;"
-            "from deformgrasp.pipeline.runner import Selection, run; from deformgrasp.recipe import load_recipe;"
+    code = ("import sys, deformgrasp.app.cli, deformgrasp.stages, deformgrasp.pipeline.runner, deformgrasp.reader;"
+            "from deformgrasp.app.wiring import run_recipe as run;"
+            "from deformgrasp.pipeline.job import Selection; from deformgrasp.app.recipe import load_recipe;"
             f"run({str(tmp_path / 'ds')!r}, load_recipe(), stages=['ingest'], sel=Selection(limit=2));"
             "assert 'torch' not in sys.modules, 'torch was imported'")
     subprocess.run([sys.executable, "-c", code], check=True)

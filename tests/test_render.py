@@ -15,9 +15,10 @@ from scipy.ndimage import binary_dilation
 from scipy.spatial import cKDTree
 
 from deformgrasp.geometry import camera
-from deformgrasp.pipeline.rows import rows_to_table, table_to_rows
-from deformgrasp.render_io import (back_project, contact_sheet, decode_png, decode_view, depth_to_png,
-                                  encode_png, encode_rgb_png)
+from deformgrasp.schemas.rows import rows_to_table, table_to_rows
+from deformgrasp.render.decode import back_project, decode_view
+from deformgrasp.render.png import decode_png, depth_to_png, encode_png, encode_rgb_png
+from deformgrasp.viz.views import contact_sheet
 from deformgrasp.schemas import get
 from deformgrasp.stages import BadInput, run_one
 from deformgrasp.stages.render import STAGE, RenderParams
@@ -93,7 +94,7 @@ def test_mesh_vertices_project_inside_mask(rendered, rel):
 
 
 def _egl_or_skip():
-    from deformgrasp.render_bullet import client
+    from deformgrasp.render.bullet import client
 
     try:
         client("egl")
@@ -148,7 +149,7 @@ def test_mask_is_pybullets_segmentation_of_the_object(rendered):
     """The stored mask (derived from the depth buffer) is exactly the object's segmentation."""
     import pybullet as p
 
-    from deformgrasp.render_bullet import client
+    from deformgrasp.render.bullet import client
 
     rows, mesh = rendered["objects/mug.obj"]
     cid, _ = client("tiny")
@@ -156,7 +157,7 @@ def test_mask_is_pybullets_segmentation_of_the_object(rendered):
     vs = p.createVisualShape(p.GEOM_MESH, vertices=mesh.vertices.tolist(), indices=mesh.faces.reshape(-1).tolist(),
                              physicsClientId=cid)
     p.createMultiBody(0, -1, vs, physicsClientId=cid)
-    from deformgrasp.render_bullet import PIXEL_SHIFT
+    from deformgrasp.render.bullet import PIXEL_SHIFT
 
     for r in rows[:3]:
         v = decode_view(r)
@@ -232,7 +233,7 @@ def test_same_seed_identical_bytes_other_object_other_views():
 
 def test_png_level_changes_only_the_compression():
     """png_level trades PNG size for speed; the decoded images must stay the same pixels."""
-    from deformgrasp.render_io import decode_view
+    from deformgrasp.render.decode import decode_view
 
     fast, _ = render(DATA, "duck.obj", params=FEW.model_copy(update=dict(png_level=0)))
     small, _ = render(DATA, "duck.obj", params=FEW.model_copy(update=dict(png_level=3)))
@@ -247,7 +248,7 @@ def test_png_level_changes_only_the_compression():
 def test_bytes_do_not_depend_on_what_the_client_rendered_before():
     """Bodies are removed (not reset) between objects while textures and meshes stay under a
     budget: an object's bytes must be the same after a textured one, a plain one, or a fresh reset."""
-    from deformgrasp import render_bullet
+    from deformgrasp.render import bullet as render_bullet
 
     def bytes_of(rel):
         rows, _ = render(DATA, rel, params=RenderParams(num_views=2))
@@ -274,7 +275,7 @@ def test_grid_mode_spaces_azimuths_evenly():
 def test_background_colour_fills_outside_mask(renderer):
     """The background asked for, also when it is the renderer's own clear colour (then not composited,
     which CLEAR_RGB must state truly)."""
-    from deformgrasp.render_bullet import CLEAR_RGB
+    from deformgrasp.render.bullet import CLEAR_RGB
 
     if renderer == "egl":
         _egl_or_skip()
@@ -421,7 +422,7 @@ def test_fast_png_encoders_match_the_plain_definition():
         # the 1-bit mask: PIL reads it as mode "1", numpy as the very bool mask; no alpha leaks into RGB
         from PIL import Image
 
-        from deformgrasp.render_io import encode_mask_png
+        from deformgrasp.render.png import encode_mask_png
 
         m_png = encode_mask_png(mask)
         assert Image.open(io.BytesIO(m_png)).mode == "1"
@@ -434,7 +435,7 @@ def test_fast_png_encoders_match_the_plain_definition():
 def test_fast_obj_reader_matches_trimesh(rel, monkeypatch):
     """tinyobjloader parts (render_obj) against the trimesh path on the same file: the same surface
     (area, bounds, triangle count, vertex positions), the same textured-ness, outward normals."""
-    from deformgrasp import render_obj, render_visual
+    from deformgrasp.meshio import obj as render_obj, visual as render_visual
 
     warn = []
     fast = render_visual.load_visual(DATA / rel, DATA, 0.01, np.array([0.1, 0.2, 0.3]), warn.append)
@@ -466,7 +467,7 @@ def test_fast_obj_reader_matches_trimesh(rel, monkeypatch):
 
 def test_fast_obj_reader_row_keys_equal_packed_keys(monkeypatch):
     """Corners are merged by one packed int64 key while (v, vt, vn) counts allow, else by rows: same parts."""
-    from deformgrasp import render_obj, render_visual
+    from deformgrasp.meshio import obj as render_obj, visual as render_visual
 
     packed = render_visual.load_visual(DATA / "duck.obj", DATA, 1.0, np.zeros(3), lambda m: None)
     monkeypatch.setattr(render_obj, "PACKED_LIMIT", 0)
@@ -488,7 +489,7 @@ def test_obj_vertex_colours_are_averaged_with_a_warning(tmp_path):
 
 def test_obj_with_nan_vertices_is_not_collapsed_to_the_origin(tmp_path):
     """tinyobjloader reads 'nan' as 0; such files go to trimesh, which keeps the NaN for the checks to report."""
-    from deformgrasp import render_visual
+    from deformgrasp.meshio import visual as render_visual
 
     (tmp_path / "n.obj").write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n")
     parts = render_visual.load_visual(tmp_path / "n.obj", tmp_path, 1.0, np.zeros(3), lambda m: None)

@@ -10,7 +10,7 @@ import pytest
 
 def test_pipeline_imports_no_torch_and_train_says_what_to_install():
     code = ("import sys; sys.modules['torch'] = None\n"
-            "import deformgrasp.stages, deformgrasp.recipe, deformgrasp.train\n"
+            "import deformgrasp.stages, deformgrasp.app.recipe, deformgrasp.app.cli, deformgrasp.train\n"
             "from deformgrasp.train import TorchMissing, train\n"
             "try:\n    train('x', 'y')\nexcept TorchMissing as e:\n    print('MSG', e)\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(__import__("pathlib").Path(__file__).parent.parent))
@@ -65,7 +65,7 @@ def test_package_entry_points_stay_functions_after_their_modules_load():
 
     import deformgrasp.train as T
 
-    for mod in ("cli", "evaluation", "grasp_transfer", "retrieval", "deformnet", "data", "silhouette"):
+    for mod in ("api", "evaluation", "grasp_transfer", "retrieval", "deformnet", "data", "silhouette"):
         importlib.import_module(f"deformgrasp.train.{mod}")
     assert all(callable(getattr(T, name)) and not hasattr(getattr(T, name), "__path__") and
                type(getattr(T, name)).__name__ == "function" for name in ("train", "transfer", "evaluate"))

@@ -6,10 +6,10 @@ import pytest
 import trimesh
 
 from deformgrasp.geometry.watertight import MeshInputError, check_volume, make_watertight, surface_fidelity
-from deformgrasp.pipeline.rows import rows_to_table
+from deformgrasp.schemas.rows import rows_to_table
 from deformgrasp.schemas import get as get_schema
 from deformgrasp.stages import BadInput, run_one
-from deformgrasp.stages.ingest import load_mesh
+from deformgrasp.meshio.geometry import load_mesh
 from deformgrasp.stages.watertight import STAGE, WatertightParams
 
 # Fixtures that take long at 128 (a 100-triangle soup spanning the box, a 43k-face assembly) run coarser here.
@@ -120,8 +120,8 @@ def test_points_only_and_too_many_faces_are_refused():
 
 
 def test_two_million_face_mesh_is_refused_clearly_and_the_batch_goes_on(tmp_path):
-    from deformgrasp.pipeline.runner import run
-    from deformgrasp.recipe import load_recipe
+    from deformgrasp.app.wiring import run_recipe as run
+    from deformgrasp.app.recipe import load_recipe
 
     src = tmp_path / "meshes"
     src.mkdir()

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.gc_pause import gc_paused
+
 try:  # Embree is a hard requirement: the pure-Python engine would take hours per object.
     from embreex import rtcore_scene as _rtcore_scene
     from embreex.mesh_construction import TriangleMesh as _EmbreeTriangleMesh
@@ -41,8 +43,6 @@ JAW_MARGIN = 1e-4  # m
 
 def _triangle_tuples(faces: np.ndarray) -> np.ndarray:
     """(F,) object array of (i, j, k) int tuples: see _embree_scene."""
-    from ..gc_pause import gc_paused
-
     cols = np.asarray(faces, np.int64).T.tolist()
     with gc_paused():  # 10^4-10^5 new tuples would set off collections that cost more than they do
         return np.fromiter(zip(*cols), dtype=object, count=len(faces))

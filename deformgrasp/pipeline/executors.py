@@ -1,64 +1,148 @@
-"""Where work units run: this process, local loky workers, or a Dask cluster, all through joblib.
+"""Where work units run: this process, local loky worker processes, or a Dask cluster.
 
-The runner hands over a function and a list of tasks and gets results back as they
-finish, in any order; nothing else about the executor leaks out. Results do not depend
-on which executor ran them, because every task writes deterministic rows of its own.
+Every executor has the one interface the runner uses: `map_unordered(fn, tasks)` yields
+fn(task) as each finishes, in any order, and a worker process that dies (a native crash, an
+OOM kill) surfaces as `WorkerDied`, whatever the backend calls it. `slots` says how many tasks
+run at once (the runner cuts work finer when more than one does), and `isolated()` gives an
+executor that runs each task in a fresh process of its own, for retrying the tasks a dead worker
+held one by one. Results never depend on the executor: every task writes deterministic rows of
+its own, so the runner never names a backend.
 """
 from __future__ import annotations
 
 import contextlib
 import warnings
+from abc import ABC, abstractmethod
 from typing import Callable, Iterable, Iterator
-
-from joblib import Parallel, delayed, parallel_config
 
 BACKENDS = ("loky", "dask")
 
 
 class ExecutorError(RuntimeError):
-    pass
+    """The executor cannot be set up (a missing package, an unreachable scheduler); one line."""
 
 
-@contextlib.contextmanager
-def _dask_client(scheduler: str | None):
-    try:
-        from dask.distributed import Client
-    except ImportError:  # pragma: no cover - dask is a dependency, but say what to install
-        raise ExecutorError("--backend dask needs dask.distributed: pip install 'dask[distributed]'") from None
-    if not scheduler:
-        raise ExecutorError("--backend dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
-    try:
-        client = Client(scheduler, timeout="20s", set_as_default=False)
-    except (OSError, TimeoutError) as e:
-        raise ExecutorError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
-    try:
-        yield client
-    finally:
-        client.close()
+class WorkerDied(RuntimeError):
+    """A worker process died while it held tasks; they may be unfinished (their output says which)."""
 
 
-def map_unordered(fn: Callable, tasks: Iterable, *, backend: str = "loky", workers: int = 1,
-                  scheduler: str | None = None) -> Iterator:
-    """Yield fn(task) for every task as each finishes.
+class Executor(ABC):
+    slots: int = 1  # tasks that run at once
 
-    loky with workers == 1 runs in this process (joblib's sequential backend), which
-    keeps single-worker runs cheap to start and easy to debug.
-    """
-    tasks = list(tasks)
-    if not tasks:
-        return
-    if backend == "loky":
-        par = Parallel(n_jobs=workers, backend="loky", return_as="generator_unordered", max_nbytes=None)
+    @property
+    def parallel(self) -> bool:
+        return self.slots > 1
+
+    @abstractmethod
+    def _map(self, fn: Callable, tasks: list) -> Iterator:
+        """fn(task) for each task as each finishes; backend exceptions pass through."""
+
+    def _death(self, exc: BaseException) -> bool:
+        """Whether `exc` is this backend's way of saying a worker process died."""
+        return False
+
+    def map_unordered(self, fn: Callable, tasks: Iterable) -> Iterator:
+        tasks = list(tasks)
+        if not tasks:
+            return
+        try:
+            yield from self._map(fn, tasks)
+        except Exception as e:
+            if self._death(e):
+                raise WorkerDied(f"{type(e).__name__}: {e}") from e
+            raise
+
+    def isolated(self) -> "Executor":
+        """An executor that runs tasks in worker processes, so a task that kills its process costs
+        only that process (the default: this one)."""
+        return self
+
+
+class InProcess(Executor):
+    """Tasks one after another in this process: cheap to start and easy to debug."""
+
+    slots = 1
+
+    def _map(self, fn, tasks):
+        for t in tasks:
+            yield fn(t)
+
+    def isolated(self) -> Executor:
+        return Loky(2)
+
+
+def _has_class_named(exc: BaseException, names: set[str]) -> bool:
+    return bool({c.__name__ for c in type(exc).__mro__} & names)
+
+
+class Loky(Executor):
+    """Local worker processes (joblib's loky backend). A worker that dies breaks the pool:
+    loky raises TerminatedWorkerError (or BrokenProcessPool), which is WorkerDied here."""
+
+    def __init__(self, workers: int):
+        if workers < 2:
+            raise ExecutorError("Loky needs at least 2 workers (joblib runs 1 in this process); use InProcess")
+        self.slots = workers
+
+    def _map(self, fn, tasks):
+        from joblib import Parallel, delayed
+
+        par = Parallel(n_jobs=self.slots, backend="loky", return_as="generator_unordered", max_nbytes=None)
         with warnings.catch_warnings():
             # loky retires a worker whose memory grew 300 MB since it started (its leak guard) and
             # starts another; no task is lost, yet it warns "A worker stopped ... memory leak" on
             # every full run (the worker has run several stages by then). A real crash still raises.
             warnings.filterwarnings("ignore", message="A worker stopped while some jobs", category=UserWarning)
             yield from par(delayed(fn)(t) for t in tasks)
-    elif backend == "dask":
-        with _dask_client(scheduler) as client:
+
+    def _death(self, exc):
+        return _has_class_named(exc, {"TerminatedWorkerError", "BrokenProcessPool"})
+
+
+class Dask(Executor):
+    """A Dask cluster through joblib's dask backend (tasks are sent to the scheduler at `address`).
+    A worker that dies makes the scheduler give up on its tasks: KilledWorker or CommClosedError."""
+
+    def __init__(self, scheduler: str | None, slots: int = 2):
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError:  # pragma: no cover - dask is a dependency, but say what to install
+            raise ExecutorError("--backend dask needs dask.distributed: pip install 'dask[distributed]'") from None
+        if not scheduler:
+            raise ExecutorError("--backend dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
+        self.scheduler = scheduler
+        # How finely to cut work: as for local workers, at least this many tasks at once.
+        self.slots = max(2, slots)
+
+    @contextlib.contextmanager
+    def _client(self):
+        from dask.distributed import Client
+
+        try:
+            client = Client(self.scheduler, timeout="20s", set_as_default=False)
+        except (OSError, TimeoutError) as e:
+            raise ExecutorError(f"cannot reach the Dask scheduler at {self.scheduler}: {e}") from None
+        try:
+            yield client
+        finally:
+            client.close()
+
+    def _map(self, fn, tasks):
+        from joblib import Parallel, delayed, parallel_config
+
+        with self._client() as client:
             with parallel_config(backend="dask", wait_for_workers_timeout=60, client=client):  # type: ignore[call-arg]
                 par = Parallel(n_jobs=-1, return_as="generator_unordered")
                 yield from par(delayed(fn)(t) for t in tasks)
-    else:
-        raise ExecutorError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
+
+    def _death(self, exc):
+        return _has_class_named(exc, {"KilledWorker", "CommClosedError"})
+
+
+def make_executor(backend: str = "loky", workers: int = 1, scheduler: str | None = None) -> Executor:
+    """The executor for a command's --backend, --workers and --scheduler."""
+    if backend == "loky":
+        return InProcess() if workers <= 1 else Loky(workers)
+    if backend == "dask":
+        return Dask(scheduler, workers)
+    raise ExecutorError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")

@@ -24,7 +24,8 @@ import yaml
 
 from .. import __version__
 from ..schemas import get as get_schema
-from .hashing import digest, file_sha256
+from ..core.hashing import digest, file_sha256
+from .job import Job
 from .plan import StagePlan
 from .store import Store, atomic_write_parquet, atomic_write_text, part_name
 
@@ -32,10 +33,6 @@ log = logging.getLogger("deformgrasp.finalize")
 
 KEY_PACKAGES = ("numpy", "pyarrow", "trimesh", "embreex", "manifold3d", "coacd", "pybullet", "joblib", "dask",
                 "distributed", "scipy", "pydantic", "torch")
-
-
-class FinalizeBusy(RuntimeError):
-    pass
 
 
 def run_signature(plans: dict[str, StagePlan], selected: list[str], sel) -> str:
@@ -140,7 +137,7 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def finalize(store: Store, recipe, plans: dict[str, StagePlan], source=None, *, wait: bool = False) -> bool:
+def finalize(store: Store, job: Job, plans: dict[str, StagePlan], *, wait: bool = False) -> bool:
     """Merge every stage's rows and errors and write the realized manifest. False if another
     process holds the lock (it is finalizing the same rows)."""
     lock = store.state / "finalize.lock"
@@ -151,7 +148,7 @@ def finalize(store: Store, recipe, plans: dict[str, StagePlan], source=None, *, 
         while not _acquire(lock):
             time.sleep(1)
     try:
-        return _finalize_locked(store, recipe, plans, source)
+        return _finalize_locked(store, job, plans)
     finally:
         lock.unlink(missing_ok=True)
 
@@ -169,8 +166,8 @@ def _previous_tables(store: Store) -> dict:
         return {}
 
 
-def _finalize_locked(store: Store, recipe, plans, source) -> bool:
-    target = recipe.run.target_part_mb * 2**20
+def _finalize_locked(store: Store, job: Job, plans) -> bool:
+    target = job.settings.target_part_mb * 2**20
     previous = _previous_tables(store)
     tables: dict[str, dict] = {}
     stages_state: dict[str, dict] = {}
@@ -230,10 +227,10 @@ def _finalize_locked(store: Store, recipe, plans, source) -> bool:
     manifest = {
         "deformgrasp_version": __version__,
         "finalized_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "source": {"spec": source.spec if source else recipe.source, "root": str(source.root) if source else None},
-        "seeds": {"recipe_seed": recipe.seed,
+        "source": {"spec": job.source_spec, "root": str(job.source_root) if job.source_root else None},
+        "seeds": {"recipe_seed": job.seed,
                   "rule": "object seed = int(sha256(json(['seed', recipe_seed, stage, object_id]))[:15], 16)"},
-        "recipe": recipe.model_dump(mode="json"),
+        "recipe": job.recipe,
         "selection": _selection(store),
         "stages": stages_state,
         "tables": tables,

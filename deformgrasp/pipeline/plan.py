@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .hashing import digest
+from ..core.hashing import digest
+from .job import Job
 from .store import Store, file_param_hash
 
 
@@ -26,24 +27,31 @@ class StagePlan:
     params: dict
     version: int
     shaping: dict  # everything besides upstream hashes that entered the hash, for messages
+    root: bool = False  # lists the objects; its table is the one every other stage reads
 
 
-def make_plan(recipe) -> dict[str, StagePlan]:
-    from ..stages import REGISTRY
-
-    data = recipe.model_dump(mode="json")
+def make_plan(job: Job) -> dict[str, StagePlan]:
+    """Each step's plan, in run order: its parameter hash and what entered it."""
+    root_table = job.root.step.table
     by_table: dict[str, StagePlan] = {}
     plans: dict[str, StagePlan] = {}
-    for s in REGISTRY:
-        reads = s.reads if s.enumerate is not None else ("objects", *s.reads)
-        params = data["stages"][s.name]
-        keys = {k: data[k] for k in s.recipe_keys}
-        h = digest(s.name, s.version, params, recipe.seed, keys, [by_table[t].param_hash for t in reads])
-        shaping = {"stages": {s.name: params}, "seed": recipe.seed, "version": s.version, **keys}
-        p = StagePlan(s.name, s.table, tuple(reads), h, params, s.version, shaping)
+    for c in job.steps:
+        s = c.step
+        reads = tuple(s.reads) if c.root else (root_table, *s.reads)
+        h = digest(s.name, s.version, c.params, job.seed, c.shaping, [by_table[t].param_hash for t in reads])
+        shaping = {"stages": {s.name: c.params}, "seed": job.seed, "version": s.version, **c.shaping}
+        p = StagePlan(s.name, s.table, reads, h, c.params, s.version, shaping, c.root)
         plans[s.name] = p
         by_table[s.table] = p
     return plans
+
+
+def root_plan(plans: dict[str, StagePlan]) -> StagePlan:
+    return next(p for p in plans.values() if p.root)
+
+
+def plan_of_table(plans: dict[str, StagePlan], table: str) -> StagePlan:
+    return next(p for p in plans.values() if p.table == table)
 
 
 def dependents(plans: dict[str, StagePlan], name: str) -> list[str]:
@@ -94,8 +102,8 @@ def check_conflicts(store: Store, plans: dict[str, StagePlan], selected: list[st
         diff = _differences(st.get("shaping", {}), p.shaping) if st.get("shaping") is not None else []
         why = ("; ".join(diff[:4]) + (" …" if len(diff) > 4 else "")) if diff else \
             "an upstream stage, the seed, the source or the stage's code version changed"
-        if name == "ingest":
-            lead = f"{store.root} was made by another recipe (ingest: {why})"
+        if p.root:
+            lead = f"{store.root} was made by another recipe ({name}: {why})"
         else:
             lead = f"stage {name!r} in {store.root} holds rows made with other parameters ({why})"
         raise RunRefused(f"{lead}; rerun with --force {name} to recompute it and the stages after it "

@@ -4,7 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .plan import make_plan
+from .job import Job
+from .plan import make_plan, root_plan
 from .store import Store
 
 
@@ -20,21 +21,19 @@ class StageStatus:
     stale: bool  # stored rows were made with parameters other than the recipe's
 
 
-def status(out: str | Path, recipe) -> list[StageStatus]:
-    from ..stages import REGISTRY
-
+def status(out: str | Path, job: Job) -> list[StageStatus]:
     store = Store(out)
-    plans = make_plan(recipe)
-    objects_plan = next(p for p in plans.values() if p.table == "objects")
+    plans = make_plan(job)
+    objects_plan = root_plan(plans)
     st0 = store.read_stage_state(objects_plan.name)
     obj_hash = st0["param_hash"] if st0 else objects_plan.param_hash
-    n_objects = len(store.done_ids("objects", objects_plan.name, obj_hash)[0])
+    n_objects = len(store.done_ids(objects_plan.table, objects_plan.name, obj_hash)[0])
     out_rows = []
-    for s in REGISTRY:
+    for s in plans.values():
         st = store.read_stage_state(s.name)
         h = st["param_hash"] if st else plans[s.name].param_hash
         have, failed = store.done_ids(s.table, s.name, h)
-        if s.enumerate is not None:
+        if s.root:
             pending = 0
         else:
             pending = max(0, n_objects - len(have) - len(failed))

@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 
 from ..schemas.table import PRECOMPRESSED_KEY  # a field-metadata flag: no knowledge of any table
 
-from .hashing import digest
+from ..core.hashing import digest
 
 STATE = ".deformgrasp"
 

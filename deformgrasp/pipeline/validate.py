@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import yaml
 
 from ..schemas import TABLES
-from .hashing import file_sha256
+from ..core.hashing import file_sha256
 from .store import Store
 
 

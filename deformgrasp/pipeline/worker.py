@@ -31,10 +31,11 @@ import numpy as np
 import pyarrow as pa
 
 from .. import __version__
+from ..core.hashing import object_seed
 from ..schemas import errors as errors_schema
 from ..schemas import get as get_schema
-from .hashing import object_seed
-from .rows import rows_to_table
+from ..schemas.rows import rows_to_table
+from .job import Step
 from .store import Store, atomic_write_parquet, chunk_name
 
 log = logging.getLogger("deformgrasp.worker")
@@ -44,14 +45,19 @@ CRASH_LIMIT = 2  # deaths on one object before it is recorded as a crash
 
 @dataclass(frozen=True)
 class ChunkTask:
+    """One chunk of objects through one step. Everything is small and picklable: the step travels
+    by reference (its module is imported where the task runs), rows by path in the output folder."""
+
     out: str
-    stage: str
+    step: Step
+    params: dict
     param_hash: str
     ids: tuple[str, ...]
-    recipe: dict
+    seed: int  # the recipe seed; each object's seed is object_seed(seed, step name, object id)
     source_root: str
+    root_table: str
     input_hashes: dict = field(default_factory=dict)  # table -> parameter hash of its rows
-    candidates: tuple = ()  # root stage only: the candidate dicts of `ids`
+    candidates: tuple = ()  # root step only: the candidate dicts of `ids`
     timeout_s: float = 600.0
 
 
@@ -155,27 +161,26 @@ def _group(table: pa.Table, ids) -> dict[str, pa.Table]:
     return out
 
 
-def run_chunk(task: ChunkTask) -> ChunkResult:
-    from ..recipe import recipe_model
-    from ..stages import ObjectInput, get as get_stage
+def _inputs(store: Store, task: ChunkTask, ids: list[str]) -> tuple[dict, dict]:
+    """(object rows by id, {id: {table: its rows}}) for the chunk: the candidates for the root
+    step, else the root table's rows and each read table's rows of these objects."""
+    if not task.input_hashes:
+        return {c["object_id"]: c for c in task.candidates}, {i: {} for i in ids}
+    objs = store.read_rows(task.root_table, task.input_hashes[task.root_table], ids)
+    object_rows = {r["object_id"]: r for r in objs.to_pylist()}
+    per_table = {t: _group(store.read_rows(t, task.input_hashes[t], ids), ids) for t in task.step.reads}
+    return object_rows, {i: {t: per_table[t][i] for t in task.step.reads} for i in ids}
 
+
+def run_chunk(task: ChunkTask) -> ChunkResult:
     t0 = time.perf_counter()
     store = Store(task.out)
-    stage = get_stage(task.stage)
-    recipe = recipe_model().model_validate(task.recipe)
-    params = getattr(recipe.stages, stage.name)
+    stage = task.step
+    params = stage.params.model_validate(task.params)
     schema = get_schema(stage.table)
     result = ChunkResult(stage=stage.name)
     ids = sorted(task.ids)
-
-    if stage.enumerate is not None:
-        object_rows = {c["object_id"]: c for c in task.candidates}
-        inputs = {i: {} for i in ids}
-    else:
-        objs = store.read_rows("objects", task.input_hashes["objects"], ids)
-        object_rows = {r["object_id"]: r for r in objs.to_pylist()}
-        per_table = {t: _group(store.read_rows(t, task.input_hashes[t], ids), ids) for t in stage.reads}
-        inputs = {i: {t: per_table[t][i] for t in stage.reads} for i in ids}
+    object_rows, inputs = _inputs(store, task, ids)
 
     tables, err_rows = [], []
     store.inflight_dir(stage.name).mkdir(parents=True, exist_ok=True)
@@ -191,13 +196,11 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
             if os.environ.get("DEFORMGRASP_CRASH_ON") == f"{stage.name}:{oid}":
                 os.abort()  # fault injection for the crash-recovery tests: a real native abort
             try:
-                seed = object_seed(recipe.seed, stage.name, oid)
+                seed = object_seed(task.seed, stage.name, oid)
                 with tempfile.TemporaryDirectory(prefix="dg-") as scratch:
-                    inp = ObjectInput(object_id=oid, object=object_rows[oid], tables=inputs[oid],
-                                      rng=np.random.default_rng(seed), seed=seed,
-                                      source_root=Path(task.source_root), scratch=Path(scratch))
                     with time_limit(task.timeout_s):
-                        rows = list(stage.process(inp, params))
+                        rows = stage.run_object(object_rows[oid], inputs[oid], params, seed,
+                                                Path(task.source_root), Path(scratch))
                 if not rows:
                     raise RuntimeError(f"stage {stage.name} produced no rows and gave no reason")
                 for r in rows:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..pipeline.hashing import digest
+from ..core.hashing import digest
 from . import MESH_SUFFIXES, slug
 
 

@@ -21,7 +21,11 @@ import numpy as np
 import pyarrow as pa
 from pydantic import BaseModel, ConfigDict
 
+from ..core.errors import BadInput
+from ..core.hashing import object_seed  # the one seeding rule
 from ..schemas import arrow as A
+
+__all__ = ["BadInput", "ObjectInput", "Params", "Stage", "run_one"]
 
 log = logging.getLogger("deformgrasp.stage")
 
@@ -30,14 +34,6 @@ class Params(BaseModel):
     """Base for stage parameters: unknown keys are an error, so a typo cannot pass silently."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class NoParams(Params):
-    pass
-
-
-class BadInput(ValueError):
-    """The object cannot be processed because of what it is; the message names what is wrong."""
 
 
 @dataclass
@@ -110,13 +106,20 @@ class Stage:
     # Top-level recipe keys that shape this stage's rows (they enter its parameter hash).
     recipe_keys: tuple[str, ...] = ()
 
+    def run_object(self, object_row: dict, tables: Mapping[str, pa.Table], params: Params, seed: int,
+                   source_root: Path, scratch: Path | None = None) -> list[dict]:
+        """The stage on one object: what the engine calls, in whatever process it runs.
+
+        seed : this object's seed (the engine derives it with core.hashing.object_seed).
+        """
+        inp = ObjectInput(object_id=object_row["object_id"], object=dict(object_row), tables=dict(tables),
+                          rng=np.random.default_rng(seed), seed=seed, source_root=Path(source_root),
+                          scratch=scratch)
+        return list(self.process(inp, params))
+
 
 def run_one(stage: Stage, object_row: dict, tables: Mapping[str, pa.Table] | None = None,
             params: Params | None = None, seed: int = 0, source_root: Path | str = ".") -> list[dict]:
     """Run a stage on one object in this process, outside any pipeline (tests, notebooks)."""
-    from ..pipeline.hashing import object_seed  # the one seeding rule
-
-    s = object_seed(seed, stage.name, object_row["object_id"])
-    inp = ObjectInput(object_id=object_row["object_id"], object=dict(object_row), tables=dict(tables or {}),
-                      rng=np.random.default_rng(s), seed=s, source_root=Path(source_root))
-    return list(stage.process(inp, params if params is not None else stage.params()))
+    return stage.run_object(object_row, dict(tables or {}), params if params is not None else stage.params(),
+                            object_seed(seed, stage.name, object_row["object_id"]), Path(source_root))

@@ -11,7 +11,9 @@ import os
 
 from pydantic import Field
 
-from ..pipeline.hashing import file_sha256, unit_interval
+from ..core.hashing import file_sha256, unit_interval
+from ..meshio.geometry import load_mesh
+from ..sources import candidates, resolve, select_categories
 from .base import BadInput, ObjectInput, Params, Stage
 
 
@@ -27,40 +29,11 @@ def split_of(object_id: str, seed: int, splits) -> str:
 
 
 def enumerate_objects(recipe) -> list[dict]:
-    from ..sources import candidates, resolve, select_categories
-
+    """The source's candidate objects with their splits (recipe: its source, categories, seed, splits)."""
     found = select_categories(candidates(resolve(recipe.source)), list(recipe.categories))
     for c in found:
         c["split"] = split_of(c["object_id"], recipe.seed, recipe.splits)
     return found
-
-
-def load_mesh(path, process: bool = False):
-    """Load any supported mesh file as one Trimesh, with a clear error for what cannot be one."""
-    import numpy as np
-    import trimesh
-
-    try:
-        loaded = trimesh.load(str(path), process=process)
-    except Exception as e:  # trimesh raises many kinds for corrupt files
-        raise BadInput(f"cannot read mesh {path.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None
-    if isinstance(loaded, trimesh.PointCloud):
-        raise BadInput(f"{path.name} has {len(loaded.vertices)} vertices but no faces (a point cloud, not a mesh)")
-    if isinstance(loaded, trimesh.Scene):
-        geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
-        if not geoms:
-            kinds = sorted({type(g).__name__ for g in loaded.geometry.values()})
-            raise BadInput(f"{path.name} holds no triangle mesh" + (f" (only {', '.join(kinds)})" if kinds else ""))
-        loaded = trimesh.util.concatenate(geoms)
-    if not isinstance(loaded, trimesh.Trimesh):
-        raise BadInput(f"{path.name} holds no triangle mesh (got {type(loaded).__name__})")
-    if len(loaded.vertices) == 0:
-        raise BadInput(f"{path.name} has no vertices")
-    if len(loaded.faces) == 0:
-        raise BadInput(f"{path.name} has vertices but no faces (a point cloud, not a mesh)")
-    if not np.isfinite(loaded.vertices).all():
-        raise BadInput(f"{path.name} has NaN or infinite vertex coordinates")
-    return loaded
 
 
 def ingest(obj: ObjectInput, params: IngestParams) -> list[dict]:

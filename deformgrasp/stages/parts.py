@@ -13,6 +13,8 @@ from pydantic import Field
 
 from ..geometry.mesh import source_to_object
 from ..geometry.part_labels import transfer_face_labels
+from ..meshio.geometry import load_mesh
+from ..sources.parametric import part_labels
 from .base import BadInput, ObjectInput, Params, Stage
 
 UNLABELED = "unlabeled"
@@ -24,8 +26,6 @@ class PartsParams(Params):
 
 
 def source_labels(obj: ObjectInput) -> tuple[np.ndarray, list[str]] | None:
-    from ..sources.parametric import part_labels
-
     try:
         return part_labels(obj.source_file)
     except (OSError, ValueError, KeyError) as e:
@@ -40,8 +40,6 @@ def parts(obj: ObjectInput, params: PartsParams) -> list[dict]:
         raise BadInput("meshes row has no faces")
     found = source_labels(obj)
     if found is not None:
-        from .ingest import load_mesh
-
         labels, names = found
         src = load_mesh(obj.source_file)
         if len(labels) != len(src.faces):

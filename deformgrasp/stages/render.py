@@ -1,8 +1,8 @@
 """`render`: multi-view RGB, depth and mask renders of each object with exact cameras (`renders` table).
 
-Per object: the ORIGINAL source mesh with its materials/textures is loaded (render_visual), put in
+Glue: the ORIGINAL source mesh with its materials/textures is loaded (meshio.load_visual), put in
 the object frame of the `meshes` row (object = source * scale + offset, applied in numpy) and
-rendered headless by pybullet (render_bullet; one DIRECT client per worker process, reused).
+rendered headless by pybullet (deformgrasp.render: one DIRECT client per worker process, reused).
 
 Views (defaults = 3D-R2N2): 24 views at 137x137, azimuth U[0, 360), elevation U[25, 30) deg,
 distance = U[0.65, 0.95) x 1.75 x (bbox diagonal of the meshes row), FOV 2 atan(16/35) = 49.13 deg
@@ -18,15 +18,17 @@ mask are set to background_rgb (white), so the renderer's own clear colour never
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 from pydantic import Field, model_validator
 
-from .. import render_io
-from ..gc_pause import gc_paused
+from ..core.gc_pause import gc_paused
 from ..geometry import camera
+from ..meshio.parts import parts_from_arrays
+from ..meshio.visual import load_visual
+from ..render.bullet import Lighting, Scene
+from ..render.views import plan_views, render_views
 from .base import BadInput, ObjectInput, Params, Stage
 
 R2N2_FOV_DEG = float(np.degrees(2 * np.arctan(16.0 / 35.0)))  # 49.134: 32 mm sensor, 35 mm lens
@@ -93,8 +95,6 @@ def _up(obj: ObjectInput, params: RenderParams) -> tuple[str, np.ndarray]:
 
 def _visual(obj: ObjectInput, params: RenderParams, mesh: dict, warn):
     """The source mesh's parts in the object frame, or the watertight mesh when it cannot be used."""
-    from ..render_visual import load_visual, parts_from_arrays
-
     scale, offset = float(mesh["scale"]), np.asarray(mesh["offset"], np.float64)
     try:
         parts = load_visual(obj.source_file, obj.source_root, scale, offset, warn, textures=params.textures)
@@ -107,46 +107,6 @@ def _visual(obj: ObjectInput, params: RenderParams, mesh: dict, warn):
              f"rendered the watertight mesh, untextured")
         return parts_from_arrays(mesh["vertices"], mesh["faces"])
     return parts
-
-
-@dataclass
-class ViewCamera:
-    """One view's camera: OpenCV extrinsics T (4, 4) world(object)-to-camera, clip planes and light."""
-
-    azimuth_deg: float
-    elevation_deg: float
-    distance: float
-    T: np.ndarray
-    near: float
-    far: float
-    light: object  # render_bullet.Lighting
-
-
-def plan_views(views: np.ndarray, centre: np.ndarray, diag: float, radius: float, axis: str, up: np.ndarray,
-               params: RenderParams) -> list[ViewCamera]:
-    """Cameras for the (n, 3) (azimuth_deg, elevation_deg, distance_ratio) rows of camera.sample_views.
-
-    Clip planes hug the sphere of `radius` about `centre` that holds everything drawn.
-    """
-    from ..render_bullet import Lighting
-
-    ldir = np.asarray(params.light_direction, np.float64)
-    ldir = ldir / np.linalg.norm(ldir)
-    views = np.asarray(views, np.float64).reshape(-1, 3)
-    dists = views[:, 2] * params.max_distance_diagonals * diag
-    eyes = centre + camera.spherical_eye(views[:, 0], views[:, 1], dists, axis)  # elementwise: as one by one
-    Ts = camera.look_at_many(eyes, centre, up)
-    if params.light_frame == "camera":
-        lights = Ts[:, :3, :3].transpose(0, 2, 1) @ ldir  # R^T d: the camera-frame light in the world
-    else:
-        lights = np.tile(ldir, (len(Ts), 1))
-    cams = []
-    for (az, el, _), dist, T, world_light in zip(views.tolist(), dists.tolist(), Ts, lights.tolist()):
-        near, far = max(dist - radius, 0.01 * dist), dist + radius
-        light = Lighting(tuple(world_light), params.light_color, 2.0 * dist, params.ambient,
-                         params.diffuse, params.specular, params.shadow)
-        cams.append(ViewCamera(float(az), float(el), float(dist), T, near, far, light))
-    return cams
 
 
 def _prepare(obj: ObjectInput, params: RenderParams, warn):
@@ -175,14 +135,11 @@ def _prepare(obj: ObjectInput, params: RenderParams, warn):
     views = camera.sample_views(obj.rng, params.num_views, params.view_mode, params.azimuth_deg,
                                 params.elevation_deg, params.distance_ratio, params.grid_rings)
     K = camera.intrinsics_from_fov(params.width, params.height, params.fov_deg)
-    return parts, plan_views(views, centre, diag, radius, axis, up, params), K
-
-
-def load_scene(parts, params: RenderParams):
-    """The parts as bodies in this process's pybullet client (render_bullet.Scene)."""
-    from ..render_bullet import Scene
-
-    return Scene(parts, None, params.renderer)
+    lighting = Lighting((0.0, 0.0, 1.0), params.light_color, 1.0, params.ambient, params.diffuse,
+                        params.specular, params.shadow)
+    cams = plan_views(views, centre, diag, radius, axis, up, params.max_distance_diagonals,
+                      params.light_direction, params.light_frame, lighting)
+    return parts, cams, K
 
 
 def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
@@ -193,8 +150,6 @@ def render(obj: ObjectInput, params: RenderParams) -> list[dict]:
 
 
 def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
-    from ..render_bullet import CLEAR_RGB, ZBUF_HIT
-
     warnings: list[str] = []
 
     def warn(msg: str) -> None:
@@ -203,30 +158,15 @@ def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
             obj.warn(msg)
 
     parts, cams, K = _prepare(obj, params, warn)
-    W, H = params.width, params.height
-    bg = np.asarray(params.background_rgb, np.uint8)
-    level = params.png_level
-    scene = load_scene(parts, params)
-    # the renderer's clear colour never shows: the background is composited in, unless it is that colour
-    composite = tuple(params.background_rgb) != CLEAR_RGB[scene.renderer]
-    rows = []
-    clipped = False
-    for i, cam in enumerate(cams):
-        rgba, zbuf = scene.render(K, cam.T, W, H, cam.near, cam.far, cam.light)
-        mask = zbuf < ZBUF_HIT  # the object is all there is in the scene: mask = where depth is valid
-        depth, c = render_io.depth_values_scanlines(camera.linear_depth(zbuf[mask], cam.near, cam.far), mask)
-        clipped |= c
-        rows.append(dict(object_id=obj.object_id, view=i,
-                         rgb=render_io.encode_rgb_png(rgba, mask if composite else None, bg, level),
-                         depth=render_io.finish_png(depth, level), mask=render_io.encode_mask_png(mask, level),
-                         intrinsics=K,
-                         extrinsics=cam.T, azimuth_deg=cam.azimuth_deg, elevation_deg=cam.elevation_deg,
-                         distance=cam.distance, width=W, height=H, renderer=scene.renderer, warnings=None))
+    scene = Scene(parts, None, params.renderer)
+    images, clipped = render_views(scene, cams, K, params.width, params.height, params.background_rgb,
+                                   params.png_level)
     if clipped:
         warn("depth beyond 6.5535 m was clipped to 65535 in the 16-bit depth PNG")
-    for r in rows:
-        r["warnings"] = list(warnings)
-    return rows
+    return [dict(object_id=obj.object_id, view=i, **img, intrinsics=K, extrinsics=cam.T,
+                 azimuth_deg=cam.azimuth_deg, elevation_deg=cam.elevation_deg, distance=cam.distance,
+                 width=params.width, height=params.height, renderer=scene.renderer, warnings=list(warnings))
+            for i, (img, cam) in enumerate(zip(images, cams))]
 
 
 STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=4,

@@ -19,8 +19,8 @@ import numpy as np
 from pydantic import Field
 
 from ..geometry.watertight import MeshInputError, make_watertight, surface_fidelity
+from ..meshio.geometry import load_mesh
 from .base import BadInput, ObjectInput, Params, Stage
-from .ingest import load_mesh
 
 
 class WatertightParams(Params):

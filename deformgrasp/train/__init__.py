@@ -2,7 +2,7 @@
 
 Needs the optional extra: pip install 'deformgrasp[train]' (torch). The dataset pipeline never
 imports this package; it reads only the dataset's Parquet tables. Entry points for the CLI
-are the plain functions `train`, `transfer` and `evaluate` in `deformgrasp.train.cli`.
+are the plain functions `train`, `transfer` and `evaluate` in `deformgrasp.train.api`.
 """
 from __future__ import annotations
 
@@ -23,24 +23,24 @@ def require_torch():
 
 
 def train(dataset_dir, out_dir, config=None, **kw):
-    """Train retrieval + DeformNet on a dataset folder; returns the checkpoint path. See train.cli.train."""
+    """Train retrieval + DeformNet on a dataset folder; returns the checkpoint path. See train.api.train."""
     require_torch()
-    from .cli import train as _train
+    from .api import train as _train
 
     return _train(dataset_dir, out_dir, config, **kw)
 
 
 def transfer(checkpoint, dataset_dir, query):
-    """Transferred grasps for one object id (or image path) as a pyarrow Table. See train.cli.transfer."""
+    """Transferred grasps for one object id (or image path) as a pyarrow Table. See train.api.transfer."""
     require_torch()
-    from .cli import transfer as _transfer
+    from .api import transfer as _transfer
 
     return _transfer(checkpoint, dataset_dir, query)
 
 
 def evaluate(checkpoint, dataset_dir, out_dir, **kw):
-    """Table 1 figures on the test split, results.md/.parquet and plots in out_dir. See train.cli.evaluate."""
+    """Table 1 figures on the test split, results.md/.parquet and plots in out_dir. See train.api.evaluate."""
     require_torch()
-    from .cli import evaluate as _evaluate
+    from .api import evaluate as _evaluate
 
     return _evaluate(checkpoint, dataset_dir, out_dir, **kw)

@@ -40,7 +40,7 @@ def top_k_mean(rfc: np.ndarray, k: int) -> float:
 
 def subsample(points: np.ndarray, n: int, key: str) -> np.ndarray:
     """n points of a cloud (all when it has fewer), chosen by a generator seeded with `key`."""
-    from ..pipeline.hashing import object_seed
+    from ..core.hashing import object_seed
 
     if len(points) <= n:
         return np.asarray(points)
@@ -194,7 +194,7 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from ..pipeline.hashing import object_seed
+    from ..core.hashing import object_seed
     from .chamfer import chamfer_np
     from .data import view_camera_mask
     from .retrieval import TemplateIndex, embed, object_views

@@ -214,6 +214,6 @@ class TemplateIndex:
         ids, _ = self.query(query_emb, k, exclude)
         if how == "nearest":
             return ids[0]
-        from ..pipeline.hashing import object_seed
+        from ..core.hashing import object_seed
 
         return ids[int(np.random.default_rng(object_seed(0, "retrieval", seed_key)).integers(len(ids)))]

@@ -56,7 +56,7 @@ def build_toy_dataset(out, per_family: int = 5, seed: int = 0, views: int = 4, i
     from ..geometry.raycast import RayCaster
     from ..geometry.sampling import sample_surface
     from ..geometry.voxelize import pack, voxelize
-    from ..render_io import depth_to_png, encode_png
+    from ..render.png import depth_to_png, encode_png
     from ..sources import parametric as P
 
     out = Path(out)

@@ -1,4 +1,4 @@
-"""The three training commands as plain functions (the CLI wires them into typer).
+"""The training API: the three commands as plain functions (deformgrasp.app.train_commands wires them into typer).
 
 - train(dataset_dir, out_dir, config) -> checkpoint path: retrieval embedding + DeformNet.
 - transfer(checkpoint, dataset_dir, query) -> pyarrow Table of transferred grasps for one
@@ -115,7 +115,7 @@ def transfer(checkpoint, dataset_dir, query):
     """Transferred grasps for `query` (an object id of dataset_dir, or an image file) as a pyarrow Table."""
     import pyarrow as pa
 
-    from ..pipeline.hashing import object_seed
+    from ..core.hashing import object_seed
     from ..schemas import arrow as A
     from .data import (DEFAULT_FOV_DEG, _decode_resize, absolute_view_features, grasp_settings, mask_from_rgb,
                        object_silhouettes, silhouette_features)

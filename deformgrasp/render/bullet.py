@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import camera
+from ..geometry import camera
 
 PIXEL_SHIFT = {"tiny": (0.5, -0.5), "egl": (0.0, 0.0)}
 # What each renderer leaves where nothing was drawn (measured; tests check it). Where it is the
@@ -120,11 +120,30 @@ def _ram_dir() -> str | None:
     return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
 
 
+def write_texture(image, path) -> None:
+    """Write a texture image as an uncompressed 24-bit BMP, the cheapest file pybullet reads.
+
+    Lossless like PNG (the renderer gets the very same RGB pixels), but writing and reading it is
+    ~6x cheaper than a re-encoded PNG (duck 512^2: ~3 ms instead of ~20 ms).
+    """
+    img = image if image.mode == "RGB" else image.convert("RGB")
+    img.save(path, format="BMP")
+
+
+def texture_files(parts: list[VisualPart], folder: Path) -> dict[int, str]:
+    """Write each distinct texture image once under `folder` (see write_texture); {id(image): file path}."""
+    out: dict[int, str] = {}
+    for p in parts:
+        if p.texture is not None and id(p.texture) not in out:
+            f = os.path.join(folder, f"tex{len(out)}.bmp")
+            write_texture(p.texture, f)
+            out[id(p.texture)] = f
+    return out
+
+
 def load_texture(p, cid: int, image) -> int:
     """pybullet texture id of a PIL image (pybullet loads textures from files only)."""
     import tempfile
-
-    from .render_visual import write_texture
 
     for folder in (_ram_dir(), None):
         fd, path = tempfile.mkstemp(prefix="deformgrasp-tex-", suffix=".bmp", dir=folder)

@@ -1,4 +1,4 @@
-"""Reading a deformgrasp output folder: `open_dataset(path)`.
+"""Reading a deformgrasp output folder: `open_dataset(path)` (also `deformgrasp.open_dataset`).
 
 The files are plain Parquet: `pyarrow.dataset.dataset(OUT/"grasps")`, `pandas.read_parquet`
 and `datasets.load_dataset(OUT, "grasps")` read them with no deformgrasp code. This
@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pyarrow.dataset as pads
 import yaml
+
+from ..schemas.rows import table_to_rows
 
 
 class DeformgraspDataset:
@@ -50,7 +52,7 @@ class DeformgraspDataset:
 
     def rows(self, table: str, object_id: str, columns=None) -> list[dict]:
         """One object's rows as dicts, array columns as numpy in their documented shapes."""
-        from .pipeline.rows import table_to_rows
+        from ..schemas.rows import table_to_rows
 
         return table_to_rows(self.to_table(table, columns=columns, filter=pads.field("object_id") == object_id))
 

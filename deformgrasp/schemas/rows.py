@@ -5,8 +5,8 @@ from typing import Any, Sequence
 
 import pyarrow as pa
 
-from ..schemas import TableSchema
-from ..schemas.arrow import to_arrow, to_numpy
+from .arrow import to_arrow, to_numpy
+from .table import TableSchema
 
 
 class RowError(ValueError):

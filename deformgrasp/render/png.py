@@ -1,4 +1,4 @@
-"""Reading and writing `renders` rows: PNG codecs, decode_view, back_project, contact sheets.
+"""The PNG codecs of the `renders` table: fast writers for the render stage and their reader.
 
 Encodings (also in the `renders` schema docs):
 - rgb   : 8-bit RGB PNG, background pixels set to the configured colour.
@@ -21,12 +21,10 @@ import struct
 import zlib
 
 from isal import isal_zlib
-from pathlib import Path
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
-from .geometry.camera import back_project  # noqa: F401  (re-exported: decode_view's partner)
 
 DEPTH_UNIT_M = 1e-4
 PNG_LEVEL = 1
@@ -191,61 +189,3 @@ def decode_png(b: bytes) -> np.ndarray:
     if img.mode in ("I;16", "I;16B", "I"):
         return np.asarray(img, dtype=np.uint16)
     return np.asarray(img)
-
-
-def decode_view(row: dict) -> dict:
-    """A `renders` row -> dict(rgb (H, W, 3) uint8, depth (H, W) float32 metres (0 = none),
-    mask (H, W) bool, K (3, 3) float64, T_world_to_cam (4, 4) float64 OpenCV)."""
-    return dict(rgb=decode_png(row["rgb"]),
-                depth=decode_png(row["depth"]).astype(np.float32) * np.float32(DEPTH_UNIT_M),
-                mask=_as_mask(decode_png(row["mask"])),
-                K=np.asarray(row["intrinsics"], np.float64).reshape(3, 3),
-                T_world_to_cam=np.asarray(row["extrinsics"], np.float64).reshape(4, 4))
-
-
-def _as_mask(a: np.ndarray) -> np.ndarray:
-    """A decoded mask PNG as bool: 1-bit PNGs decode to bool already; 8-bit ones are > 127."""
-    return a if a.dtype == bool else a > 127
-
-
-def _depth_image(depth: np.ndarray) -> np.ndarray:
-    """(H, W) metres -> (H, W, 3) uint8, near = bright, no hit = black (scaled per view)."""
-    hit = depth > 0
-    out = np.zeros(depth.shape + (3,), np.uint8)
-    if hit.any():
-        lo, hi = depth[hit].min(), depth[hit].max()
-        g = 1.0 - (depth - lo) / max(hi - lo, 1e-9)
-        out[hit] = (55 + 200 * g[hit, None]).astype(np.uint8)
-    return out
-
-
-def contact_sheet(rows: Sequence[dict], path: str | Path, depth: bool = True, mask: bool = True,
-                  columns: int = 8) -> Path:
-    """Write a PNG grid of views for people to look at: per view an RGB tile, with optional
-    depth (near = bright) and mask tiles stacked under it. rows: `renders` rows, one object's views."""
-    from PIL import Image
-
-    views = [decode_view(r) for r in sorted(rows, key=lambda r: int(r["view"]))]
-    if not views:
-        raise ValueError("contact_sheet: no rows")
-    h, w = views[0]["rgb"].shape[:2]
-    pad = 2
-    tiles = []
-    for v in views:
-        stack = [v["rgb"]]
-        if depth:
-            stack.append(_depth_image(v["depth"]))
-        if mask:
-            stack.append(np.repeat((v["mask"] * 255).astype(np.uint8)[..., None], 3, -1))
-        tiles.append(np.concatenate(stack, 0))
-    th, tw = tiles[0].shape[:2]
-    ncol = min(columns, len(tiles))
-    nrow = -(-len(tiles) // ncol)
-    sheet = np.full((nrow * (th + pad) + pad, ncol * (tw + pad) + pad, 3), 128, np.uint8)
-    for i, t in enumerate(tiles):
-        r, c = divmod(i, ncol)
-        y, x = pad + r * (th + pad), pad + c * (tw + pad)
-        sheet[y:y + t.shape[0], x:x + t.shape[1]] = t
-    path = Path(path)
-    Image.fromarray(sheet).save(path, format="PNG")
-    return path

@@ -1,8 +1,13 @@
-"""The dataset recipe (`data_manifest.yaml`): loading, overrides and validation into typed settings.
+"""The dataset recipe: loading, overrides and validation into typed settings, and the default recipe.
 
 Owns: the recipe's top-level keys and the rule that each stage's section is validated by
 that stage's own `Params` model. A bad key or value becomes one `RecipeError` line that
 names it (`stages.grasps.friction: Input should be a valid number (got 'high')`).
+
+The default recipe is the models' defaults, built in (a wheel carries no data file): no
+`--config` means every default. `recipe_yaml()` writes it out with each key's description as
+a comment; the repository's `data_manifest.yaml` is that text (a test keeps them equal), and
+`deformgrasp recipe --out FILE` writes it for editing.
 """
 from __future__ import annotations
 
@@ -13,8 +18,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
 
-DEFAULT_RECIPE = Path(__file__).resolve().parent.parent / "data_manifest.yaml"
-
+from ..stages import REGISTRY
 
 class RecipeError(ValueError):
     """A recipe problem, already phrased as one line for the user."""
@@ -25,9 +29,9 @@ class Strict(BaseModel):
 
 
 class Splits(Strict):
-    train: float = Field(0.8, ge=0, le=1)
-    val: float = Field(0.1, ge=0, le=1)
-    test: float = Field(0.1, ge=0, le=1)
+    train: float = Field(0.8, ge=0, le=1, description="share of objects in the train split")
+    val: float = Field(0.1, ge=0, le=1, description="share in the validation split")
+    test: float = Field(0.1, ge=0, le=1, description="share in the test split")
 
     @model_validator(mode="after")
     def _sums_to_one(self):
@@ -44,21 +48,21 @@ class RunSettings(Strict):
 
 
 def _stages_model():
-    from .stages import REGISTRY
-
     fields = {s.name: (s.params, Field(default_factory=s.params)) for s in REGISTRY}
     return create_model("StageParams", __config__=ConfigDict(extra="forbid", frozen=True), **fields)
 
 
 class _RecipeBase(Strict):
-    version: int = 1
-    name: str = "default"
-    seed: int = 0
-    source: str = "bundled"
-    categories: list[str] = Field(default_factory=list)
-    limit: int | None = Field(None, ge=1)
-    splits: Splits = Field(default_factory=Splits)
-    run: RunSettings = Field(default_factory=RunSettings)
+    version: int = Field(1, description="recipe format version")
+    name: str = Field("default", description="a name for the dataset")
+    seed: int = Field(0, description="every random choice is seeded from (seed, stage, object id)")
+    source: str = Field("bundled", description="bundled (pybullet_data's objects, no download), shapenet:PATH, "
+                        "dir:PATH or parametric[:COUNT]")
+    categories: list[str] = Field(default_factory=list, description="empty: all; names or ShapeNet synset ids, "
+                                  "e.g. [remote] or ['04074963']")
+    limit: int | None = Field(None, ge=1, description="take only the first N objects (by object_id)")
+    splits: Splits = Field(default_factory=Splits, description="train/val/test shares, fixed per object by a hash")
+    run: RunSettings = Field(default_factory=RunSettings, description="how work is cut and merged")
 
 
 _MODEL = None
@@ -104,19 +108,8 @@ def load_recipe(path: str | Path | None = None, overrides: list[str] | None = No
     A `--set` key that starts with a stage name is that stage's parameter
     (`grasps.friction=0.4`); any other key is top level (`seed=3`, `splits.train=0.7`).
     """
-    from .stages import REGISTRY
-
-    p = Path(path) if path else DEFAULT_RECIPE
-    origin = str(path) if path else "data_manifest.yaml"
-    if not p.is_file():
-        raise RecipeError(f"recipe file not found: {p}")
-    try:
-        data = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise RecipeError(f"{origin}: not valid YAML: {str(e).splitlines()[0]}") from None
-    if not isinstance(data, dict):
-        raise RecipeError(f"{origin}: the recipe must be a mapping of keys, got {type(data).__name__}")
-    data = copy.deepcopy(data)
+    origin = str(path) if path else "the default recipe"
+    data = _read(Path(path)) if path else {}
     names = {s.name for s in REGISTRY}
     for item in overrides or []:
         if "=" not in item:
@@ -132,5 +125,39 @@ def load_recipe(path: str | Path | None = None, overrides: list[str] | None = No
         raise RecipeError(_one_line(e, origin if not overrides else f"{origin} (with --set)")) from None
 
 
-def to_dict(recipe) -> dict:
-    return recipe.model_dump(mode="json")
+def _read(p: Path) -> dict:
+    if not p.is_file():
+        raise RecipeError(f"recipe file not found: {p}")
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise RecipeError(f"{p}: not valid YAML: {str(e).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise RecipeError(f"{p}: the recipe must be a mapping of keys, got {type(data).__name__}")
+    return copy.deepcopy(data)
+
+
+def recipe_yaml(recipe=None) -> str:
+    """The recipe (default: the built-in defaults) as YAML with each key's description as a comment."""
+    recipe = recipe if recipe is not None else recipe_model()()
+    lines = ["# deformgrasp recipe. Every key is validated; `deformgrasp run --set stage.key=value` overrides",
+             "# any of them. Units: metres, seconds. Written by `deformgrasp recipe --out FILE` from the",
+             "# stages' parameter models; with no --config a run uses exactly these defaults."]
+    docs = {s.name: s.doc for s in REGISTRY}
+    _emit(recipe, recipe.model_dump(mode="json"), 0, lines, docs)
+    return "\n".join(lines) + "\n"
+
+
+def _emit(model: BaseModel, data: dict, indent: int, lines: list[str], docs: dict[str, str]) -> None:
+    pad = " " * indent
+    for name, info in type(model).model_fields.items():
+        value = getattr(model, name)
+        about = info.description or docs.get(name, "")
+        comment = f"  # {about}" if about else ""
+        if isinstance(value, BaseModel):
+            lines.append(f"{pad}{name}:{comment}")
+            _emit(value, data[name], indent + 2, lines, docs)
+        else:
+            flow = yaml.safe_dump(data[name], default_flow_style=True, width=10**6).strip()
+            flow = flow[:-3].strip() if flow.endswith("...") else flow  # a bare scalar's document end
+            lines.append(f"{pad}{name}: {flow}{comment}")

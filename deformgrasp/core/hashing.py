@@ -1,4 +1,4 @@
-"""Stable hashes: per-object seeds, shard assignment, splits and parameter hashes.
+"""Stable hashes: per-object seeds (the one seeding rule), shard assignment, splits and parameter hashes.
 
 Everything here depends only on its arguments (never on order, process or machine), which
 is what makes a sharded, multi-worker or Dask run equal a single-process one.

@@ -4,7 +4,7 @@ Why not trimesh for OBJ: trimesh parses face lines in Python; a file that mixes 
 quads (the bundled mug) takes its per-line fallback, 6 ms for 456 faces, and the duck's 4212
 faces take 10 ms. tinyobjloader takes 0.6 and 3.5 ms. A 137 px view renders in ~1 ms, so at 24
 views the parse alone was 4-25% of the render time, the largest per-object cost of the stage.
-Other formats, and any OBJ this parser rejects, still go through trimesh (render_visual).
+Other formats, and any OBJ this parser rejects, still go through trimesh (meshio.visual).
 
 What the trimesh path did and this keeps:
 - one part per material; faces without a material get the plain default colour;
@@ -13,8 +13,8 @@ What the trimesh path did and this keeps:
 - normals from the file, else face normals summed per position (trimesh weights them by angle,
   this by area, the common cheaper choice; summed over the whole mesh, so they do not break at
   UV seams or material borders);
-- material and texture files are read only through render_visual.read_beside (inside the
-  source root, same warnings); textures decoded by PIL and checked the same way.
+- material and texture files are read only through materials.read_beside (inside the
+  source root, same warnings); textures decoded and coloured by the same rules (materials).
 Polygons are triangulated by tinyobjloader: as trimesh's fan for convex ones; a concave cap
 (aliengo's calf.obj has a 30- and a 40-gon) no longer gets overlapping fan triangles.
 
@@ -28,6 +28,9 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
+from .materials import decode_texture, drawn_rgba
+from .parts import DEFAULT_RGBA, VisualPart
 
 
 def _decode(data: bytes) -> str:
@@ -67,14 +70,12 @@ def load_obj_parts(path: Path, root: Path, scale: float, offset: np.ndarray, war
     cannot parse it (the caller then uses trimesh).
 
     read : read(name) -> bytes of a file named relative to the model folder, raising
-           FileNotFoundError (after warning) for missing or refused files (render_visual.read_beside).
+           FileNotFoundError (after warning) for missing or refused files (materials.read_beside).
     """
     try:
         import tinyobjloader
     except ImportError:
         return None
-    from .render_visual import DEFAULT_RGBA, VisualPart
-
     text = _decode(path.read_bytes())
     low = text.lower()
     if "nan" in low or "inf" in low:
@@ -168,7 +169,7 @@ def load_obj_parts(path: Path, root: Path, scale: float, offset: np.ndarray, war
 
 
 def _material(mat, images: dict, read, warn) -> tuple[object | None, tuple]:
-    """(texture image or None, rgba) of a tinyobjloader material (see render_visual._material)."""
+    """(texture image or None, rgba) of a tinyobjloader material; images caches decoded textures by name."""
     kd = [float(c) for c in mat.diffuse]
     alpha = float(mat.dissolve)
     rgba = (kd[0], kd[1], kd[2], alpha if 0 < alpha <= 1 else 1.0)
@@ -176,22 +177,9 @@ def _material(mat, images: dict, read, warn) -> tuple[object | None, tuple]:
     if not name:
         return None, rgba
     if name not in images:
-        images[name] = _texture(name, read, warn)
+        try:
+            images[name] = decode_texture(read(name), warn)
+        except Exception:  # missing, refused or unreadable: read() has said which
+            images[name] = None
     img = images[name]
-    return img, ((1.0, 1.0, 1.0, rgba[3]) if img is not None else rgba)
-
-
-def _texture(name: str, read, warn):
-    import io
-
-    from PIL import Image
-
-    try:
-        data = read(name)
-    except Exception:  # missing, refused or unreadable: read() has said which
-        return None
-    try:
-        return Image.open(io.BytesIO(data)).convert("RGB")  # the whole decode: a corrupt file fails here
-    except Exception as e:
-        warn(f"texture image unreadable ({type(e).__name__}): rendered without it")
-        return None
+    return img, drawn_rgba(rgba, img is not None)

@@ -1,0 +1,70 @@
+"""The grasp-transfer commands: `train`, `transfer`, `evaluate` (they need the train extra: torch).
+
+`deformgrasp.train` imports torch only when one of these runs, so the other commands work
+without it, and a missing torch is one line saying what to install.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import pyarrow.parquet as pq
+import typer
+import yaml
+
+from .. import train as T
+from .console import app, fail, out_console
+
+
+def _call(fn_name: str, *args, **kw):
+    try:
+        return getattr(T, fn_name)(*args, **kw)
+    except (T.TorchMissing, FileNotFoundError) as e:
+        fail(str(e))
+
+
+@app.command()
+def train(dataset: Path = typer.Argument(Path("dataset"), help="a deformgrasp output folder"),
+          out: Path = typer.Argument(Path("runs/transfer"), help="folder for the checkpoint"),
+          config: Optional[Path] = typer.Option(None, "--config", help="training config YAML (defaults in "
+                                                "deformgrasp/train/config.py)")):
+    """Train template retrieval and DeformNet on a dataset's renders, voxels and points (needs the train extra:
+    pip install deformgrasp\\[train])."""
+    ckpt = _call("train", dataset, out, str(config) if config else None)
+    out_console.print(f"checkpoint: {ckpt}")
+
+
+@app.command()
+def transfer(checkpoint: Path = typer.Argument(..., help="checkpoint written by `deformgrasp train`"),
+             dataset: Path = typer.Argument(Path("dataset"), help="the dataset with the templates"),
+             query: str = typer.Argument(..., help="an object id of the dataset, or an image file"),
+             save: Optional[Path] = typer.Option(None, "--save", help="write the transferred grasps as Parquet")):
+    """Transfer a retrieved template's grasps onto a novel object (an object id or an image)."""
+    table = _call("transfer", checkpoint, dataset, query)
+    if save:
+        pq.write_table(table, save)
+        out_console.print(f"wrote {table.num_rows} grasps to {save}")
+    else:
+        out_console.print(table.to_pandas().head(20).to_string())
+
+
+@app.command()
+def evaluate(checkpoint: Path = typer.Argument(..., help="checkpoint written by `deformgrasp train`"),
+             dataset: Path = typer.Argument(Path("dataset"), help="the dataset (its test split is used)"),
+             out: Path = typer.Argument(Path("runs/evaluate"), help="folder for results.md, results.parquet, plots"),
+             set_: Optional[List[str]] = typer.Option(None, "--set", help="KEY=VALUE (YAML value) replacing a "
+                                                      "test-time setting of the checkpoint's config, e.g. "
+                                                      "--set silhouette_refine=false; repeatable")):
+    """Table 1 of the paper on the test split: generated vs deformed vs rigid-only grasps, and semantic retention."""
+    overrides = {}
+    for kv in set_ or []:
+        if "=" not in kv:
+            fail(f"--set wants KEY=VALUE, got {kv!r}")
+        k, v = kv.split("=", 1)
+        overrides[k.strip()] = yaml.safe_load(v)
+    try:
+        res = _call("evaluate", checkpoint, dataset, out, overrides=overrides or None)
+    except ValueError as e:
+        fail(str(e))
+    md = Path(out) / "results.md"
+    out_console.print(md.read_text() if md.is_file() else res, highlight=False)
