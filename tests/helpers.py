@@ -3,7 +3,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pyarrow.parquet as pq
 
 
@@ -26,13 +25,6 @@ def assert_same_tables(a: Path, b: Path, tables: list[str] | None = None) -> Non
         assert n in ta and n in tb, f"table {n} missing in one folder: {sorted(ta)} vs {sorted(tb)}"
         assert ta[n].num_rows == tb[n].num_rows, f"{n}: {ta[n].num_rows} vs {tb[n].num_rows} rows"
         assert ta[n].equals(tb[n]), f"{n}: rows differ"
-
-
-def write_box_obj(path: Path, size=(1.0, 2.0, 3.0)) -> None:
-    import trimesh
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    trimesh.creation.box(extents=size).export(path)
 
 
 def make_mesh_folder(root: Path, n: int = 6) -> Path:
@@ -67,5 +59,13 @@ def shapenet_layout(root: Path) -> Path:
     return root
 
 
-def rng_floats(seed: int, n: int) -> np.ndarray:
-    return np.random.default_rng(seed).random(n)
+FAULTS = Path(__file__).parent / "faults"
+
+
+def fault_env(**variables: str) -> dict:
+    """Environment variables for a child process that loads tests/faults/sitecustomize.py (the
+    crash-injection hooks) with the given DEFORMGRASP_TEST_* settings."""
+    import os
+
+    path = os.pathsep.join(p for p in (str(FAULTS), os.environ.get("PYTHONPATH", "")) if p)
+    return {"PYTHONPATH": path, **variables}

@@ -10,6 +10,7 @@ from deformgrasp.geometry.urdf import hulls_of, write_urdf
 from deformgrasp.stages import BadInput, run_one
 from deformgrasp.stages import collision as collision_stage
 
+from helpers import fault_env
 from test_geometry_tables import centred, meshes_table, random_urdf
 
 # Small CoACD settings keep each run around a second on a shared core.
@@ -61,10 +62,11 @@ def test_coacd_timeout_is_an_error_not_a_hang(annulus):
 
 def test_coacd_crash_is_an_error_with_the_signal(annulus, monkeypatch):
     # the child really dies by SIGABRT, as CoACD's failed assertions do
-    monkeypatch.setenv(convex.ABORT_ENV, "1")
+    for k, v in fault_env(DEFORMGRASP_TEST_COACD_ABORT="1").items():
+        monkeypatch.setenv(k, v)
     with pytest.raises(BadInput, match=r"CoACD crashed \(exit code -6 / SIGABRT\)"):
         run("annulus", annulus)
-    monkeypatch.delenv(convex.ABORT_ENV)
+    monkeypatch.delenv("DEFORMGRASP_TEST_COACD_ABORT")
     assert run("annulus", trimesh.creation.box((0.05, 0.05, 0.05)))[0]["num_hulls"] == 1
 
 

@@ -22,7 +22,7 @@ from deformgrasp.pipeline.job import Selection
 from deformgrasp.pipeline.validate import validate
 from deformgrasp.app.recipe import RecipeError, load_recipe
 
-from helpers import assert_same_tables, make_mesh_folder, read_tables, shapenet_layout
+from helpers import assert_same_tables, fault_env, make_mesh_folder, read_tables, shapenet_layout
 
 CLI = [sys.executable, "-m", "deformgrasp.app.cli"]
 
@@ -168,7 +168,7 @@ def test_worker_crash_costs_one_error_row(tmp_path):
 
     victim = candidates(resolve(f"dir:{src}"))[2]["object_id"]
     p = cli("run", "--out", str(out), "--source", f"dir:{src}", "--stages", "ingest", "--workers", "2",
-            "--chunk-size", "2", env={"DEFORMGRASP_CRASH_ON": f"ingest:{victim}"})
+            "--chunk-size", "2", env=fault_env(DEFORMGRASP_TEST_CRASH_ON=f"ingest:{victim}"))
     assert "finalized" in p.stderr
     tables = read_tables(out)
     errs = {r["object_id"]: r for r in tables["errors"].to_pylist()}

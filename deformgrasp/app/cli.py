@@ -7,10 +7,12 @@ The commands live in modules by what they are about; importing them registers th
 from __future__ import annotations
 
 # Imported for their effect, in the order `deformgrasp --help` lists the commands.
-from . import run_commands  # noqa: F401,I001
-from . import folder_commands  # noqa: F401
-from . import inspect_commands  # noqa: F401
-from . import train_commands  # noqa: F401
+from . import (
+    folder_commands,  # noqa: F401
+    inspect_commands,  # noqa: F401
+    run_commands,  # noqa: F401,I001
+    train_commands,  # noqa: F401
+)
 from .console import app
 
 __all__ = ["app", "main"]

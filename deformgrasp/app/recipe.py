@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
 from ..stages import REGISTRY
 
+
 class RecipeError(ValueError):
     """A recipe problem, already phrased as one line for the user."""
 

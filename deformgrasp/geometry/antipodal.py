@@ -34,7 +34,6 @@ import numpy as np
 from .grasp_quality import contact_angles, force_closure
 from .raycast import RayCaster, contacts_along_axis
 
-
 _AREA_CDF: "weakref.WeakKeyDictionary[RayCaster, np.ndarray]" = weakref.WeakKeyDictionary()
 
 

@@ -21,17 +21,18 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
 
 # Set (to anything) in the child's environment to make it abort() before running CoACD:
 # lets tests exercise real process death without a mesh that crashes CoACD.
-ABORT_ENV = "DEFORMGRASP_COACD_TEST_ABORT"
 
 
 class CoacdFailed(RuntimeError):
@@ -57,7 +58,6 @@ class _Child:
 
     def request(self, src: Path, dst: Path, timeout_s: float) -> None:
         """Ask for one decomposition; raises CoacdFailed (the child is then gone) on a crash or timeout."""
-        import select
 
         start = self.err.seek(0, os.SEEK_END)
         try:
@@ -97,8 +97,6 @@ _CHILDREN: dict = {}  # (pid, thread id, child environment) -> _Child
 
 
 def _child_for(env: dict) -> _Child:
-    import threading
-
     key = (os.getpid(), threading.get_ident(), tuple(sorted(env.items())))
     child = _CHILDREN.get(key)
     if child is None or not child.alive():
@@ -213,8 +211,6 @@ def _serve() -> None:
 
     coacd.set_log_level("error")  # CoACD logs every iteration at 'info'
     for line in sys.stdin:
-        if os.environ.get(ABORT_ENV):
-            os.abort()
         src, dst = line.rstrip("\n").split("\t")
         try:
             _decompose_file(src, dst)

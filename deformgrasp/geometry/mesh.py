@@ -20,8 +20,3 @@ def mesh_from_row(row: dict):
 def source_to_object(points: np.ndarray, scale: float, offset: np.ndarray) -> np.ndarray:
     """points : (n, 3) in source units -> (n, 3) in the object frame (metres)."""
     return np.asarray(points, dtype=np.float64) * float(scale) + np.asarray(offset, dtype=np.float64)
-
-
-def object_to_source(points: np.ndarray, scale: float, offset: np.ndarray) -> np.ndarray:
-    """points : (n, 3) in the object frame (metres) -> (n, 3) in source units."""
-    return (np.asarray(points, dtype=np.float64) - np.asarray(offset, dtype=np.float64)) / float(scale)

@@ -7,6 +7,7 @@ flood fill (`watertight`) or of distances (`surface_distance`).
 """
 from __future__ import annotations
 
+import manifold3d
 import numpy as np
 
 
@@ -24,7 +25,6 @@ def check_volume(vertices: np.ndarray, faces: np.ndarray) -> list[str]:
     A valid solid is trimesh `is_volume` (watertight, consistently wound, positive volume)
     and accepted by manifold3d (status NoError and not empty).
     """
-    import manifold3d
     import trimesh
 
     v = np.asarray(vertices, dtype=np.float64)
@@ -52,7 +52,6 @@ def check_volume(vertices: np.ndarray, faces: np.ndarray) -> list[str]:
 
 def manifold_or_none(v: np.ndarray, f: np.ndarray):
     """The cheap check for big intermediate meshes: manifold3d accepts it; returns it or None."""
-    import manifold3d
 
     man = manifold3d.Manifold(manifold3d.Mesh(vert_properties=np.asarray(v, np.float32),
                                               tri_verts=np.asarray(f, np.uint32)))

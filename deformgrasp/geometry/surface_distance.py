@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 
 
-
 def sample_lattice(triangles: np.ndarray, spacing: float):
     """Deterministic surface samples no farther than 0.58 * spacing from any surface point.
 

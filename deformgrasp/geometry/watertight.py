@@ -32,12 +32,18 @@ the distance band is O(surface cells x triangles per voxel), marching cubes and 
 are O(grid), decimation O(marching-cubes faces).
 """
 from __future__ import annotations
-from __future__ import annotations
 
+import manifold3d
 import numpy as np
 
 from .solid import MeshInputError, check_volume, clean_mesh, manifold_or_none
-from .surface_distance import SurfaceDistance, VoxelTriangles, closest_points, node_grid, surface_distance
+from .surface_distance import (
+    SurfaceDistance,
+    VoxelTriangles,
+    closest_points,
+    node_grid,
+    surface_distance,
+)
 
 __all__ = ["MeshInputError", "check_volume", "clean_mesh", "make_watertight", "surface_fidelity", "decimate",
            "offset_surface", "project_back"]
@@ -267,7 +273,6 @@ def _volume(v, f) -> float:
 
 def _as_closed(mesh):
     """(vertices, faces, method) when the cleaned input already is a solid, else None."""
-    import manifold3d
     import trimesh
 
     if not mesh.is_watertight:

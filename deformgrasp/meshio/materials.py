@@ -12,6 +12,8 @@ import io
 from pathlib import Path
 from typing import Callable
 
+from PIL import Image
+
 
 def _inside(path: Path, root: Path) -> bool:
     try:
@@ -23,7 +25,6 @@ def _inside(path: Path, root: Path) -> bool:
 
 def _check_image(data: bytes, name: str, warn) -> None:
     """trimesh swallows image errors silently; open the header here so the problem is recorded."""
-    from PIL import Image
 
     try:
         Image.open(io.BytesIO(data))
@@ -81,7 +82,6 @@ def rgb_texture(image, warn: Callable[[str], None]):
 
 def decode_texture(data: bytes, warn: Callable[[str], None]):
     """Texture file bytes (already checked by read_beside) as an RGB PIL image, or None."""
-    from PIL import Image
 
     try:
         return rgb_texture(Image.open(io.BytesIO(data)), warn)

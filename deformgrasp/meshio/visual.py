@@ -22,6 +22,7 @@ from . import obj as obj_reader
 from .materials import drawn_rgba, read_beside, rgb_texture, safe_resolver
 from .parts import DEFAULT_RGBA, MAX_SHAPE_INDICES, MAX_SHAPE_VERTICES, VisualPart, split_part
 
+
 def load_visual(path: Path, root: Path, scale: float, offset: np.ndarray, warn: Callable[[str], None],
                 textures: bool = True, max_vertices: int = MAX_SHAPE_VERTICES,
                 max_indices: int = MAX_SHAPE_INDICES) -> list[VisualPart]:

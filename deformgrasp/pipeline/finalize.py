@@ -20,11 +20,12 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as pads
+import pyarrow.parquet as pq
 import yaml
 
-from .. import __version__
-from ..schemas import get as get_schema
+from ..core.version import __version__, git_revision
 from ..core.hashing import digest, file_sha256
+from ..schemas import get as get_schema
 from .job import Job
 from .plan import StagePlan
 from .store import Store, atomic_write_parquet, atomic_write_text, part_name
@@ -226,6 +227,7 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
 
     manifest = {
         "deformgrasp_version": __version__,
+        "git_revision": git_revision(),
         "finalized_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "source": {"spec": job.source_spec, "root": str(job.source_root) if job.source_root else None},
         "seeds": {"recipe_seed": job.seed,
@@ -251,7 +253,6 @@ def _selection(store: Store) -> dict | None:
 def _describe(parts: list[Path], table: str, param_hash: str | None, previous: dict | None = None) -> dict:
     """Files, rows and sha256 of a table. A file older than the last manifest with the
     same path and size keeps its recorded sha256, so a rerun does not rehash gigabytes."""
-    import pyarrow.parquet as pq
 
     known = {f["path"]: f for f in (previous or {}).get("files", [])}
     files = []

@@ -18,6 +18,7 @@ different rows, and a redone chunk replaces its earlier copy.
 """
 from __future__ import annotations
 
+import io
 import json
 import os
 import socket
@@ -29,9 +30,8 @@ import pyarrow as pa
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 
-from ..schemas.table import PRECOMPRESSED_KEY  # a field-metadata flag: no knowledge of any table
-
 from ..core.hashing import digest
+from ..schemas.table import PRECOMPRESSED_KEY  # a field-metadata flag: no knowledge of any table
 
 STATE = ".deformgrasp"
 
@@ -66,8 +66,6 @@ def parquet_compression(schema: pa.Schema, codec: str = "zstd"):
         return codec
     key = schema.to_string(show_field_metadata=False) + "|" + ",".join(sorted(marked)) + "|" + codec
     if key not in _CODEC_CACHE:
-        import io
-
         buf = io.BytesIO()  # the leaf paths as the writer names them, from an empty file
         pq.write_table(schema.empty_table(), buf)
         leaves = pq.ParquetFile(io.BytesIO(buf.getvalue())).schema

@@ -12,8 +12,8 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import yaml
 
-from ..schemas import TABLES
 from ..core.hashing import file_sha256
+from ..schemas import TABLES
 from .store import Store
 
 

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from .. import __version__
+from ..core.version import __version__
 from ..core.hashing import object_seed
 from ..schemas import errors as errors_schema
 from ..schemas import get as get_schema
@@ -193,8 +193,6 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
             marker = _marker(store, stage.name, oid)
             marker.touch()
             err = None
-            if os.environ.get("DEFORMGRASP_CRASH_ON") == f"{stage.name}:{oid}":
-                os.abort()  # fault injection for the crash-recovery tests: a real native abort
             try:
                 seed = object_seed(task.seed, stage.name, oid)
                 with tempfile.TemporaryDirectory(prefix="dg-") as scratch:

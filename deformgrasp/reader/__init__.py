@@ -52,7 +52,6 @@ class DeformgraspDataset:
 
     def rows(self, table: str, object_id: str, columns=None) -> list[dict]:
         """One object's rows as dicts, array columns as numpy in their documented shapes."""
-        from ..schemas.rows import table_to_rows
 
         return table_to_rows(self.to_table(table, columns=columns, filter=pads.field("object_id") == object_id))
 

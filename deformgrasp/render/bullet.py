@@ -27,11 +27,16 @@ from __future__ import annotations
 
 import glob
 import os
+import pkgutil
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 from ..geometry import camera
+from ..meshio.parts import VisualPart
 
 PIXEL_SHIFT = {"tiny": (0.5, -0.5), "egl": (0.0, 0.0)}
 # What each renderer leaves where nothing was drawn (measured; tests check it). Where it is the
@@ -57,7 +62,6 @@ def _egl_devices() -> bool:
 def _try_egl(p, cid: int, need_device: bool) -> bool:
     """Load the EGL plugin and check that it really renders; unload it again if not.
     need_device: only on a GPU node (auto), not on software EGL."""
-    import pkgutil
 
     if os.environ.get("DEFORMGRASP_EGL", "") == "0" or (need_device and not _egl_devices()):
         return False
@@ -143,7 +147,6 @@ def texture_files(parts: list[VisualPart], folder: Path) -> dict[int, str]:
 
 def load_texture(p, cid: int, image) -> int:
     """pybullet texture id of a PIL image (pybullet loads textures from files only)."""
-    import tempfile
 
     for folder in (_ram_dir(), None):
         fd, path = tempfile.mkstemp(prefix="deformgrasp-tex-", suffix=".bmp", dir=folder)
@@ -173,7 +176,6 @@ def _egl_visual_shape(p, cid: int, part, uvs: np.ndarray) -> int:
     arrays (pybullet 3.2.x crashes in createMultiBody after 'issue extracting mesh from COLLADA/STL
     file'), so each part goes through a temporary OBJ in RAM, with a unique name because pybullet
     caches meshes by file name."""
-    import tempfile
 
     for folder in (_ram_dir(), None):
         fd, path = tempfile.mkstemp(prefix="deformgrasp-part-", suffix=".obj", dir=folder)
@@ -205,8 +207,6 @@ class Scene:
         textures = {k: p.loadTexture(f, physicsClientId=self.cid) for k, f in (texture_files or {}).items()}
         texels = 0
         if texture_files is not None:
-            from PIL import Image
-
             texels = sum(int(np.prod(Image.open(f).size)) for f in texture_files.values())  # headers only
         else:
             for part in parts:

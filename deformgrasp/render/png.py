@@ -19,12 +19,11 @@ import functools
 import io
 import struct
 import zlib
-
-from isal import isal_zlib
 from typing import NamedTuple
 
 import numpy as np
-
+from isal import isal_zlib
+from PIL import Image
 
 DEPTH_UNIT_M = 1e-4
 PNG_LEVEL = 1
@@ -183,7 +182,6 @@ def depth_to_png(depth_m: np.ndarray, valid: np.ndarray) -> tuple[bytes, bool]:
 
 def decode_png(b: bytes) -> np.ndarray:
     """PNG bytes -> array: (H, W, 3) uint8, (H, W) uint8, (H, W) uint16 for 16-bit, (H, W) bool for 1-bit."""
-    from PIL import Image
 
     img = Image.open(io.BytesIO(b))
     if img.mode in ("I;16", "I;16B", "I"):

@@ -100,13 +100,6 @@ def to_numpy(arr: pa.Array | pa.ChunkedArray) -> list[np.ndarray] | np.ndarray:
             for a, b in zip(offsets[:-1], offsets[1:])]
 
 
-def row_array(table: pa.Table, column: str, i: int) -> np.ndarray:
-    """One row of an array column as numpy, with its documented shape."""
-    col = table.column(column).slice(i, 1)
-    out = to_numpy(col)
-    return out[0]
-
-
 # Short names used across the table modules.
 f32 = pa.float32()
 f64 = pa.float64()

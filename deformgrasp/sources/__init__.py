@@ -6,44 +6,21 @@ the ingest stage does that per object, so one bad file costs one errors row.
 """
 from __future__ import annotations
 
-import re
-from dataclasses import dataclass
 from pathlib import Path
 
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
+from . import bundled, directory, parametric, shapenet
+from .base import MESH_SUFFIXES, Source, SourceError, slug
 
-
-class SourceError(ValueError):
-    """The source spec or folder is unusable; the message names it."""
-
-
-@dataclass(frozen=True)
-class Source:
-    kind: str  # bundled | shapenet | dir
-    root: Path
-
-    @property
-    def spec(self) -> str:
-        return "bundled" if self.kind == "bundled" else f"{self.kind}:{self.root}"
-
-
-def slug(text: str) -> str:
-    """A file-name-safe form of a relative path: '/' becomes '-', anything odd becomes '_'."""
-    s = re.sub(r"[^A-Za-z0-9_.-]+", "_", text.replace("\\", "/").replace("/", "-"))
-    return s.strip("-_.") or "object"
+__all__ = ["MESH_SUFFIXES", "Source", "SourceError", "slug", "resolve", "candidates", "canonical_categories",
+           "select_categories"]
 
 
 def resolve(spec: str) -> Source:
     """`bundled`, `shapenet:PATH`, `dir:PATH`, or a plain PATH (ShapeNet if it looks like one)."""
-    from . import shapenet
-
     if spec == "bundled":
-        from .bundled import data_root
-
-        return Source("bundled", data_root())
+        return Source("bundled", bundled.data_root())
     kind, _, rest = spec.partition(":")
     if kind == "parametric":  # generated families with part labels, cached on first use
-        from . import parametric
 
         try:
             return Source("parametric", parametric.ensure(rest))
@@ -63,8 +40,6 @@ def resolve(spec: str) -> Source:
 
 
 def candidates(source: Source) -> list[dict]:
-    from . import bundled, directory, parametric, shapenet
-
     lister = {"bundled": bundled.candidates, "shapenet": shapenet.candidates, "dir": directory.candidates,
               "parametric": parametric.candidates}[source.kind]
     found = lister(source.root)

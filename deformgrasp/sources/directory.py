@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..core.hashing import digest
-from . import MESH_SUFFIXES, slug
+from .base import MESH_SUFFIXES, slug
 
 
 def candidates(root: Path) -> list[dict]:

@@ -2,7 +2,6 @@
 
 Owns: building watertight, part-labelled meshes of four graspable families from a seed,
 and writing them once to a cache folder the ingest stage reads like any folder source:
-
     <root>/<family>/<family>-0001.obj        the mesh (metres, no normals or UVs)
     <root>/<family>/<family>-0001.parts.npy  (F,) int8 part index of each face, in file order
     <root>/<family>/parts.json               {"names": [...]} the family's part names
@@ -35,6 +34,10 @@ import os
 import shutil
 from pathlib import Path
 
+# Segment counts are passed by position everywhere below: manifold3d 3.x names the argument
+# `circular_segments`, 4.x `quality` (an int there is still a segment count), and a keyword
+# works on only one of them.
+import manifold3d as M
 import numpy as np
 
 VERSION = 2
@@ -50,18 +53,8 @@ SEGMENTS = 40  # circle segments of round parts
 
 # ---------------------------------------------------------------- building blocks
 
-def _m3d():
-    # Segment counts are passed by position everywhere below: manifold3d 3.x names the argument
-    # `circular_segments`, 4.x `quality` (an int there is still a segment count), and a keyword
-    # works on only one of them.
-    import manifold3d
-
-    return manifold3d
-
-
 def _rounded_rect(w: float, h: float, r: float):
     """CrossSection: a w x h rectangle centred at 0 with corner radius r."""
-    M = _m3d()
     r = min(r, 0.49 * min(w, h))
     core = M.CrossSection.square((w - 2 * r, h - 2 * r), center=True)
     return core.offset(r, M.JoinType.Round, 2.0, SEGMENTS)
@@ -71,7 +64,6 @@ def _labelled_union(parts: list, labels: list[int]) -> tuple[np.ndarray, np.ndar
     """Union manifolds; return vertices (V,3) float64, faces (F,3) int64, face labels (F,) int8."""
     originals = [p.as_original() for p in parts]
     ids = {p.original_id(): lab for p, lab in zip(originals, labels)}
-    M = _m3d()
     solid = M.Manifold.batch_boolean(originals, M.OpType.Add)
     mesh = solid.to_mesh()
     verts = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
@@ -88,7 +80,6 @@ def _labelled_union(parts: list, labels: list[int]) -> tuple[np.ndarray, np.ndar
 
 def mug(rng: np.random.Generator):
     """Revolved cup with a bottom, plus a half-ring handle on +x. Parts: body 0, handle 1."""
-    M = _m3d()
     H = rng.uniform(0.07, 0.13)  # height and radius independent: squat cups to tall, narrow mugs
     Rb = rng.uniform(0.025, 0.042)  # outer radius at the bottom
     Rt = Rb * rng.uniform(0.8, 1.3)  # and at the rim (tapered either way)
@@ -120,7 +111,6 @@ def mug(rng: np.random.Generator):
 
 def remote(rng: np.random.Generator):
     """Flat, slightly tapered rounded slab with a grid of buttons on top. Parts: body 0, buttons 1."""
-    M = _m3d()
     L = rng.uniform(0.12, 0.24)  # length, width and thickness independent
     W = rng.uniform(0.035, 0.062)  # the wider ones do not fit the 0.05 m opening across
     W2 = W * rng.uniform(0.6, 1.0)  # width at the +x end
@@ -151,7 +141,6 @@ def remote(rng: np.random.Generator):
 
 def knife(rng: np.random.Generator):
     """Thin blade (straight spine, curved edge, pointed tip) and a rounded handle. Parts: blade 0, handle 1."""
-    M = _m3d()
     total = rng.uniform(0.17, 0.32)
     Lh = total * rng.uniform(0.3, 0.55)  # the handle/blade split moves along the knife
     Lb = total - Lh
@@ -177,7 +166,6 @@ def knife(rng: np.random.Generator):
 
 def hammer(rng: np.random.Generator):
     """Tapered elliptic handle along x with a box or round head across it along z. Parts: head 0, handle 1."""
-    M = _m3d()
     Lh = rng.uniform(0.22, 0.38)
     a = rng.uniform(0.022, 0.036)  # handle width (z) at the grip end
     b = a * rng.uniform(0.55, 0.85)  # handle thickness (y)

@@ -1,8 +1,8 @@
 """The stage registry: the run order of every stage. A new stage is one module plus one line here."""
 from __future__ import annotations
 
-from .base import BadInput, ObjectInput, Params, Stage, run_one
 from . import collision, grasp_parts, grasps, ingest, parts, points, render, voxels, watertight
+from .base import BadInput, ObjectInput, Params, Stage, run_one
 
 REGISTRY: list[Stage] = [
     ingest.STAGE,

@@ -11,6 +11,7 @@ dataset's train split); transfer and evaluate warn when the dataset's manifest d
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -18,8 +19,28 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 
+from ..core.hashing import object_seed
+from ..schemas import arrow as A
 from . import require_torch
+from .config import load_config
+from .data import (
+    DEFAULT_FOV_DEG,
+    _decode_resize,
+    absolute_view_features,
+    grasp_settings,
+    load,
+    manifest_sha256,
+    mask_from_rgb,
+    object_silhouettes,
+    silhouette_features,
+    view_camera_mask,
+)
+from .deformnet import build_model, shape_distances, train_deformnet
+from .evaluation import evaluate_objects
+from .grasp_transfer import deform, deformed_axes, ffd_np, template_grasps, transfer_grasps
+from .retrieval import RetrievalNet, TemplateIndex, embed, object_views, train_embedding
 
 torch = require_torch()
 log = logging.getLogger("deformgrasp.train")
@@ -31,11 +52,6 @@ def _say(msg: str) -> None:
 
 
 def train(dataset_dir, out_dir, config=None, log_fn=_say) -> Path:
-    from .config import load_config
-    from .data import load, manifest_sha256
-    from .deformnet import shape_distances, train_deformnet
-    from .retrieval import TemplateIndex, embed, object_views, train_embedding
-
     cfg = load_config(config)
     torch.manual_seed(cfg.seed)
     out = Path(out_dir)
@@ -84,10 +100,6 @@ def train(dataset_dir, out_dir, config=None, log_fn=_say) -> Path:
 
 def load_checkpoint(checkpoint, dataset_dir=None):
     """(models dict, cfg, ckpt) on the config's device; warns when dataset_dir's manifest is not the training one."""
-    from .config import load_config
-    from .data import manifest_sha256
-    from .deformnet import build_model
-    from .retrieval import RetrievalNet
 
     ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
     cfg = load_config(ckpt["config"])
@@ -102,8 +114,6 @@ def load_checkpoint(checkpoint, dataset_dir=None):
 
 
 def _templates(dataset_dir, cfg, ckpt):
-    from .data import load
-
     objs = load(dataset_dir, cfg.image_size, max_views=cfg.max_views)
     missing = [i for i in ckpt["template_ids"] if i not in objs]
     if missing:
@@ -113,14 +123,6 @@ def _templates(dataset_dir, cfg, ckpt):
 
 def transfer(checkpoint, dataset_dir, query):
     """Transferred grasps for `query` (an object id of dataset_dir, or an image file) as a pyarrow Table."""
-    import pyarrow as pa
-
-    from ..core.hashing import object_seed
-    from ..schemas import arrow as A
-    from .data import (DEFAULT_FOV_DEG, _decode_resize, absolute_view_features, grasp_settings, mask_from_rgb,
-                       object_silhouettes, silhouette_features)
-    from .retrieval import TemplateIndex, embed
-    from .grasp_transfer import deform, transfer_grasps
 
     models, cfg, ckpt = load_checkpoint(checkpoint, dataset_dir)
     objs, templates = _templates(dataset_dir, cfg, ckpt)
@@ -144,7 +146,6 @@ def transfer(checkpoint, dataset_dir, query):
     q = embed(models["retrieval"], image[None], dev, absolute_view_features(camera, sil)[None])[0]
     sid = index.pick(q, cfg.k, cfg.pick, seed_key=qid, exclude=qid)
     S = templates[sid]
-    from .data import view_camera_mask
 
     offsets, box = deform(models["deformnet"], S, image, camera, cfg, sil,
                           view_camera_mask(target, v) if target is not None else None)
@@ -154,8 +155,6 @@ def transfer(checkpoint, dataset_dir, query):
         tr = transfer_grasps(S, target.vertices, target.faces, offsets, box, grasp_settings(dataset_dir),
                              cfg.max_template_grasps, rng, parts, cfg.transfer_axis)
     else:
-        from .grasp_transfer import deformed_axes, ffd_np, template_grasps
-
         idx = template_grasps(S, cfg.max_template_grasps)
         ca = ffd_np(np.asarray(S.grasps["contact_a"])[idx], offsets, box)
         cb = ffd_np(np.asarray(S.grasps["contact_b"])[idx], offsets, box)
@@ -185,10 +184,6 @@ EVAL_OVERRIDES = ("k", "pick", "max_template_grasps", "eval_view", "eval_points"
 def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | None = None) -> dict:
     """overrides : test-time settings replacing the checkpoint's (keys of EVAL_OVERRIDES), e.g.
     {"silhouette_refine": False} for the figures without silhouette refinement."""
-    import dataclasses
-
-    from .data import grasp_settings
-    from .evaluation import evaluate_objects
 
     models, cfg, ckpt = load_checkpoint(checkpoint, dataset_dir)
     bad = sorted(set(overrides or {}) - set(EVAL_OVERRIDES))

@@ -7,6 +7,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+import yaml
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -73,8 +75,6 @@ def load_config(config=None) -> TrainConfig:
     if isinstance(config, TrainConfig):
         return config
     if isinstance(config, (str, Path)):
-        import yaml
-
         config = yaml.safe_load(Path(config).read_text()) or {}
         config = config.get("train", config)
     known = {f.name for f in fields(TrainConfig)}

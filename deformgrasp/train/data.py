@@ -9,10 +9,18 @@ code runs. Frames: everything stays in each object's own object frame (metres).
 from __future__ import annotations
 
 import hashlib
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow.dataset as pads
+import yaml
+from PIL import Image
+
+from ..reader import open_dataset
+from ..geometry.voxelize import unpack
+from ..schemas.arrow import to_numpy
 
 
 @dataclass
@@ -55,7 +63,6 @@ def manifest_sha256(dataset_dir) -> str:
 
 def grasp_settings(dataset_dir) -> dict:
     """mu, max_width, rfc_samples, sigmas (dict of Sigmas fields) of the grasps stage that made the dataset (from its manifest)."""
-    import yaml
 
     f = Path(dataset_dir) / "data_manifest.yaml"
     m = (yaml.safe_load(f.read_text()) or {}) if f.is_file() else {}
@@ -69,8 +76,6 @@ def grasp_settings(dataset_dir) -> dict:
 
 
 def _by_object(table, columns) -> dict[str, dict]:
-    from ..schemas.arrow import to_numpy
-
     have = [c for c in columns if c in table.column_names]
     cols = {c: to_numpy(table.column(c)) for c in have}
     ids = table.column("object_id").to_pylist()
@@ -83,10 +88,6 @@ def _by_object(table, columns) -> dict[str, dict]:
 
 
 def _decode_resize(png: bytes, size: int) -> np.ndarray:
-    import io
-
-    from PIL import Image
-
     img = Image.open(io.BytesIO(png)).convert("RGB")
     if img.size != (size, size):
         img = img.resize((size, size), Image.BILINEAR)
@@ -125,10 +126,6 @@ def silhouette_features(mask: np.ndarray, focal_px: float, distance: float) -> n
 
 
 def _decode_mask(png: bytes) -> np.ndarray:
-    import io
-
-    from PIL import Image
-
     return np.asarray(Image.open(io.BytesIO(png)).convert("L")) > 127
 
 
@@ -137,8 +134,6 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
 
     splits : optional iterable of split names to keep (train, val, test).
     """
-    from .. import open_dataset
-    from ..geometry.voxelize import unpack
 
     ds = open_dataset(dataset_dir)
     need = ["objects", "meshes", "voxels", "points", "renders", "grasps"]
@@ -150,7 +145,6 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
         keep = set(splits)
         objs = [o for o in objs if o["split"] in keep]
     ids = {o["object_id"] for o in objs}
-    import pyarrow.dataset as pads
 
     flt = pads.field("object_id").isin(sorted(ids))
     meshes = _by_object(ds.to_table("meshes", columns=["object_id", "vertices", "faces"], filter=flt), ["vertices", "faces"])
@@ -208,9 +202,6 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
 def _view_silhouette(r: dict) -> tuple[np.ndarray, np.ndarray]:
     """(silhouette features, mask (H, W) bool) of one renders row: its mask (or the RGB against its
     background) and camera."""
-    import io
-
-    from PIL import Image
 
     if r.get("mask"):
         m = _decode_mask(r["mask"])

@@ -23,10 +23,14 @@ with the lowest Chamfer on validation objects (with their retrieved templates) i
 """
 from __future__ import annotations
 
+import copy
+import math
+
 import numpy as np
 
 from . import require_torch
 from .chamfer import chamfer
+from .data import DEFAULT_FOV_DEG, camera_features, image_tensor, mask_from_rgb, silhouette_features
 from .ffd import ffd, lattice_box
 from .retrieval import ImageEncoder
 
@@ -98,7 +102,6 @@ def view_features(camera, silhouette, template_size):
     Lengths are relative to the template's size: log(distance / size) and the view angles
     (data.camera_features), log(silhouette width, height, sqrt(area) / size) and its centroid / size.
     """
-    from .data import camera_features
 
     cam = camera_features(camera, template_size)
     sil = torch.as_tensor(np.asarray(silhouette, np.float32))
@@ -179,7 +182,6 @@ class PairBatcher:
 
         view : the target's render used (None: one at random per target). augment: photometric jitter.
         """
-        from .data import image_tensor
 
         imgs, vox, views, boxes, tp, gp = [], [], [], [], [], []
         for t in targets:
@@ -209,7 +211,6 @@ def _sil(obj, v: int) -> np.ndarray:
     """Silhouette features of view v of obj (from the RGB against its background when the table had no mask)."""
     if obj.silhouettes is not None:
         return obj.silhouettes[v]
-    from .data import DEFAULT_FOV_DEG, mask_from_rgb, silhouette_features
 
     m = mask_from_rgb(obj.images[v])
     return silhouette_features(m, 0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), obj.cameras[v][0])
@@ -232,8 +233,6 @@ def train_deformnet(objects: dict, cfg, log=print, held_out: dict | None = None,
     the epoch with the lowest held-out Chamfer (the last epoch when there is no held-out set).
     Learning rate: Adam at cfg.lr, cosine decay to cfg.lr_final.
     """
-    import copy
-    import math
 
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)

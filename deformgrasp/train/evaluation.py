@@ -28,6 +28,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ..core.hashing import object_seed
+from .chamfer import chamfer, chamfer_np
+from .data import view_camera_mask
+from .grasp_transfer import deform, ffd_np, template_grasps, transfer_grasps
+from .retrieval import TemplateIndex, embed, object_views
 
 TOPS = (("top50", 50), ("top5", 5), ("best", 1))
 SOURCES = ("generated", "deformed", "rigid")
@@ -40,7 +48,6 @@ def top_k_mean(rfc: np.ndarray, k: int) -> float:
 
 def subsample(points: np.ndarray, n: int, key: str) -> np.ndarray:
     """n points of a cloud (all when it has fewer), chosen by a generator seeded with `key`."""
-    from ..core.hashing import object_seed
 
     if len(points) <= n:
         return np.asarray(points)
@@ -51,8 +58,6 @@ def subsample(points: np.ndarray, n: int, key: str) -> np.ndarray:
 def nearest_by_chamfer(target_points: np.ndarray, ids: list, clouds: dict, n: int = 1024) -> str:
     """The id among `ids` whose cloud (clouds[id], (m, 3)) is nearest to the target by Chamfer (n-point subsamples)."""
     import torch
-
-    from .chamfer import chamfer
 
     t = torch.tensor(subsample(target_points, n, "oracle-target"), dtype=torch.float32)[None]  # a copy: the cloud may be a read-only Parquet buffer
     best, best_d = None, float("inf")
@@ -168,7 +173,6 @@ def plot_example(path: Path, template, deformed_points, target, tr: dict, n: int
               ("deformed template", deformed_points, tr["deformed_contact_a"][order], tr["deformed_contact_b"][order]),
               ("target " + target.object_id + " (true shape)", target.points, tr["contact_a"][order], tr["contact_b"][order])]
     g = template.grasps
-    from .grasp_transfer import template_grasps
 
     ti = template_grasps(template, len(tr["rfc"]))[order]
     panels[0] = (panels[0][0], template.points, np.asarray(g["contact_a"])[ti], np.asarray(g["contact_b"])[ti])
@@ -191,14 +195,6 @@ def plot_example(path: Path, template, deformed_points, target, tr: dict, n: int
 def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings: dict, out_dir: Path,
                      log=print) -> dict:
     """Run retrieval, deformation and transfer on each test object; write the results; return the summary."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from ..core.hashing import object_seed
-    from .chamfer import chamfer_np
-    from .data import view_camera_mask
-    from .retrieval import TemplateIndex, embed, object_views
-    from .grasp_transfer import deform, ffd_np, transfer_grasps
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

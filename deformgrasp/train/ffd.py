@@ -18,12 +18,12 @@ from math import comb
 
 import numpy as np
 
+from . import require_torch
+
 DEFAULT_LATTICE = (4, 4, 4)
 
 
 def _torch():
-    from . import require_torch
-
     return require_torch()
 
 

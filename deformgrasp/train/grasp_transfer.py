@@ -19,10 +19,18 @@ target's `parts` faces nearest to the new contacts.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
+from ..geometry.grasp_quality import Sigmas, robust_force_closure
+from ..geometry.part_labels import nearest_faces
+from ..geometry.raycast import RayCaster, contacts_along_axis
 from . import require_torch
+from .data import DEFAULT_FOV_DEG, image_tensor, mask_from_rgb, silhouette_features
+from .deformnet import predict_offsets, template_box, view_features
 from .ffd import ffd
+from .silhouette import refine
 
 torch = require_torch()
 
@@ -39,8 +47,6 @@ def deform(model, template, image: np.ndarray, camera: np.ndarray, cfg, silhouet
     cfg.silhouette_translate, a translation) fitted to the mask (silhouette.refine).
     info : optional dict that receives the refinement's figures (silhouette.refine's info, seconds).
     """
-    from .data import DEFAULT_FOV_DEG, image_tensor, mask_from_rgb, silhouette_features
-    from .deformnet import predict_offsets, template_box, view_features
 
     dev = cfg.torch_device()
     box = template_box(template, cfg.box_pad)
@@ -54,10 +60,6 @@ def deform(model, template, image: np.ndarray, camera: np.ndarray, cfg, silhouet
     off, _ = predict_offsets(model, x, vox, view, torch.as_tensor(box)[None].to(dev))
     off = off[0].cpu().numpy()
     if query is not None and getattr(cfg, "silhouette_refine", False):
-        import time
-
-        from .silhouette import refine
-
         t0 = time.perf_counter()
         off, r = refine(template.vertices, template.faces, off, box, query["mask"], query["K"], query["T"],
                         steps=cfg.silhouette_steps, scale_prior=cfg.silhouette_scale_prior,
@@ -81,7 +83,6 @@ def template_grasps(template, n_max: int) -> np.ndarray:
 
 def contact_parts(vertices, faces, face_part, names, c_a, c_b, ok) -> np.ndarray:
     """Part held by each grasp: the common part of its contacts' nearest faces, 'mixed', or '' where not ok / unlabeled."""
-    from ..geometry.part_labels import nearest_faces
 
     out = np.full(len(c_a), "", dtype=object)
     if face_part is None or not names or names == ["unlabeled"] or not np.any(ok):
@@ -96,8 +97,6 @@ def contact_parts(vertices, faces, face_part, names, c_a, c_b, ok) -> np.ndarray
 
 def close_on_target(target_vertices, target_faces, centers, axes, settings: dict, rng) -> dict:
     """Close the jaws along each line on the target mesh and score the grasps there."""
-    from ..geometry.grasp_quality import Sigmas, robust_force_closure
-    from ..geometry.raycast import RayCaster, contacts_along_axis
 
     caster = RayCaster(target_vertices, target_faces)
     ok, c_a, c_b, _, _, width = contacts_along_axis(caster, centers, axes, settings["max_width"])

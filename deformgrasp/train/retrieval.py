@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.hashing import object_seed
 from . import require_torch
+from .data import VIEW_FEATURES, absolute_view_features, image_tensor, object_silhouettes
 
 torch = require_torch()
 nn = torch.nn
@@ -54,7 +56,6 @@ class RetrievalNet(nn.Module):
 
     def __init__(self, dim: int = 64, width: int = 16):
         super().__init__()
-        from .data import VIEW_FEATURES
 
         self.img = ImageEncoder(2 * dim, width)
         self.view = nn.Sequential(nn.Linear(VIEW_FEATURES, 32), nn.ReLU(inplace=True))
@@ -114,7 +115,6 @@ def train_embedding(images: np.ndarray, cfg, log=print, views: np.ndarray | None
     Batches hold `retrieval_shapes_per_batch` shapes with `retrieval_views_per_shape` of their views,
     drawn at random each epoch. Returns (model, losses per epoch).
     """
-    from .data import VIEW_FEATURES, image_tensor
 
     dev = cfg.torch_device()
     g = torch.Generator().manual_seed(cfg.seed)
@@ -168,7 +168,6 @@ def augment(x, g):
 @torch.no_grad()
 def embed(model, images: np.ndarray, device, views: np.ndarray | None = None, batch: int = 256) -> np.ndarray:
     """(n, H, W, 3) uint8 [and (n, VIEW_FEATURES) view features] -> (n, d) L2-normalised float32 embeddings."""
-    from .data import image_tensor
 
     model.eval()
     out = []
@@ -185,7 +184,6 @@ def embed(model, images: np.ndarray, device, views: np.ndarray | None = None, ba
 
 def object_views(obj) -> np.ndarray:
     """(views, VIEW_FEATURES) retrieval view features of an ObjectData's renders."""
-    from .data import absolute_view_features, object_silhouettes
 
     return absolute_view_features(obj.cameras, object_silhouettes(obj))
 
@@ -214,6 +212,5 @@ class TemplateIndex:
         ids, _ = self.query(query_emb, k, exclude)
         if how == "nearest":
             return ids[0]
-        from ..core.hashing import object_seed
 
         return ids[int(np.random.default_rng(object_seed(0, "retrieval", seed_key)).integers(len(ids)))]

@@ -16,7 +16,15 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ..geometry.antipodal import sample_antipodal
+from ..geometry.camera import intrinsics_from_fov, look_at, spherical_eye
+from ..geometry.grasp_quality import robust_force_closure
+from ..geometry.raycast import RayCaster
+from ..geometry.sampling import sample_surface
+from ..geometry.voxelize import pack, voxelize
+from ..render.png import depth_to_png, encode_png
 from ..schemas import arrow as A
+from ..sources import parametric as P
 
 MU, MAX_WIDTH, RFC_SAMPLES = 0.5, 0.085, 16
 
@@ -49,15 +57,6 @@ def build_toy_dataset(out, per_family: int = 5, seed: int = 0, views: int = 4, i
                       n_points: int = 2048, n_grasps: int = 60, families=None) -> Path:
     """Write objects/meshes/voxels/points/renders/grasps/parts tables for `per_family` shapes per family."""
     import trimesh
-
-    from ..geometry.antipodal import sample_antipodal
-    from ..geometry.camera import intrinsics_from_fov, look_at, spherical_eye
-    from ..geometry.grasp_quality import robust_force_closure
-    from ..geometry.raycast import RayCaster
-    from ..geometry.sampling import sample_surface
-    from ..geometry.voxelize import pack, voxelize
-    from ..render.png import depth_to_png, encode_png
-    from ..sources import parametric as P
 
     out = Path(out)
     rows: dict[str, dict[str, list]] = {}

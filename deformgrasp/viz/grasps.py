@@ -10,9 +10,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 
 from ..geometry.gripper import ParallelJaw
-
+from ..schemas.arrow import to_numpy
 
 _COLUMNS = ("pose", "width", "rfc", "contact_a", "contact_b")
 
@@ -20,11 +21,7 @@ _COLUMNS = ("pose", "width", "rfc", "contact_a", "contact_b")
 def _as_arrays(grasps: Any) -> dict[str, np.ndarray]:
     """A grasps pa.Table, a list of row dicts or a dict of arrays -> dict of stacked arrays."""
     try:
-        import pyarrow as pa
-
         if isinstance(grasps, pa.Table):
-            from ..schemas.arrow import to_numpy
-
             return {c: np.asarray(to_numpy(grasps.column(c))) for c in _COLUMNS}
     except ImportError:  # pragma: no cover
         pass

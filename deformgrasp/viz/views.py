@@ -5,6 +5,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from PIL import Image
 
 from ..render.decode import decode_view
 
@@ -24,7 +25,6 @@ def contact_sheet(rows: Sequence[dict], path: str | Path, depth: bool = True, ma
                   columns: int = 8) -> Path:
     """Write a PNG grid of views for people to look at: per view an RGB tile, with optional
     depth (near = bright) and mask tiles stacked under it. rows: `renders` rows, one object's views."""
-    from PIL import Image
 
     views = [decode_view(r) for r in sorted(rows, key=lambda r: int(r["view"]))]
     if not views:
