@@ -1,107 +1,109 @@
-# deformgrasp default recipe. Every key is validated; `deformgrasp run --set stage.key=value`
-# overrides any of them. Units: metres, seconds. Stage sections not given use their defaults;
-# `deformgrasp recipe` prints the fully resolved recipe with every default.
-version: 1
-name: default
-seed: 0
-# bundled (pybullet_data's objects, no download), shapenet:PATH or dir:PATH
-source: bundled
-categories: []          # empty: all; names or ShapeNet synset ids, e.g. [remote] or ["04074963"]
-limit: null             # take only the first N objects (by object_id)
-splits: {train: 0.8, val: 0.1, test: 0.1}
-run:
-  chunk_size: 8         # objects written together; a kill redoes at most one chunk per worker
-  timeout_s: 600        # per object; over it is an errors row
-  target_part_mb: 256   # merged Parquet shard size
+# deformgrasp recipe. Every key is validated; `deformgrasp run --set stage.key=value` overrides
+# any of them. Units: metres, seconds. Written by `deformgrasp recipe --out FILE` from the
+# stages' parameter models; with no --config a run uses exactly these defaults.
+version: 1  # recipe format version
+name: default  # a name for the dataset
+seed: 0  # every random choice is seeded from (seed, stage, object id)
+source: bundled  # bundled (pybullet_data's objects, no download), shapenet:PATH, dir:PATH or parametric[:COUNT]
+categories: []  # empty: all; names or ShapeNet synset ids, e.g. [remote] or ['04074963']
+limit: null  # take only the first N objects (by object_id)
+splits:  # train/val/test shares, fixed per object by a hash
+  train: 0.8  # share of objects in the train split
+  val: 0.1  # share in the validation split
+  test: 0.1  # share in the test split
+run:  # how work is cut and merged
+  chunk_size: 8  # objects per work unit written at once; at most one chunk per worker is redone after a kill
+  timeout_s: 600.0  # per-object time limit; an object over it becomes an errors row
+  target_part_mb: 256.0  # merged shard size that finalize aims for
 stages:
-  ingest:
-    max_file_mb: 512
-  grasps:               # Dex-Net 1.0 antipodal grasps scored by robust force closure (defaults: Dex-Net)
-    num_grasps: 100       # kept per object, best rfc first (the paper reports top-50/top-5 averages)
-    friction_coef: 0.5
-    max_width: 0.05       # gripper opening, m (Dex-Net yumi_metal_spline)
-    min_width: 0.0025     # minimum contact distance, m
-    finger_thickness: 0.01
-    finger_width: 0.02
-    finger_length: 0.04
-    tip_past_center: 0.01
-    palm_thickness: 0.01
-    num_surface_points: 500   # per sampling round
-    samples_per_point: 2
-    num_candidates: 400       # stop sampling at this many distinct candidates; all are rfc-scored
-    max_rounds: 4
-    cone_sampling: uniform    # or dexnet (r = mu*U(0,1), biased toward the normal)
-    dedup_distance: 0.0025
-    dedup_angle_deg: 10.0
-    rfc_samples: 25
-    sigma_gripper_trans: 0.005
-    sigma_gripper_rot: 0.001
-    sigma_object_trans: 0.01
-    sigma_object_rot: 0.01
-    sigma_friction: 0.1       # a std (Dex-Net's 0.1 is a variance: std 0.32)
-    n_approaches: 16
-    collision_spacing: 0.0025
-    ferrari_canny: false      # optional metric (one qhull per kept grasp, ~0.3 ms each); NaN when off
-    num_cone_faces: 8
-    soft_finger_radius: 0.01
-  watertight:
-    resolution: 128       # flood-fill cells along the longest side ("128^3-equivalent")
-    max_faces: 20000      # output face budget (decimated, re-validated)
-    max_input_faces: 1000000   # larger sources are refused with an errors row (raise it for huge scans)
-    barrier: 0.55         # cells; gaps narrower than ~1.1 cells are closed
-    half_thickness: 0.25  # cells; a single-sided sheet becomes a 0.5-cell-thick solid
-    size_mode: auto       # rules: size_rules / default_min_side; source: the source's own scale; auto: source for parametric
-    size_rules: {remote: 0.20, remote_control: 0.20, mug: 0.12, knife: 0.25, hammer: 0.30}   # longest side, m (ShapeNet names remotes remote_control)
-    default_min_side: 0.04  # m, smallest side of any other object (Dex-Net obj_target_scale)
-    fidelity_samples: 20000
-  voxels:
-    resolutions: [32]       # grid sizes n; one row per (object, n)
-    padding: 0.05           # cube side = longest bbox side x (1 + padding)
-  points:
-    surface_points: 16384
-    uniform_points: 25000
-    near_surface_points: 25000
-    box_padding: 0.1        # uniform cube side = longest bbox side x 1.1 (Occupancy Networks)
-    sigma: 0.01             # near-surface std, x longest bbox side
-  render:               # multi-view RGB/depth/mask of the textured source mesh (3D-R2N2 defaults)
-    num_views: 24
-    width: 137
-    height: 137
-    view_mode: random     # random (uniform in the ranges) | grid (even azimuths on grid_rings elevations)
-    azimuth_deg: [0.0, 360.0]
-    elevation_deg: [25.0, 30.0]
-    distance_ratio: [0.65, 0.95]   # x max_distance_diagonals x bbox diagonal
-    max_distance_diagonals: 1.75
-    fov_deg: 49.13434264120263   # 2 atan(16/35): 35 mm lens, 32 mm sensor, over the longer image side
-    grid_rings: 1
-    up_axis: auto         # auto: y for shapenet sources, z otherwise
-    renderer: auto        # auto | tiny (CPU) | egl (GPU plugin; auto uses it only when it really renders)
-    textures: true
-    background_rgb: [255, 255, 255]
-    light_direction: [-0.4, -0.8, -1.0]   # towards the light; camera frame: above-left, behind the camera
-    light_frame: camera   # camera | world (object frame)
-    light_color: [1.0, 1.0, 1.0]
-    ambient: 0.6
-    diffuse: 0.35
-    specular: 0.05
-    shadow: false
-    png_level: 1          # ISA-L deflate level of the PNGs, 0-3: 0 is fastest with ~25% larger PNGs
-    max_total_vertices: 2000000
-  parts:
-    warn_distance: 0.005    # m; a watertight face farther than this from every labelled source face is warned about
-  grasp_parts:
-    prefer: {mug: handle}   # category -> part whose grasps are marked preferred ("grasp the mug by its handle")
-    keep_only_preferred: false
-  collision:              # CoACD convex decomposition, run in a child process
-    input_faces: 2000       # decimate the watertight mesh for CoACD (coverage is measured on the full mesh)
-    threshold: 0.08         # CoACD's own defaults (0.05, -1, 2000, 20, 150, 3) are ~10x slower
-    max_convex_hull: 16
-    resolution: 500
-    mcts_nodes: 8
-    mcts_iterations: 30
-    mcts_max_depth: 2
-    max_ch_vertex: 256
-    timeout_s: 120
-    threads: 1
-    coverage_points: 4096
-    coverage_tol_m: 0.001
+  ingest:  # list the source's objects, hash and load each file, assign splits
+    max_file_mb: 512.0  # larger source files are refused with an errors row
+  watertight:  # close every source mesh into a manifold solid (flood fill at 128^3), size it in metres, centre it
+    resolution: 128  # flood-fill grid cells along the longest bbox side
+    max_faces: 20000  # output face budget; larger results are decimated
+    max_input_faces: 1000000  # source meshes with more faces are refused
+    barrier: 0.55  # flood barrier radius in cells; gaps under twice it close
+    half_thickness: 0.25  # cells kept between result and source; sheets get twice it thick
+    size_mode: auto  # rules: size_rules/default_min_side; source: objects.source_scale; auto: source for parametric, else rules
+    size_rules: {hammer: 0.3, knife: 0.25, mug: 0.12, remote: 0.2, remote_control: 0.2}  # category -> longest bbox side in metres
+    default_min_side: 0.04  # smallest bbox side in metres for categories without a rule (Dex-Net obj_target_scale)
+    fidelity_samples: 20000  # surface samples per direction for the fidelity figures
+  voxels:  # solid + surface occupancy grids of the watertight mesh (32^3 by default)
+    resolutions: [32]  # grid sizes n (n^3 voxels), one row each; 32 as in 3D-R2N2 and DeformNet
+    padding: 0.05  # cube side = longest bbox side x (1 + padding)
+  points:  # surface points with normals, and Occupancy Networks-style labelled query points
+    surface_points: 16384  # surface samples with normals (16384 as PSGN/DeformNet test sets)
+    uniform_points: 25000  # query points uniform in the padded cube (ON stores 100k in all; 50k in all here for storage and speed)
+    near_surface_points: 25000  # query points = surface samples + gaussian noise
+    box_padding: 0.1  # uniform cube side = longest bbox side x (1 + box_padding), as ON
+    sigma: 0.01  # near-surface noise std as a fraction of the longest bbox side (ON: 0.01)
+  render:  # multi-view RGB/depth/mask renders of the textured source mesh, exact OpenCV cameras
+    num_views: 24  # views per object
+    width: 137  # image width, pixels
+    height: 137  # image height, pixels
+    view_mode: random  # random: uniform in the ranges (3D-R2N2); grid: evenly spaced azimuths on grid_rings elevations
+    azimuth_deg: [0.0, 360.0]  # azimuth range [lo, hi), degrees
+    elevation_deg: [25.0, 30.0]  # elevation range [lo, hi), degrees, inside (-90, 90)
+    distance_ratio: [0.65, 0.95]  # camera distance range as a fraction of max_distance_diagonals x bbox diagonal
+    max_distance_diagonals: 1.75  # maximum camera distance in bbox diagonals (3D-R2N2: 1.75 for unit-diagonal ShapeNet objects)
+    fov_deg: 49.13434264120263  # field of view over the longer image side, degrees (3D-R2N2: 35 mm lens, 32 mm sensor)
+    grid_rings: 1  # grid mode: number of elevation rings (num_views divisible by it)
+    up_axis: auto  # object-frame up axis for azimuth/elevation; auto: y for ShapeNet sources, z otherwise
+    renderer: auto  # tiny: CPU TinyRenderer; egl: GPU plugin; auto: egl when it is present and renders, else tiny
+    textures: true  # render the source's materials/textures (False: plain grey)
+    background_rgb: [255, 255, 255]  # RGB of pixels outside the mask
+    light_direction: [-0.4, -0.8, -1.0]  # direction TOWARDS the light, in light_frame (camera: OpenCV x right, y down, z forward; default above-left, behind the camera)
+    light_frame: camera  # frame of light_direction; camera keeps every view lit alike, world = object frame
+    light_color: [1.0, 1.0, 1.0]  # light RGB in [0, 1]
+    ambient: 0.6  # ambient coefficient (pybullet default 0.6)
+    diffuse: 0.35  # diffuse coefficient (pybullet default 0.35)
+    specular: 0.05  # specular coefficient (pybullet default 0.05)
+    shadow: false  # cast shadows (TinyRenderer shadow map)
+    png_level: 1  # ISA-L deflate level of the rgb/depth/mask PNGs: 0 is fastest (~25% larger PNGs, ~+0.03 on bench_render's ratio), 3 smallest
+    max_total_vertices: 2000000  # source visuals with more vertices are replaced by the watertight mesh (untextured, with a warning)
+  grasps:  # Dex-Net 1.0 antipodal grasps on the watertight mesh, ranked by robust force closure
+    num_grasps: 100  # grasps kept per object, best rfc first (the paper averages the top 50)
+    friction_coef: 0.5  # nominal friction coefficient mu (Dex-Net 0.5)
+    max_width: 0.05  # gripper opening (Dex-Net yumi_metal_spline: 0.05 m)
+    min_width: 0.0025  # minimum contact distance (Dex-Net 0.0025 m)
+    finger_thickness: 0.01  # finger size along the closing axis (= Dex-Net finger radius), m
+    finger_width: 0.02  # finger size across the closing axis (2 x finger radius), m
+    finger_length: 0.04  # finger length along the approach, m (not in Dex-Net's config)
+    tip_past_center: 0.01  # how far the fingertips reach past the contact line, m
+    palm_thickness: 0.01  # palm size along the approach, m
+    num_surface_points: 500  # surface points per sampling round
+    samples_per_point: 2  # axes drawn per surface point (Dex-Net 2)
+    num_candidates: 400  # stop sampling once this many distinct candidates exist; all are rfc-scored
+    max_rounds: 4  # at most this many sampling rounds
+    cone_sampling: uniform  # axis in the friction cone: uniform over its solid angle, or Dex-Net's r = mu*U(0,1)
+    dedup_distance: 0.0025  # near-duplicates: centres closer than this, m (Dex-Net grasp_dist_thresh)
+    dedup_angle_deg: 10.0  # near-duplicates: and axes within this angle, degrees
+    rfc_samples: 25  # Monte Carlo samples per grasp (Dex-Net 25)
+    sigma_gripper_trans: 0.005  # gripper translation noise std, m
+    sigma_gripper_rot: 0.001  # gripper rotation noise std, rad
+    sigma_object_trans: 0.01  # object translation noise std, m
+    sigma_object_rot: 0.01  # object rotation noise std, rad
+    sigma_friction: 0.1  # friction noise std (Dex-Net passes 0.1 as a variance: std 0.32)
+    n_approaches: 16  # approach directions tried around the axis, 22.5 deg apart (Dex-Net tries 32 rotations; 16 halves the worst-case rays)
+    collision_spacing: 0.0025  # ray grid spacing of the swept-gripper collision test, m
+    ferrari_canny: false  # compute Ferrari-Canny epsilon of kept grasps (one qhull each); NaN when off
+    num_cone_faces: 8  # friction-cone edges for Ferrari-Canny (Dex-Net 8)
+    soft_finger_radius: 0.01  # soft-finger contact radius for torsion, m (Dex-Net 0.01)
+  parts:  # per-face part labels of the watertight mesh, from the source's sidecar labels
+    warn_distance: 0.005  # warn when a watertight face centroid is farther than this (m) from the source face it takes its label from
+  grasp_parts:  # the part each grasp holds, and whether it is the category's preferred part
+    prefer: {mug: handle}  # category -> the part its grasps should hold, e.g. {mug: handle}
+    keep_only_preferred: false  # drop grasps not on the preferred part instead of marking them
+  collision:  # CoACD convex decomposition (child process, time-limited) for physics and URDF
+    input_faces: 2000  # decimate the watertight mesh to this many faces for CoACD
+    threshold: 0.08  # CoACD concavity threshold (smaller: more, tighter hulls)
+    max_convex_hull: 16  # cap on hull count after merging; -1: no cap
+    resolution: 500  # CoACD surface sampling resolution
+    mcts_nodes: 8  # CoACD MCTS child nodes
+    mcts_iterations: 30  # CoACD MCTS iterations
+    mcts_max_depth: 2  # CoACD MCTS depth
+    max_ch_vertex: 256  # max vertices per hull
+    timeout_s: 120.0  # wall-clock limit of one CoACD run; over it is an errors row
+    threads: 1  # OpenMP threads of the CoACD child (the pipeline parallelises objects)
+    coverage_points: 4096  # surface samples used to measure coverage
+    coverage_tol_m: 0.001  # a sample within this distance of a hull counts as covered

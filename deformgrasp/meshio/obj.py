@@ -24,6 +24,7 @@ per-kind index accessors are used; tests compare the parts with trimesh's on rea
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -64,16 +65,26 @@ def area_weighted_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out
 
 
-def load_obj_parts(path: Path, root: Path, scale: float, offset: np.ndarray, warn: Callable[[str], None],
-                   textures: bool, read) -> list | None:
-    """VisualParts of an OBJ (object frame: source * scale + offset), or None when tinyobjloader
-    cannot parse it (the caller then uses trimesh).
+@dataclass
+class _Obj:
+    """What tinyobjloader read: positions V (n, 3), normals VN, UVs VT; per corner (3 per face) the
+    index of each (vi, ti, ni; -1 where absent); per face its material id (mi); per-vertex colours."""
 
-    read : read(name) -> bytes of a file named relative to the model folder, raising
-           FileNotFoundError (after warning) for missing or refused files (materials.read_beside).
-    """
+    V: np.ndarray
+    VN: np.ndarray
+    VT: np.ndarray
+    vi: np.ndarray
+    ti: np.ndarray
+    ni: np.ndarray
+    mi: np.ndarray
+    colours: np.ndarray
+    materials: list
+
+
+def _parse(path: Path, textures: bool, read) -> _Obj | None:
+    """The OBJ (and its MTLs, when textures) through tinyobjloader, or None where it cannot be trusted."""
     try:
-        import tinyobjloader
+        import tinyobjloader  # an optional speed-up: trimesh reads every OBJ without it
     except ImportError:
         return None
     text = _decode(path.read_bytes())
@@ -98,9 +109,6 @@ def load_obj_parts(path: Path, root: Path, scale: float, offset: np.ndarray, war
     except Exception:  # the binding's own failures: trimesh decides
         return None
     attrib = reader.GetAttrib()
-    V = np.asarray(attrib.vertices, np.float64).reshape(-1, 3)
-    VN = np.asarray(attrib.normals, np.float64).reshape(-1, 3)
-    VT = np.asarray(attrib.texcoords, np.float64).reshape(-1, 2)
     vi, ti, ni, mi = [], [], [], []
     for shape in reader.GetShapes():
         m = shape.mesh
@@ -111,60 +119,78 @@ def load_obj_parts(path: Path, root: Path, scale: float, offset: np.ndarray, war
         ti.append(np.asarray(m.texcoord_indices(), np.int64))
         ni.append(np.asarray(m.normal_indices(), np.int64))
         mi.append(np.asarray(m.material_ids, np.int64))
-    if not vi:
+    if not vi or not sum(len(a) for a in vi):
         raise ValueError(f"{path.name} has no faces")
-    vi, ti, ni, mi = (np.concatenate(a) for a in (vi, ti, ni, mi))
-    if len(vi) == 0:
-        raise ValueError(f"{path.name} has no faces")
-    if len(vi) % 3 or len(mi) * 3 != len(vi) or vi.min() < 0 or vi.max() >= len(V) or ti.max() >= len(VT) \
-            or ni.max() >= len(VN):
+    # per-vertex colours (`v x y z r g b`); tinyobjloader fills 1.0 where a file has none
+    return _Obj(np.asarray(attrib.vertices, np.float64).reshape(-1, 3),
+                np.asarray(attrib.normals, np.float64).reshape(-1, 3),
+                np.asarray(attrib.texcoords, np.float64).reshape(-1, 2),
+                *(np.concatenate(a) for a in (vi, ti, ni, mi)),
+                np.asarray(attrib.colors, np.float64).reshape(-1, 3) if textures else np.zeros((0, 3)),
+                reader.GetMaterials() if textures else [])
+
+
+def _merge_corners(o: _Obj, cv, ct, cn, use_t: bool, use_n: bool):
+    """(first, inverse): corners sharing (v, vt, vn) become one vertex; vt only when use_t, vn only
+    when use_n. One packed int64 key while the counts allow, else rows (same result)."""
+    if (len(o.V) + 1) * (len(o.VT) + 1) * (len(o.VN) + 1) < PACKED_LIMIT:
+        key = cv
+        if use_t:
+            key = key * (len(o.VT) + 1) + ct
+        if use_n:
+            key = key * (len(o.VN) + 1) + cn
+        _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        return first, inv
+    rows = np.stack([cv, ct if use_t else 0 * cv, cn if use_n else 0 * cv], 1)
+    _, first, inv = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    return first, inv.reshape(-1)
+
+
+def load_obj_parts(path: Path, root: Path, scale: float, offset: np.ndarray, warn: Callable[[str], None],
+                   textures: bool, read) -> list | None:
+    """VisualParts of an OBJ (object frame: source * scale + offset), or None when tinyobjloader
+    cannot parse it (the caller then uses trimesh).
+
+    read : read(name) -> bytes of a file named relative to the model folder, raising
+           FileNotFoundError (after warning) for missing or refused files (materials.read_beside).
+    """
+    o = _parse(path, textures, read)
+    if o is None:
+        return None
+    if len(o.vi) % 3 or len(o.mi) * 3 != len(o.vi) or o.vi.min() < 0 or o.vi.max() >= len(o.V) \
+            or o.ti.max() >= len(o.VT) or o.ni.max() >= len(o.VN):
         return None  # something this reading does not understand: trimesh decides
     normals_all = None
-    # per-vertex colours (`v x y z r g b`); tinyobjloader fills 1.0 where a file has none
-    colours = np.asarray(attrib.colors, np.float64).reshape(-1, 3) if textures else np.zeros((0, 3))
-    coloured = len(colours) == len(V) and bool(len(V)) and not np.all(colours == 1.0)
-    # (v, vt, vn) as one int64 key while it fits, else rows
-    packed = (len(V) + 1) * (len(VT) + 1) * (len(VN) + 1) < PACKED_LIMIT
-    materials = reader.GetMaterials() if textures else []
+    coloured = len(o.colours) == len(o.V) and bool(len(o.V)) and not np.all(o.colours == 1.0)
     images: dict[str, object] = {}
     parts = []
     offset = np.asarray(offset, np.float64).reshape(3)
-    for mat_id in np.unique(mi):
-        sel = np.flatnonzero(mi == mat_id)
+    for mat_id in np.unique(o.mi):
+        sel = np.flatnonzero(o.mi == mat_id)
         corners = (sel[:, None] * 3 + np.arange(3)).reshape(-1)
-        cv, ct, cn = vi[corners], ti[corners], ni[corners]
+        cv, ct, cn = o.vi[corners], o.ti[corners], o.ni[corners]
         img, rgba = None, DEFAULT_RGBA
-        if 0 <= mat_id < len(materials):
-            img, rgba = _material(materials[mat_id], images, read, warn)
+        if 0 <= mat_id < len(o.materials):
+            img, rgba = _material(o.materials[mat_id], images, read, warn)
         elif coloured:
-            rgba = tuple(float(c) for c in colours[np.unique(cv)].mean(0).clip(0, 1)) + (1.0,)
+            rgba = tuple(float(c) for c in o.colours[np.unique(cv)].mean(0).clip(0, 1)) + (1.0,)
             warn(f"{path.name} has per-vertex/face colours; pybullet shapes take one colour, so they are averaged")
         if img is not None and (ct < 0).any():
             warn(f"a textured part of {path.name} has no per-vertex UVs: rendered without its texture")
             img = None
         use_t = img is not None
         use_n = bool(len(cn)) and (cn >= 0).all()
-        if packed:
-            key = cv
-            if use_t:
-                key = key * (len(VT) + 1) + ct
-            if use_n:
-                key = key * (len(VN) + 1) + cn
-            _, first, inv = np.unique(key, return_index=True, return_inverse=True)
-        else:
-            rows = np.stack([cv, ct if use_t else 0 * cv, cn if use_n else 0 * cv], 1)
-            _, first, inv = np.unique(rows, axis=0, return_index=True, return_inverse=True)
-            inv = inv.reshape(-1)
+        first, inv = _merge_corners(o, cv, ct, cn, use_t, use_n)
         pos = cv[first]
         if use_n:
-            nrm = VN[cn[first]]
+            nrm = o.VN[cn[first]]
             nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1), 1e-300)[:, None]
         else:
             if normals_all is None:
-                normals_all = area_weighted_normals(V, vi.reshape(-1, 3))
+                normals_all = area_weighted_normals(o.V, o.vi.reshape(-1, 3))
             nrm = normals_all[pos]
-        parts.append(VisualPart(V[pos] * float(scale) + offset, inv.reshape(-1, 3).astype(np.int32), nrm,
-                                VT[ct[first]] if use_t else None, img, rgba))
+        parts.append(VisualPart(o.V[pos] * float(scale) + offset, inv.reshape(-1, 3).astype(np.int32), nrm,
+                                o.VT[ct[first]] if use_t else None, img, rgba))
     return parts
 
 
