@@ -161,13 +161,16 @@ def test_corrupt_mesh_is_an_error_row_and_the_others_go_on(tmp_path):
     assert validate(out) == []
 
 
-def test_worker_crash_costs_one_error_row(tmp_path):
+@pytest.mark.parametrize("workers", ["2", "1"])
+def test_worker_crash_costs_one_error_row(tmp_path, workers):
+    """A native abort costs its object one Crash row and the command goes on, with one worker too
+    (it still runs objects in a child process)."""
     src = make_mesh_folder(tmp_path / "meshes", n=6)
     out = tmp_path / "ds"
     from deformgrasp.sources import candidates, resolve
 
     victim = candidates(resolve(f"dir:{src}"))[2]["object_id"]
-    p = cli("run", "--out", str(out), "--source", f"dir:{src}", "--stages", "ingest", "--workers", "2",
+    p = cli("run", "--out", str(out), "--source", f"dir:{src}", "--stages", "ingest", "--workers", workers,
             "--chunk-size", "2", env=fault_env(DEFORMGRASP_TEST_CRASH_ON=f"ingest:{victim}"))
     assert "finalized" in p.stderr
     tables = read_tables(out)

@@ -1,4 +1,4 @@
-"""Where work units run: this process, local loky worker processes, or a Dask cluster.
+"""Where work units run: local loky worker processes, a Dask cluster, or (library use) this process.
 
 Every executor has the one interface the runner uses: `map_unordered(fn, tasks)` yields
 fn(task) as each finishes, in any order, and a worker process that dies (a native crash, an
@@ -59,7 +59,8 @@ class Executor(ABC):
 
 
 class InProcess(Executor):
-    """Tasks one after another in this process: cheap to start and easy to debug."""
+    """Tasks one after another in this process, for library use and debugging: a task that kills its
+    process kills the caller too (the CLI never uses it; `--workers 1` is a one-worker pool)."""
 
     slots = 1
 
@@ -68,7 +69,7 @@ class InProcess(Executor):
             yield fn(t)
 
     def isolated(self) -> Executor:
-        return Loky(2)
+        return Loky(1)
 
 
 def _has_class_named(exc: BaseException, names: set[str]) -> bool:
@@ -76,24 +77,32 @@ def _has_class_named(exc: BaseException, names: set[str]) -> bool:
 
 
 class Loky(Executor):
-    """Local worker processes (joblib's loky backend). A worker that dies breaks the pool:
-    loky raises TerminatedWorkerError (or BrokenProcessPool), which is WorkerDied here."""
+    """Local worker processes: loky's reusable process pool (the one joblib uses), with any number of
+    workers, one included, so a native crash in a task costs that task, never the caller. A worker
+    that dies breaks the pool: loky raises TerminatedWorkerError (or BrokenProcessPool), which is
+    WorkerDied here; the next map starts a fresh pool."""
 
     def __init__(self, workers: int):
-        if workers < 2:
-            raise ExecutorError("Loky needs at least 2 workers (joblib runs 1 in this process); use InProcess")
+        if workers < 1:
+            raise ExecutorError("--workers must be at least 1")
         self.slots = workers
 
     def _map(self, fn, tasks):
-        from joblib import Parallel, delayed
+        from joblib.externals.loky import as_completed, get_reusable_executor
 
-        par = Parallel(n_jobs=self.slots, backend="loky", return_as="generator_unordered", max_nbytes=None)
+        pool = get_reusable_executor(max_workers=self.slots, timeout=300)
         with warnings.catch_warnings():
             # loky retires a worker whose memory grew 300 MB since it started (its leak guard) and
             # starts another; no task is lost, yet it warns "A worker stopped ... memory leak" on
             # every full run (the worker has run several stages by then). A real crash still raises.
             warnings.filterwarnings("ignore", message="A worker stopped while some jobs", category=UserWarning)
-            yield from par(delayed(fn)(t) for t in tasks)
+            futures = [pool.submit(fn, t) for t in tasks]
+            try:
+                for f in as_completed(futures):
+                    yield f.result()
+            finally:
+                for f in futures:
+                    f.cancel()
 
     def _death(self, exc):
         return _has_class_named(exc, {"TerminatedWorkerError", "BrokenProcessPool"})
@@ -142,7 +151,7 @@ class Dask(Executor):
 def make_executor(backend: str = "loky", workers: int = 1, scheduler: str | None = None) -> Executor:
     """The executor for a command's --backend, --workers and --scheduler."""
     if backend == "loky":
-        return InProcess() if workers <= 1 else Loky(workers)
+        return Loky(workers)
     if backend == "dask":
         return Dask(scheduler, workers)
     raise ExecutorError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")

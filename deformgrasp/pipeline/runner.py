@@ -23,7 +23,8 @@ from .finalize import mark_shard_done, shard_marker
 from .job import Job, Selection
 from .plan import StagePlan, check_conflicts, make_plan, plan_of_table, root_plan
 from .store import Store, atomic_write_parquet, atomic_write_text, part_name
-from .worker import CRASH_LIMIT, ChunkResult, ChunkTask, earlier_deaths, run_chunk
+from .inflight import CRASH_LIMIT, forget_stale_markers, record_deaths
+from .worker import ChunkResult, ChunkTask, run_chunk
 
 log = logging.getLogger("deformgrasp.runner")
 
@@ -80,7 +81,7 @@ def _drop_merged_errors(store: Store, stage: str) -> int:
 def purge_stage(store: Store, plan: StagePlan) -> None:
     """Remove every stored row and error of one stage (used by --force)."""
     for d in (store.table_dir(plan.table), store.state / "chunks" / plan.table, store.state / "errors" / plan.name,
-              store.inflight_dir(plan.name)):
+              store.inflight_dir(plan.name), store.deaths_dir(plan.name)):
         if d.exists():
             shutil.rmtree(d)
     _drop_merged_errors(store, plan.name)
@@ -97,6 +98,7 @@ def drop_failures(store: Store, plan: StagePlan) -> int:
         shutil.rmtree(d)
     n += _drop_merged_errors(store, plan.name)
     shutil.rmtree(store.inflight_dir(plan.name), ignore_errors=True)
+    shutil.rmtree(store.deaths_dir(plan.name), ignore_errors=True)
     return n
 
 
@@ -198,12 +200,11 @@ def _dispatch(store: Store, plan: StagePlan, pending: list[str], tasks_for, size
             if restarts >= MAX_POOL_RESTARTS:
                 raise
             restarts += 1
-            todo = _left(store, plan, pending)
-            log.warning("%s: a worker died (%s); %d objects left", plan.name, e, len(todo))
-            # The objects that were in flight are suspects: run each alone, so a second death
-            # names its object and no innocent neighbour is blamed. The worker records an
-            # object as a crash once its process has died on it twice.
-            suspects = [i for i in todo if earlier_deaths(store, plan.name, i, timeout_s) > 0]
+            # This process is alive and saw the death: the objects whose workers are gone are suspects.
+            suspects = sorted(set(record_deaths(store, plan.name, timeout_s)) & set(_left(store, plan, pending)))
+            log.warning("%s: a worker died (%s); suspects %s", plan.name, e, ", ".join(suspects) or "none")
+            # Run each suspect alone, so a second death names its object and no innocent neighbour
+            # is blamed; the worker records an object as a crash once it has CRASH_LIMIT deaths.
             alone = executor.isolated()
             for oid in suspects:
                 for _ in range(CRASH_LIMIT):
@@ -212,7 +213,7 @@ def _dispatch(store: Store, plan: StagePlan, pending: list[str], tasks_for, size
                             _account(summ, res, on_progress)
                         break
                     except WorkerDied:
-                        pass
+                        record_deaths(store, plan.name, timeout_s)
             todo = _left(store, plan, pending)
 
 
@@ -238,6 +239,7 @@ def _prepare(store: Store, job: Job, plans: dict[str, StagePlan], selected: list
     store.root.mkdir(parents=True, exist_ok=True)
     for name in selected:
         p = plans[name]
+        forget_stale_markers(store, name, job.settings.timeout_s)  # a killed job's: redo, not died
         store.write_stage_state(name, {"param_hash": p.param_hash, "params": p.params, "version": p.version,
                                        "table": p.table, "shaping": p.shaping})
         if retry_failed:

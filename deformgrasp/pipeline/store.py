@@ -9,6 +9,7 @@ Layout of OUT (documented in the README):
     OUT/.deformgrasp/chunks/<table>/<hash>/     rows written by workers, not merged yet
     OUT/.deformgrasp/errors/<stage>/<hash>/     errors rows written by workers
     OUT/.deformgrasp/inflight/<stage>/          one marker per object being processed now
+    OUT/.deformgrasp/deaths/<stage>/            one record per worker death seen on an object
     OUT/.deformgrasp/shards/<run>/              completion markers of array tasks
 
 Every file is written to a sibling temporary name and renamed into place, so a reader or
@@ -114,6 +115,9 @@ class Store:
 
     def inflight_dir(self, stage: str) -> Path:
         return self.state / "inflight" / stage
+
+    def deaths_dir(self, stage: str) -> Path:
+        return self.state / "deaths" / stage
 
     def stage_file(self, stage: str) -> Path:
         return self.state / "stages" / f"{stage}.json"

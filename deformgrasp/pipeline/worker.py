@@ -9,9 +9,10 @@ Failure handling per object:
 - an exception becomes an errors row (error = the exception class, message = one line);
 - over the per-object time limit becomes `Timeout` (enforced with SIGALRM where the
   worker runs tasks on its main thread: this process and loky workers);
-- a process that dies mid-object (a native abort) leaves its in-flight marker behind;
-  the object is retried, and when the process has died on it twice it is recorded as
-  `Crash` instead of being tried a third time.
+- a process that dies mid-object (a native abort) leaves its in-flight marker behind
+  (`inflight`); when the live parent saw the death it is recorded against the object, the
+  object is retried alone, and after CRASH_LIMIT deaths it is recorded as `Crash` instead
+  of being tried again. A marker left by a job killed as a whole only means "redo".
 """
 from __future__ import annotations
 
@@ -35,13 +36,11 @@ from ..core.hashing import object_seed
 from ..schemas import errors as errors_schema
 from ..schemas import get as get_schema
 from ..schemas.rows import rows_to_table
+from .inflight import CRASH_LIMIT, clear_marker, deaths, marker
 from .job import Step
 from .store import Store, atomic_write_parquet, chunk_name
 
 log = logging.getLogger("deformgrasp.worker")
-
-CRASH_LIMIT = 2  # deaths on one object before it is recorded as a crash
-
 
 @dataclass(frozen=True)
 class ChunkTask:
@@ -104,51 +103,6 @@ def one_line(exc: BaseException) -> str:
     return text[:500]
 
 
-# -- in-flight markers --------------------------------------------------------------
-_HOST = socket.gethostname()
-
-
-def _marker(store: Store, stage: str, object_id: str) -> Path:
-    return store.inflight_dir(stage) / f"{object_id}@{_HOST}@{os.getpid()}"
-
-
-def _is_stale(path: Path, timeout_s: float) -> bool:
-    try:
-        _, host, pid = path.name.rsplit("@", 2)
-    except ValueError:
-        return True
-    if host == _HOST:
-        if int(pid) == os.getpid():
-            return False
-        try:
-            os.kill(int(pid), 0)
-            return False
-        except ProcessLookupError:
-            return True
-        except PermissionError:
-            return False
-    # Another host: its process would have timed out by now.
-    try:
-        return time.time() - path.stat().st_mtime > timeout_s * 1.5 + 60
-    except FileNotFoundError:
-        return False
-
-
-def earlier_deaths(store: Store, stage: str, object_id: str, timeout_s: float) -> int:
-    d = store.inflight_dir(stage)
-    if not d.is_dir():
-        return 0
-    return sum(1 for p in d.glob(f"{object_id}@*") if _is_stale(p, timeout_s))
-
-
-def clear_markers(store: Store, stage: str, object_id: str) -> None:
-    for p in store.inflight_dir(stage).glob(f"{object_id}@*"):
-        try:
-            p.unlink()
-        except FileNotFoundError:
-            pass
-
-
 # -- the work unit -----------------------------------------------------------------
 def _group(table: pa.Table, ids) -> dict[str, pa.Table]:
     if table.num_rows == 0:
@@ -185,13 +139,14 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     tables, err_rows = [], []
     store.inflight_dir(stage.name).mkdir(parents=True, exist_ok=True)
     for oid in ids:
-        deaths = earlier_deaths(store, stage.name, oid, task.timeout_s)
-        if deaths >= CRASH_LIMIT:
-            err = ("Crash", f"the worker process died {deaths} times while processing this object "
-                            f"(a native crash or a kill); rerun with --retry-failed to try again")
+        died = deaths(store, stage.name, oid)
+        mark = None
+        if died >= CRASH_LIMIT:
+            err = ("Crash", f"the worker process died {died} times while processing this object "
+                            f"(a native crash, or the process was killed); rerun with --retry-failed to try again")
         else:
-            marker = _marker(store, stage.name, oid)
-            marker.touch()
+            mark = marker(store, stage.name, oid)
+            mark.touch()
             err = None
             try:
                 seed = object_seed(task.seed, stage.name, oid)
@@ -220,7 +175,8 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
                                  param_hash=task.param_hash))
             log.warning("%s: %s failed: %s: %s", stage.name, oid, err[0], err[1])
         # The object is over (its rows are in memory): a later death in this chunk is not its fault.
-        clear_markers(store, stage.name, oid)
+        if mark is not None:
+            clear_marker(mark)
 
     meta = {"deformgrasp.param_hash": task.param_hash, "deformgrasp.stage": stage.name,
             "deformgrasp.version": __version__}
