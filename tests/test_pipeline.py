@@ -7,6 +7,7 @@ as the CLI.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -281,14 +282,22 @@ def test_the_pipeline_never_imports_torch(tmp_path):
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_readme_documents_every_table_column():
+def test_docs_tables_md_is_generated_from_the_schemas():
+    """docs/tables.md, the column reference the README links, is `deformgrasp schema --markdown` verbatim,
+    so a column added, renamed or re-documented in schemas/ cannot leave the docs behind."""
     from deformgrasp.schemas import TABLES
+    from deformgrasp.schemas.docs import schema_markdown
 
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    text = (Path(__file__).resolve().parent.parent / "docs" / "tables.md").read_text()
+    regenerate = "docs/tables.md is stale: run `deformgrasp schema --markdown > docs/tables.md`"
+    # print() in the command adds one newline after the text; the file may end with it or not
+    assert text.rstrip("\n") == schema_markdown(TABLES).rstrip("\n"), regenerate
+    # each table's section: from its heading to the next one
+    sections = dict(re.findall(r"^### `([^`]+)`(.*?)(?=^### `|\Z)", text, re.S | re.M))
     for name, schema in TABLES.items():
-        assert f"### `{name}`" in readme, f"README lacks table {name}; regenerate with `deformgrasp schema --markdown`"
+        assert name in sections, f"docs/tables.md has no section for table {name}; {regenerate}"
         for c in schema.columns:
-            assert f"| `{c.name}` |" in readme, f"README lacks column {name}.{c.name}"
+            assert f"| `{c.name}` |" in sections[name], f"docs/tables.md lacks column {name}.{c.name}; {regenerate}"
 
 
 def test_retry_failed_reprocesses_a_fixed_file(tmp_path):
