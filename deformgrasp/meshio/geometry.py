@@ -3,23 +3,58 @@
 Owns the loading that ingest, watertight and parts share (trimesh, no processing, so vertex
 and face order are the file's), and the rule for what cannot become an object: an unreadable
 file, a point cloud, a file with no triangles, NaN coordinates. Each is a `BadInput` whose
-message names the file and the problem.
+message names the file and the problem in words (`diagnose`), never a reader's exception.
 """
 from __future__ import annotations
+
+import io
+import re
+from pathlib import Path
 
 import numpy as np
 
 from ..core.errors import BadInput
+from .diagnose import TEXT_ONLY, explain, precheck, text_of
+
+_HEAD = 1 << 16  # bytes the checks before reading look at
+# An OBJ index 0 (of a vertex, UV or normal) is invalid, yet trimesh reads it as the last vertex.
+_OBJ_ZERO_INDEX = re.compile(rb"(?m)^f[ \t][^\n]*?(?<=[ \t/])0(?=[ \t/\r\n]|$)")
+
+
+def _trimesh_load(path: Path, process: bool):
+    """trimesh's reading of the file. A text format that is not UTF-8 (a Latin-1 comment) is read
+    again with its odd bytes replaced: trimesh would otherwise ask an optional module to guess the
+    encoding, and fail with a missing-module error where that is not installed."""
+    import trimesh  # heavy (seconds to import): only where a mesh is read
+
+    try:
+        return trimesh.load(str(path), process=process)
+    except Exception:
+        if path.suffix.lower() not in TEXT_ONLY:
+            raise
+        text = text_of(path.read_bytes()).encode()
+        return trimesh.load(file_obj=io.BytesIO(text), file_type=path.suffix.lower()[1:], process=process,
+                            resolver=trimesh.resolvers.FilePathResolver(str(path.parent)))
 
 
 def load_mesh(path, process: bool = False):
-    """Load any supported mesh file as one Trimesh, with a clear error for what cannot be one."""
+    """Load any supported mesh file as one Trimesh, or raise BadInput saying what is wrong with it."""
     import trimesh
 
+    path = Path(path)
+    with open(path, "rb") as f:
+        head = f.read(_HEAD)
+        f.seek(0, 2)
+        size = f.tell()
+    problem = precheck(path, head, size)
+    if problem:
+        raise BadInput(problem)
     try:
-        loaded = trimesh.load(str(path), process=process)
-    except Exception as e:  # trimesh raises many kinds for corrupt files
-        raise BadInput(f"cannot read mesh {path.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None
+        loaded = _trimesh_load(path, process)
+        if path.suffix.lower() == ".obj" and _OBJ_ZERO_INDEX.search(path.read_bytes()):
+            raise ValueError("index 0")
+    except Exception:  # the readers raise many kinds: say what is wrong instead
+        raise BadInput(explain(path, path.read_bytes())) from None
     if isinstance(loaded, trimesh.PointCloud):
         raise BadInput(f"{path.name} has {len(loaded.vertices)} vertices but no faces (a point cloud, not a mesh)")
     if isinstance(loaded, trimesh.Scene):
@@ -33,7 +68,8 @@ def load_mesh(path, process: bool = False):
     if len(loaded.vertices) == 0:
         raise BadInput(f"{path.name} has no vertices")
     if len(loaded.faces) == 0:
-        raise BadInput(f"{path.name} has vertices but no faces (a point cloud, not a mesh)")
+        raise BadInput(f"{path.name} has {len(loaded.vertices)} vertices but no faces (a point cloud, not a mesh)")
     if not np.isfinite(loaded.vertices).all():
-        raise BadInput(f"{path.name} has NaN or infinite vertex coordinates")
+        bad = int((~np.isfinite(loaded.vertices).all(axis=1)).sum())
+        raise BadInput(f"{path.name} has NaN or infinite vertex coordinates ({bad} of {len(loaded.vertices)} vertices)")
     return loaded

@@ -28,8 +28,8 @@ def _check_image(data: bytes, name: str, warn) -> None:
 
     try:
         Image.open(io.BytesIO(data))
-    except Exception as e:
-        warn(f"texture {name!r} unreadable ({type(e).__name__}): rendered without it")
+    except Exception:
+        warn(f"texture {name!r} is not a readable image ({_why(data)}): rendered without it")
         raise
 
 
@@ -75,8 +75,8 @@ def rgb_texture(image, warn: Callable[[str], None]):
         return None
     try:
         return image.convert("RGB")
-    except Exception as e:
-        warn(f"texture image unreadable ({type(e).__name__}): rendered without it")
+    except Exception:
+        warn("a texture image could not be decoded (truncated or corrupt): rendered without it")
         return None
 
 
@@ -85,9 +85,13 @@ def decode_texture(data: bytes, warn: Callable[[str], None]):
 
     try:
         return rgb_texture(Image.open(io.BytesIO(data)), warn)
-    except Exception as e:
-        warn(f"texture image unreadable ({type(e).__name__}): rendered without it")
+    except Exception:
+        warn(f"a texture image is not a readable image ({_why(data)}): rendered without it")
         return None
+
+
+def _why(data: bytes) -> str:
+    return "an empty file" if not data else "not an image format PIL reads, or corrupt"
 
 
 def drawn_rgba(rgba: tuple, textured: bool) -> tuple:

@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from . import obj as obj_reader
+from .diagnose import explain
 from .materials import drawn_rgba, read_beside, rgb_texture, safe_resolver
 from .parts import DEFAULT_RGBA, MAX_SHAPE_INDICES, MAX_SHAPE_VERTICES, VisualPart, split_part
 
@@ -47,11 +48,14 @@ def load_visual(path: Path, root: Path, scale: float, offset: np.ndarray, warn: 
         kwargs = dict(resolver=safe_resolver(path.parent, root, warn), skip_materials=not textures)
     try:
         loaded = trimesh.load(str(path), process=False, **kwargs)
-    except Exception as e:
-        if suffix != "obj" or not textures:
-            raise ValueError(f"cannot read {path.name}: {type(e).__name__}: {e}") from None
-        warn(f"material file of {path.name} unreadable ({type(e).__name__}): rendered without materials")
-        loaded = trimesh.load(str(path), process=False, skip_materials=True)
+    except Exception:
+        try:  # an OBJ whose materials trimesh cannot read is still geometry
+            if suffix != "obj" or not textures:
+                raise
+            loaded = trimesh.load(str(path), process=False, skip_materials=True)
+        except Exception:
+            raise ValueError(explain(path, path.read_bytes())) from None
+        warn(f"a material file of {path.name} is unreadable: rendered without materials")
     if isinstance(loaded, trimesh.Trimesh):
         geoms = [loaded]
     elif isinstance(loaded, trimesh.Scene):

@@ -23,8 +23,8 @@ import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 import yaml
 
-from ..core.version import __version__, git_revision
 from ..core.hashing import digest, file_sha256
+from ..core.version import __version__, git_revision
 from ..schemas import get as get_schema
 from .job import Job
 from .plan import StagePlan

@@ -20,10 +20,10 @@ import pyarrow.dataset as pads
 from .executors import Executor, InProcess, WorkerDied
 from .finalize import finalize as do_finalize
 from .finalize import mark_shard_done, shard_marker
+from .inflight import CRASH_LIMIT, forget_stale_markers, record_deaths
 from .job import Job, Selection
 from .plan import StagePlan, check_conflicts, make_plan, plan_of_table, root_plan
 from .store import Store, atomic_write_parquet, atomic_write_text, part_name
-from .inflight import CRASH_LIMIT, forget_stale_markers, record_deaths
 from .worker import ChunkResult, ChunkTask, run_chunk
 
 log = logging.getLogger("deformgrasp.runner")

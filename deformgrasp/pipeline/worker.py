@@ -17,9 +17,7 @@ Failure handling per object:
 from __future__ import annotations
 
 import logging
-import os
 import signal
-import socket
 import tempfile
 import threading
 import time
@@ -31,8 +29,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from ..core.version import __version__
 from ..core.hashing import object_seed
+from ..core.version import __version__
 from ..schemas import errors as errors_schema
 from ..schemas import get as get_schema
 from ..schemas.rows import rows_to_table

@@ -11,6 +11,9 @@ import json
 import re
 from pathlib import Path
 
+from ..core.hashing import digest
+from .base import slug
+
 _SYNSET = re.compile(r"^\d{8}$")
 
 
@@ -36,6 +39,12 @@ def taxonomy(root: Path) -> dict[str, str]:
     return names
 
 
+def _model_key(name: str) -> str:
+    """A model folder's name as it appears in the id: as it is (ShapeNet's hex ids), or, for a name
+    that is not file-name safe, its slug plus a hash of the name (so two such names never collide)."""
+    return name if slug(name) == name else f"{slug(name)}-{digest(name, n=6)}"
+
+
 def candidates(root: Path) -> list[dict]:
     names = taxonomy(root)
     out = []
@@ -47,7 +56,7 @@ def candidates(root: Path) -> list[dict]:
             if mesh is None:
                 continue
             aliases = names.get(syn.name, [syn.name])
-            out.append(dict(object_id=f"shapenet-{syn.name}-{model.name}", category=aliases[0], aliases=aliases,
+            out.append(dict(object_id=f"shapenet-{syn.name}-{_model_key(model.name)}", category=aliases[0], aliases=aliases,
                             synset=syn.name, source="shapenet", source_path=mesh.relative_to(root).as_posix(),
                             source_scale=1.0))
     return out

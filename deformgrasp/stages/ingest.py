@@ -37,6 +37,11 @@ def enumerate_objects(recipe) -> list[dict]:
 
 
 def ingest(obj: ObjectInput, params: IngestParams) -> list[dict]:
+    rel = obj.object["source_path"]
+    try:
+        rel.encode("utf-8")
+    except UnicodeEncodeError:  # a file name of bytes that are not UTF-8: Parquet strings cannot hold it
+        raise BadInput(f"file name {ascii(rel)} is not valid UTF-8; rename the file") from None
     path = obj.source_file
     if not path.is_file():
         raise BadInput(f"source file missing: {obj.object['source_path']}")
