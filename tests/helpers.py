@@ -10,7 +10,7 @@ def read_tables(out: Path) -> dict:
     """Every merged table of an output folder as one Arrow table each."""
     tables = {}
     for d in sorted(Path(out).iterdir()):
-        parts = sorted(d.glob("part-*.parquet")) if d.is_dir() else []
+        parts = sorted(d.glob("*-?????-of-?????.parquet")) if d.is_dir() else []
         if parts:
             import pyarrow as pa
 

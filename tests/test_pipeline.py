@@ -38,7 +38,7 @@ def cli(*args, env=None, check=True):
 def test_ingest_writes_objects_and_realized_manifest_then_skips(tmp_path):
     out = tmp_path / "ds"
     cli("run", "--out", str(out), "--limit", "20", "--stages", "ingest")
-    objects = pq.read_table(out / "objects" / "part-00000-of-00001.parquet")
+    objects = pq.read_table(out / "objects")
     assert objects.num_rows == 20
     assert set(objects.column("split").to_pylist()) <= {"train", "val", "test"}
     import yaml
@@ -131,7 +131,7 @@ def test_changed_parameter_is_refused_then_forced(tmp_path):
 def test_validate_catches_truncated_file_and_changed_byte(tmp_path):
     out = tmp_path / "ds"
     run(out, load_recipe(), stages=["ingest"], sel=Selection(limit=10))
-    part = out / "objects" / "part-00000-of-00001.parquet"
+    part = sorted((out / "objects").glob("*.parquet"))[0]
     good = part.read_bytes()
     part.write_bytes(good[: len(good) // 2])
     assert any("truncated" in p or "sha256" in p for p in validate(out))
@@ -218,12 +218,12 @@ def test_bad_input_gives_one_clear_line(tmp_path, args, expect):
 def test_output_made_by_another_recipe_is_refused_and_kept(tmp_path):
     out = tmp_path / "ds"
     cli("run", "--out", str(out), "--limit", "5", "--stages", "ingest")
-    before = (out / "objects" / "part-00000-of-00001.parquet").read_bytes()
+    before = {p.name: p.read_bytes() for p in (out / "objects").glob("*.parquet")}
     p = cli("run", "--out", str(out), "--limit", "5", "--stages", "ingest", "--set", "splits.train=0.5",
             "--set", "splits.val=0.25", "--set", "splits.test=0.25", check=False)
     assert p.returncode == 2
     assert "made by another recipe" in p.stderr and "splits.train: 0.8 -> 0.5" in " ".join(p.stderr.split())
-    assert (out / "objects" / "part-00000-of-00001.parquet").read_bytes() == before
+    assert {p.name: p.read_bytes() for p in (out / "objects").glob("*.parquet")} == before
 
 
 def test_outputs_load_in_pyarrow_pandas_and_hf_datasets(tmp_path):
@@ -236,8 +236,8 @@ def test_outputs_load_in_pyarrow_pandas_and_hf_datasets(tmp_path):
     df = pd.read_parquet(out / "objects")
     assert len(df) == 12 and df["bounds"].iloc[0].shape == (2,)
     datasets = pytest.importorskip("datasets")
-    hf = datasets.load_dataset(str(out), "objects", split="train")
-    assert len(hf) == 12 and len(hf[0]["bounds"]) == 2
+    hf = datasets.load_dataset(str(out), "objects", cache_dir=str(tmp_path / "hf"))
+    assert sum(len(hf[s]) for s in hf) == 12 and len(hf["train"][0]["bounds"]) == 2
     import deformgrasp
 
     ds = deformgrasp.open_dataset(out)

@@ -139,10 +139,10 @@ def test_two_million_face_mesh_is_refused_clearly_and_the_batch_goes_on(tmp_path
     run(out, load_recipe(source=f"dir:{src}"), stages=["ingest", "watertight"])
     import pyarrow.parquet as pq
 
-    errors = pq.read_table(out / "errors" / "part-00000-of-00001.parquet").to_pylist()
+    errors = pq.read_table(out / "errors").to_pylist()
     assert [(e["stage"], e["error"]) for e in errors] == [("watertight", "BadInput")]
     assert "2000000 faces" in errors[0]["message"].replace(",", "") and "max_input_faces" in errors[0]["message"]
-    assert pq.read_table(out / "meshes" / "part-00000-of-00001.parquet").num_rows == 1  # the box went through
+    assert pq.read_table(out / "meshes").num_rows == 1  # the box went through
 
 
 def _bundled(oid):

@@ -13,6 +13,7 @@ from ..pipeline.job import Job, Selection, Settings, StepConfig
 from ..pipeline.runner import RunSummary, run
 from ..sources import Source, candidates, canonical_categories, resolve
 from ..stages import REGISTRY
+from .card import card_body
 
 
 def steps_of(recipe) -> tuple[StepConfig, ...]:
@@ -32,7 +33,7 @@ def job_of(recipe, source: Source | None = None) -> Job:
     root = next(s for s in REGISTRY if s.enumerate is not None)
     return Job(steps=steps_of(recipe), seed=recipe.seed, source_spec=source.spec if source else recipe.source,
                source_root=source.root if source else None, settings=settings_of(recipe),
-               candidates=lambda: root.enumerate(recipe), recipe=recipe.model_dump(mode="json"))
+               candidates=lambda: root.enumerate(recipe), recipe=recipe.model_dump(mode="json"), card=card_body)
 
 
 def selection_of(source: Source, sel: Selection) -> Selection:

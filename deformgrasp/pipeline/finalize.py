@@ -1,7 +1,8 @@
-"""The last step: merge chunk files into Hub-named shards, and write the realized manifest.
+"""The last step: merge chunk files into Hub-named shards (`merge`), write the realized manifest and the
+dataset card (`card`).
 
 It is idempotent and deterministic: rows are sorted by each table's key, shards split
-the sorted objects into contiguous ranges, and running it twice gives the same files.
+each split's sorted objects into contiguous ranges, and running it twice gives the same files.
 The last array task to finish runs it (or `deformgrasp finalize` does); a lock file
 keeps two tasks from merging at once, and a lock left by a dead process is taken over.
 """
@@ -9,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import platform
 import socket
@@ -26,8 +26,10 @@ import yaml
 from ..core.hashing import digest, file_sha256
 from ..core.version import __version__, git_revision
 from ..schemas import get as get_schema
+from .card import dataset_card
 from .job import Job
-from .plan import StagePlan
+from .merge import SINGLE, already_merged, merge_table, object_splits
+from .plan import StagePlan, root_plan
 from .store import Store, atomic_write_parquet, atomic_write_text, part_name
 
 log = logging.getLogger("deformgrasp.finalize")
@@ -85,49 +87,6 @@ def _acquire(path: Path) -> bool:
     return False
 
 
-# -- merging ---------------------------------------------------------------------------
-def _first_file_owner(store: Store, files: list[Path]) -> dict[str, int]:
-    owner: dict[str, int] = {}
-    for i, ids in enumerate(store.ids_in(files)):
-        for oid in ids:
-            owner.setdefault(oid, i)
-    return owner
-
-
-def merge_table(store: Store, table: str, param_hash: str | None, files: list[Path], target_bytes: float,
-                metadata: dict[str, str]) -> list[Path]:
-    """Rewrite `files` as sorted, contiguous shards `TABLE/part-i-of-n.parquet`; return them."""
-    schema = get_schema(table)
-    owner = _first_file_owner(store, files)
-    ids = sorted(owner)
-    old_parts = store.parts(table)
-    if not ids:
-        for p in old_parts:
-            p.unlink()
-        return []
-    total = sum(f.stat().st_size for f in files)
-    n = max(1, min(len(ids), math.ceil(total / target_bytes)))
-    bounds = [round(i * len(ids) / n) for i in range(n + 1)]
-    new_parts = []
-    for i in range(n):
-        group = ids[bounds[i]:bounds[i + 1]]
-        pieces = []
-        for fi, f in enumerate(files):
-            mine = [o for o in group if owner[o] == fi]
-            if mine:
-                pieces.append(pads.dataset(str(f), format="parquet").to_table(filter=pads.field("object_id").isin(mine)))
-        t = pa.concat_tables(pieces).cast(schema.arrow_schema) if pieces else schema.arrow_schema.empty_table()
-        t = t.sort_by([(k, "ascending") for k in schema.key])
-        path = store.table_dir(table) / part_name(i, n)
-        atomic_write_parquet(path, t, metadata)
-        new_parts.append(path)
-    keep = set(new_parts)
-    for p in old_parts:
-        if p not in keep:
-            p.unlink(missing_ok=True)
-    return new_parts
-
-
 def _versions() -> dict[str, str]:
     out = {"python": platform.python_version(), "deformgrasp": __version__}
     for name in KEY_PACKAGES:
@@ -154,12 +113,6 @@ def finalize(store: Store, job: Job, plans: dict[str, StagePlan], *, wait: bool 
         lock.unlink(missing_ok=True)
 
 
-def _already_merged(parts: list[Path]) -> bool:
-    """Whether `parts` is exactly one complete set part-0..n-1-of-n."""
-    n = len(parts)
-    return sorted(p.name for p in parts) == [part_name(i, n) for i in range(n)]
-
-
 def _previous_tables(store: Store) -> dict:
     try:
         return (yaml.safe_load(store.manifest_path.read_text()) or {}).get("tables", {}) or {}
@@ -170,6 +123,8 @@ def _previous_tables(store: Store) -> dict:
 def _finalize_locked(store: Store, job: Job, plans) -> bool:
     target = job.settings.target_part_mb * 2**20
     previous = _previous_tables(store)
+    root = root_plan(plans)
+    splits = None  # object id -> split, read from the root table when a merge needs it
     tables: dict[str, dict] = {}
     stages_state: dict[str, dict] = {}
     error_files: list[Path] = []
@@ -184,10 +139,13 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
         # running may add chunks meanwhile, and those wait for the next merge.
         chunk_dir = store.chunk_dir(p.table, p.param_hash)
         chunks = [c for c in files if c.parent == chunk_dir]
-        if not chunks and files and _already_merged(files):
+        if not chunks and files and already_merged(files):
             parts = files  # nothing new: a finished dataset is not rewritten
         else:
-            parts = merge_table(store, p.table, p.param_hash, files, target, meta) if files else []
+            if splits is None:
+                splits = object_splits(store, root.table, root.param_hash)
+            by_object = get_schema(p.table).split_by_object
+            parts = merge_table(store, p.table, files, target, meta, splits if by_object else None) if files else []
         for c in chunks:
             c.unlink(missing_ok=True)
         tables[p.table] = _describe(parts, p.table, p.param_hash, previous.get(p.table))
@@ -213,8 +171,8 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
                 seen.add((s, o))
                 keep.append(i)
         errs = errs.take(pa.array(keep, pa.int64()))
-        path = store.table_dir("errors") / part_name(0, 1)
-        atomic_write_parquet(path, errs, {"deformgrasp.version": __version__})
+        path = store.table_dir("errors") / part_name(0, 1, SINGLE)
+        atomic_write_parquet(path, errs.cast(get_schema("errors").arrow_schema), {"deformgrasp.version": __version__})
         for p in err_parts:
             if p != path:
                 p.unlink(missing_ok=True)
@@ -239,7 +197,7 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
         "versions": _versions(),
     }
     atomic_write_text(store.manifest_path, yaml.safe_dump(manifest, sort_keys=False, width=120))
-    atomic_write_text(store.root / "README.md", dataset_card(tables))
+    atomic_write_text(store.root / "README.md", dataset_card(store, manifest, job.card))
     log.info("finalized %s: %s", store.root, ", ".join(f"{t}={d['rows']}" for t, d in tables.items()))
     return True
 
@@ -269,17 +227,3 @@ def _describe(parts: list[Path], table: str, param_hash: str | None, previous: d
                       "sha256": file_sha256(p)})
     return {"schema_version": get_schema(table).version, "param_hash": param_hash,
             "rows": sum(f["rows"] for f in files), "files": files}
-
-
-def dataset_card(tables: dict[str, dict]) -> str:
-    """A Hugging Face dataset card whose `configs` name each table, so
-    `datasets.load_dataset(OUT, "grasps")` works with no deformgrasp code."""
-    lines = ["---", "configs:"]
-    for t in tables:
-        lines += [f"- config_name: {t}", "  data_files:", "  - split: train", f"    path: {t}/part-*.parquet"]
-    lines += ["---", "", "# deformgrasp dataset", "",
-              "Made by deformgrasp. Each folder is one table of Parquet shards; `data_manifest.yaml` holds the recipe,",
-              "row counts, checksums and versions. Units are metres; see `deformgrasp schema TABLE` for columns.", ""]
-    for t, d in tables.items():
-        lines.append(f"- `{t}`: {d['rows']} rows in {len(d['files'])} file(s)")
-    return "\n".join(lines) + "\n"

@@ -65,6 +65,8 @@ class Job:
     candidates : called once, when the root step runs, for the objects it may list (dicts with
                  object_id, category, synset and what the root step needs).
     recipe     : the resolved recipe as JSON, recorded in the realized manifest as it is.
+    card       : (output folder, realized manifest) -> the dataset card's Markdown body (pictures it
+                 refers to are written by it); None: a plain list of the tables.
     """
 
     steps: tuple[StepConfig, ...]
@@ -74,6 +76,7 @@ class Job:
     settings: Settings = Settings()
     candidates: Callable[[], Sequence[dict]] | None = None
     recipe: dict = field(default_factory=dict)
+    card: Callable[[Path, dict], str] | None = None
 
     @property
     def root(self) -> StepConfig:

@@ -22,6 +22,7 @@ from .finalize import finalize as do_finalize
 from .finalize import mark_shard_done, shard_marker
 from .inflight import CRASH_LIMIT, forget_stale_markers, record_deaths
 from .job import Job, Selection
+from .merge import SINGLE
 from .plan import StagePlan, check_conflicts, make_plan, plan_of_table, root_plan
 from .store import Store, atomic_write_parquet, atomic_write_text, part_name
 from .worker import ChunkResult, ChunkTask, run_chunk
@@ -69,7 +70,7 @@ def _drop_merged_errors(store: Store, stage: str) -> int:
     kept = t.filter(pads.field("stage") != stage)
     if kept.num_rows == t.num_rows:
         return 0
-    target = store.table_dir("errors") / part_name(0, 1)
+    target = store.table_dir("errors") / part_name(0, 1, SINGLE)
     if kept.num_rows:
         atomic_write_parquet(target, kept)
     for p in parts:

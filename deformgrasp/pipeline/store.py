@@ -1,7 +1,9 @@
 """The output folder: where each table's files live, atomic writes, and which objects are done.
 
 Layout of OUT (documented in the README):
-    OUT/<table>/part-00000-of-00004.parquet    merged shards (Hugging Face Hub names)
+    OUT/<table>/train-00000-of-00004.parquet   merged shards, named as the Hugging Face Hub names them:
+    OUT/<table>/validation-00000-of-00001.parquet  one set per split of the objects (train, validation,
+    OUT/<table>/test-00000-of-00001.parquet        test); a table not about objects (errors) is one split
     OUT/data_manifest.yaml                      realized recipe, files, counts, sha256, versions
     OUT/README.md                               dataset card: `datasets.load_dataset(OUT, "<table>")`
     OUT/logs/                                   one log file per command
@@ -22,6 +24,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import socket
 import uuid
 from pathlib import Path
@@ -89,8 +92,20 @@ def atomic_write_parquet(path: Path, table: pa.Table, metadata: dict[str, str] |
     os.replace(tmp, path)
 
 
-def part_name(i: int, n: int) -> str:
-    return f"part-{i:05d}-of-{n:05d}.parquet"
+# The objects' split names as the Hub names its splits (the recipe and the objects table say "val").
+HUB_SPLITS = {"train": "train", "val": "validation", "test": "test"}
+_PART = re.compile(r"^(?P<split>[a-z]+)-(?P<i>\d{5})-of-(?P<n>\d{5})\.parquet$")
+
+
+def part_name(i: int, n: int, split: str = "train") -> str:
+    """The file name of shard i of n of one split: `train-00000-of-00004.parquet`."""
+    return f"{split}-{i:05d}-of-{n:05d}.parquet"
+
+
+def part_split(path: Path) -> str | None:
+    """The split a merged shard belongs to, from its name; None for a name that is not a shard's."""
+    m = _PART.match(path.name)
+    return m["split"] if m else None
 
 
 class Store:
@@ -128,8 +143,9 @@ class Store:
 
     # -- listing ---------------------------------------------------------------
     def parts(self, table: str) -> list[Path]:
+        """The merged shards of a table, every split (and shards of the older name `part-*`)."""
         d = self.table_dir(table)
-        return sorted(d.glob("part-*.parquet")) if d.is_dir() else []
+        return sorted(p for p in d.glob("*-*-of-*.parquet") if part_split(p)) if d.is_dir() else []
 
     def chunks(self, table: str, param_hash: str) -> list[Path]:
         d = self.chunk_dir(table, param_hash)

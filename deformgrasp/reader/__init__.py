@@ -1,8 +1,9 @@
 """Reading a deformgrasp output folder: `open_dataset(path)` (also `deformgrasp.open_dataset`).
 
 The files are plain Parquet: `pyarrow.dataset.dataset(OUT/"grasps")`, `pandas.read_parquet`
-and `datasets.load_dataset(OUT, "grasps")` read them with no deformgrasp code. This
-module only adds the conveniences: tables by name, and array columns back as numpy.
+and `datasets.load_dataset(OUT, "grasps", split="test")` read them with no deformgrasp code. This
+module only adds the conveniences: tables by name, one split of a table, and array columns back
+as numpy.
 """
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 import pyarrow.dataset as pads
 import yaml
 
+from ..pipeline.store import Store, part_split
 from ..schemas.rows import table_to_rows
 
 
@@ -18,7 +20,8 @@ class DeformgraspDataset:
     """Tables of one output folder, each a `pyarrow.dataset.Dataset`.
 
     >>> ds = open_dataset("dataset")
-    >>> ds["grasps"].to_table(columns=["object_id", "rfc"], filter=pads.field("rfc") > 0.5)
+    >>> ds["grasps"].to_table(columns=["object_id", "rfc"], filter=pads.field("collision_free"))
+    >>> ds.split("renders", "validation")  # the views of the validation objects
     """
 
     def __init__(self, root: str | Path):
@@ -29,9 +32,10 @@ class DeformgraspDataset:
         self.manifest = yaml.safe_load(mf.read_text()) if mf.is_file() else {}
         listed = (self.manifest or {}).get("tables", {})
         self._files = {t: [str(self.root / f["path"]) for f in d["files"]] for t, d in listed.items()}
-        if not self._files:  # not finalized: whatever parts exist
+        if not self._files:  # not finalized: whatever shards exist
+            store = Store(self.root)
             for d in sorted(self.root.iterdir()):
-                parts = sorted(d.glob("part-*.parquet")) if d.is_dir() else []
+                parts = store.parts(d.name) if d.is_dir() else []
                 if parts:
                     self._files[d.name] = [str(p) for p in parts]
 
@@ -43,6 +47,15 @@ class DeformgraspDataset:
         if table not in self._files:
             raise KeyError(f"{self.root} has no table {table!r}; it has: {', '.join(self.tables) or 'none'}")
         return pads.dataset(self._files[table], format="parquet")
+
+    def split(self, table: str, split: str) -> pads.Dataset:
+        """One split of a table (train, validation or test: its objects' split in `objects`)."""
+        self[table]  # names the table when it is missing
+        files = [f for f in self._files[table] if part_split(Path(f)) == split]
+        if not files:
+            have = sorted({part_split(Path(f)) for f in self._files[table]} - {None})
+            raise KeyError(f"table {table!r} has no split {split!r}; it has: {', '.join(have)}")
+        return pads.dataset(files, format="parquet")
 
     def __contains__(self, table: str) -> bool:
         return table in self._files

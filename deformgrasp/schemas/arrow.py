@@ -110,3 +110,5 @@ binary = pa.binary()
 vec3 = fixed(f32, 3)
 mat3 = fixed(f64, 3, 3)
 mat4 = fixed(f64, 4, 4)
+# A PNG as Hugging Face's Image feature stores it: the file's bytes and a name (path) for it.
+IMAGE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])

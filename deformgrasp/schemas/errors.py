@@ -8,6 +8,7 @@ SCHEMA = TableSchema(
     doc="Objects a stage failed on, with the reason. A failed object counts as done for that stage "
         "(rerun with --retry-failed to try it again).",
     key=("stage", "object_id"),
+    split_by_object=False,
     columns=[
         column("object_id", string, "the object that failed"),
         column("stage", string, "the stage that failed on it"),

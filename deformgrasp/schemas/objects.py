@@ -12,10 +12,11 @@ SCHEMA = TableSchema(
         column("object_id", string, "stable id: '<source>-<path slug>', safe in file names"),
         column("category", string, "category name (ShapeNet taxonomy name, bundled object name, or folder name)"),
         column("synset", string, "ShapeNet synset id, or '' for other sources"),
-        column("source", string, "source kind: bundled, shapenet, dir"),
+        column("source", string, "source kind: bundled, shapenet, dir, parametric"),
         column("source_path", string, "mesh path relative to the source root, '/'-separated"),
         column("source_sha256", string, "sha256 of the mesh file bytes"),
-        column("split", string, "train, val or test, from a hash of object_id and the recipe's ratios"),
+        column("split", string, "train, val or test, from a hash of object_id and the recipe's ratios; every "
+               "per-object table's shards follow it (files train-*, validation-*, test-*)"),
         column("source_scale", f64, "scale the source itself declares (a URDF mesh scale), 1.0 if none"),
         column("num_vertices", i64, "vertex count of the source mesh as loaded"),
         column("num_faces", i64, "face count of the source mesh as loaded"),

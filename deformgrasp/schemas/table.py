@@ -3,7 +3,7 @@
 Owns: the `TableSchema` record and the checks that a written file matches it.
 Each table module beside this one builds exactly one `TableSchema`; the registry in
 `__init__` lists them. Writers cast to `arrow_schema`, `validate` compares against it,
-and the README's table of columns is printed from the same docs.
+and docs/tables.md is printed from the same docs (`deformgrasp schema --markdown`).
 """
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from typing import Sequence
 
 import pyarrow as pa
 
-from .arrow import shape_of
+from . import hf
+from .arrow import IMAGE, shape_of
 
 # Arrow field metadata key of a precompressed column: how writers (pipeline.store) learn it
 # without knowing any table.
@@ -29,6 +30,8 @@ class Column:
     # Already-compressed bytes (PNG): stored without Parquet compression, which would spend
     # ~0.1 ms a row on a zstd pass that saves ~4% (measured on 137 px renders).
     precompressed: bool = False
+    # A PNG stored as the Hugging Face Image struct {bytes, path}: `datasets` decodes it to a PIL image.
+    image: bool = False
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,9 @@ class TableSchema:
     # Column docs that matter when reading: frames and conventions, shown by `deformgrasp schema`.
     notes: str = ""
     extra_metadata: dict = field(default_factory=dict)
+    # Rows belong to objects, so shards follow the objects' train/validation/test split; a table
+    # about the run itself (errors) is one split.
+    split_by_object: bool = True
 
     @property
     def arrow_schema(self) -> pa.Schema:
@@ -57,7 +63,8 @@ class TableSchema:
                 meta[PRECOMPRESSED_KEY] = "true"
             fields.append(pa.field(c.name, c.type, nullable=c.nullable, metadata=meta))
         return pa.schema(fields, metadata={"deformgrasp.table": self.name,
-                                           "deformgrasp.schema_version": str(self.version)})
+                                           "deformgrasp.schema_version": str(self.version),
+                                           **hf.metadata(self.columns)})
 
     @property
     def column_names(self) -> list[str]:
@@ -88,3 +95,11 @@ class TableSchema:
 def column(name: str, type: pa.DataType, doc: str, unit: str = "", nullable: bool = False,
            precompressed: bool = False) -> Column:
     return Column(name, type, doc, unit, nullable, precompressed)
+
+
+def image_column(name: str, doc: str, unit: str = "") -> Column:
+    """A PNG column as the Hugging Face Image struct: `bytes` (the PNG) and `path` (a file name).
+
+    Nullable, as `datasets` declares an Image column: it takes a file's features from the Parquet
+    metadata only where the metadata's field equals the file's, nullability included."""
+    return Column(name, IMAGE, doc, unit, nullable=True, precompressed=True, image=True)

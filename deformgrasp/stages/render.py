@@ -163,11 +163,18 @@ def _render(obj: ObjectInput, params: RenderParams) -> list[dict]:
                                    params.png_level)
     if clipped:
         warn("depth beyond 6.5535 m was clipped to 65535 in the 16-bit depth PNG")
-    return [dict(object_id=obj.object_id, view=i, **img, intrinsics=K, extrinsics=cam.T,
+    return [dict(object_id=obj.object_id, view=i, **_images(obj.object_id, i, img), intrinsics=K, extrinsics=cam.T,
                  azimuth_deg=cam.azimuth_deg, elevation_deg=cam.elevation_deg, distance=cam.distance,
                  width=params.width, height=params.height, renderer=scene.renderer, warnings=list(warnings))
             for i, (img, cam) in enumerate(zip(images, cams))]
 
 
-STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=4,
+def _images(object_id: str, view: int, pngs: dict) -> dict:
+    """The PNGs as Hugging Face Image structs, each named `<object>-<view>-<kind>.png` (the name a viewer
+    or a saved copy shows)."""
+    return {k: {"bytes": b, "path": f"{object_id}-{view:03d}-{k}.png"} for k, b in pngs.items()}
+
+
+# version 5: the PNG columns became Image structs {bytes, path} (the pixels are those of version 4)
+STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=5,
               doc="multi-view RGB/depth/mask renders of the textured source mesh, exact OpenCV cameras")

@@ -20,6 +20,7 @@ from PIL import Image
 
 from ..geometry.voxelize import unpack
 from ..reader import open_dataset
+from ..render.decode import png_bytes
 from ..schemas.arrow import to_numpy
 
 
@@ -168,7 +169,7 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
         if not all(oid in t for t in (meshes, vox, pts, renders, grasps)):
             continue
         views = sorted(renders[oid], key=lambda r: r.get("view", 0))[:max_views]
-        imgs = np.stack([_decode_resize(r["rgb"], image_size) for r in views])
+        imgs = np.stack([_decode_resize(png_bytes(r["rgb"]), image_size) for r in views])
         cams = np.array([[r.get("distance", 0.0) or 0.0, np.radians(r.get("azimuth_deg", 0.0) or 0.0),
                           np.radians(r.get("elevation_deg", 0.0) or 0.0)] for r in views], np.float32)
         sm = [_view_silhouette(r) for r in views]
@@ -204,9 +205,9 @@ def _view_silhouette(r: dict) -> tuple[np.ndarray, np.ndarray]:
     background) and camera."""
 
     if r.get("mask"):
-        m = _decode_mask(r["mask"])
+        m = _decode_mask(png_bytes(r["mask"]))
     else:
-        m = mask_from_rgb(np.asarray(Image.open(io.BytesIO(r["rgb"])).convert("RGB")))
+        m = mask_from_rgb(np.asarray(Image.open(io.BytesIO(png_bytes(r["rgb"]))).convert("RGB")))
     K = r.get("intrinsics")
     f = float(np.asarray(K, np.float64).reshape(3, 3)[0, 0]) if K is not None else \
         0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2)

@@ -1,0 +1,87 @@
+"""Merging a table's chunk files into its shards: sorted, contiguous, and per split of the objects.
+
+Shards are named as the Hugging Face Hub names them, `TABLE/{split}-{i:05d}-of-{n:05d}.parquet`
+with split train, validation or test: the split of each row's object in the root table. A table
+that is not about objects (errors) is one split, train. Deterministic: rows are sorted by the
+table's key, each split's sorted objects are cut into contiguous ranges of about the target
+size, and merging twice gives the same files.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.dataset as pads
+
+from ..schemas import get as get_schema
+from .store import HUB_SPLITS, Store, atomic_write_parquet, part_name, part_split
+
+SINGLE = "train"  # the one split of a table that is not about objects
+
+
+def object_splits(store: Store, table: str, param_hash: str) -> dict[str, str]:
+    """object id -> Hub split name, from the root table's rows (its `split` column says train/val/test)."""
+    files = store.files(table, param_hash)
+    if not files:
+        return {}
+    t = pads.dataset([str(f) for f in files], format="parquet").to_table(columns=["object_id", "split"])
+    return {o: HUB_SPLITS.get(s, s) for o, s in zip(t.column("object_id").to_pylist(), t.column("split").to_pylist())}
+
+
+def _first_file_owner(store: Store, files: list[Path]) -> dict[str, int]:
+    owner: dict[str, int] = {}
+    for i, ids in enumerate(store.ids_in(files)):
+        for oid in ids:
+            owner.setdefault(oid, i)
+    return owner
+
+
+def already_merged(parts: list[Path]) -> bool:
+    """Whether `parts` is, for each split, exactly one complete set 0..n-1-of-n of Hub split names
+    (shards of the older `part-*` names, or a set cut short by a kill, are merged again)."""
+    by_split: dict[str, list[str]] = {}
+    for p in parts:
+        by_split.setdefault(part_split(p) or "", []).append(p.name)
+    if not by_split or not set(by_split) <= set(HUB_SPLITS.values()):
+        return False
+    return all(sorted(names) == [part_name(i, len(names), s) for i in range(len(names))]
+               for s, names in by_split.items())
+
+
+def merge_table(store: Store, table: str, files: list[Path], target_bytes: float, metadata: dict[str, str],
+                splits: dict[str, str] | None) -> list[Path]:
+    """Rewrite `files` as sorted shards per split (splits: object id -> split, None for one split); return them."""
+    schema = get_schema(table)
+    owner = _first_file_owner(store, files)
+    ids = sorted(owner)
+    old_parts = store.parts(table)
+    groups: dict[str, list[str]] = {}
+    for oid in ids:
+        groups.setdefault(splits.get(oid, SINGLE) if splits is not None else SINGLE, []).append(oid)
+    per_object = sum(f.stat().st_size for f in files) / max(len(ids), 1)
+    new_parts = []
+    for split in sorted(groups):
+        group = groups[split]
+        n = max(1, min(len(group), math.ceil(len(group) * per_object / target_bytes)))
+        bounds = [round(i * len(group) / n) for i in range(n + 1)]
+        for i in range(n):
+            path = store.table_dir(table) / part_name(i, n, split)
+            atomic_write_parquet(path, _rows(files, owner, group[bounds[i]:bounds[i + 1]], schema), metadata)
+            new_parts.append(path)
+    keep = set(new_parts)
+    for p in old_parts:
+        if p not in keep:
+            p.unlink(missing_ok=True)
+    return new_parts
+
+
+def _rows(files: list[Path], owner: dict[str, int], group: list[str], schema) -> pa.Table:
+    """The rows of `group`'s objects, each from the file that owns it, cast and sorted by key."""
+    pieces = []
+    for fi, f in enumerate(files):
+        mine = [o for o in group if owner[o] == fi]
+        if mine:
+            pieces.append(pads.dataset(str(f), format="parquet").to_table(filter=pads.field("object_id").isin(mine)))
+    t = pa.concat_tables(pieces).cast(schema.arrow_schema) if pieces else schema.arrow_schema.empty_table()
+    return t.sort_by([(k, "ascending") for k in schema.key])
