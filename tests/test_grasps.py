@@ -144,8 +144,16 @@ def test_stage_rows_fit_the_schema_and_conventions(duck_rows):
     table = rows_to_table(get("grasps"), rows)
     assert table.num_rows == len(rows) == 100
     assert [r["grasp_id"] for r in rows] == list(range(len(rows)))
-    rfc = np.array([r["rfc"] for r in rows])
-    assert ((rfc >= 0) & (rfc <= 1)).all() and (np.diff(rfc) <= 0).all()
+    rfc, sel = (np.array([r[k] for r in rows]) for k in ("rfc", "rfc_selection"))
+    assert ((rfc >= 0) & (rfc <= 1)).all() and ((sel >= 0) & (sel <= 1)).all()
+    # rfc from 100 fresh samples, rfc_selection from the 25 that ranked the candidates
+    np.testing.assert_allclose(rfc * 100, np.round(rfc * 100), atol=1e-9)
+    np.testing.assert_allclose(sel * 25, np.round(sel * 25), atol=1e-9)
+    assert all(r["rfc_samples"] == 100 for r in rows)
+    # the ranking: every collision-free grasp first, then rfc_selection descending
+    free = np.array([r["collision_free"] for r in rows])
+    assert free.any() and (~free).any() and not (np.diff(free.astype(int)) > 0).any()
+    assert (np.diff(sel[free]) <= 0).all() and (np.diff(sel[~free]) <= 0).all()
     for r in rows:
         ax, ap, P = np.asarray(r["axis"], float), np.asarray(r["approach"], float), r["pose"]
         assert np.linalg.norm(ax) == pytest.approx(1, abs=1e-6)
@@ -245,6 +253,24 @@ def test_stage_finds_ranked_grasps_on_bundled_objects(name):
     assert len(rows) == 50
     assert rows[0]["rfc"] > 0 and np.isnan(rows[0]["ferrari_canny"])
     assert max(r["width"] for r in rows) <= 0.05
+
+
+def test_stored_rfc_is_unbiased_after_selection_and_rfc_selection_is_not():
+    """The stage keeps the 100 of ~400 candidates with the best 25-draw estimate, so that
+    estimate is biased upward for them (on this box, top-50 mean 0.56 against 0.47). The stored
+    rfc comes from fresh draws and must agree, on average, with an independent re-scoring."""
+    box = trimesh.creation.box(extents=(0.04, 0.03, 0.08))
+    rows = run(box, "obj")
+    top = rows[:50]
+    fresh = robust_force_closure(RayCaster(box.vertices, box.faces),
+                                 np.array([r["center"] for r in top]),
+                                 np.array([r["axis"] for r in top]), MU, Sigmas(), 400,
+                                 np.random.default_rng(12345), 0.05).mean()
+    stored = np.mean([r["rfc"] for r in top])
+    selection = np.mean([r["rfc_selection"] for r in top])
+    # standard error of the difference of the two means: ~0.008 (50 grasps, 100 and 400 draws)
+    assert abs(stored - fresh) < 0.03, (stored, fresh)
+    assert selection - fresh > 0.05, (selection, fresh)
 
 
 # --- RFC behaves like a probability of closure under noise --------------------------------------

@@ -13,6 +13,18 @@ sampling grasps (`antipodal`).
   of the convex hull of the contact wrenches (8-edge friction cones plus soft-finger
   torsion). qhull computes it per grasp (about 0.4 ms each), so it is run on kept grasps only.
 
+Wrench units. Forces are per unit normal force (dimensionless); torques are multiplied by
+`torque_scaling` (1/m), so torque columns are dimensionless too. The soft-finger torsion
+limit is that of a flat disc of radius r under uniform pressure, (2/3) mu r per unit normal
+force (a length), scaled like every other torque: every column is dimensionless, and the
+same grasp gives the same epsilon in metres and in millimetres when r and torque_scaling
+are given in that unit. Dex-Net's `grasp_matrix` uses pi r^2 mu (an area) for the torsion,
+scaled once: with two contacts epsilon is capped by it, so Dex-Net's epsilon changes with the
+length unit (a 4 x 3 x 8 cm box grasp: 0.0039 in metres, 0.20 in millimetres). Dex-Net's own
+defaults: finger radius 0.005 m (`grasp_matrix`), `torque_scaling: 1000` in its shipped
+config, and when unset 1/median of the bbox's max corner. The grasps stage passes
+1/median(bbox extents) (ours, not Dex-Net's): object-relative, so it too follows the unit.
+
 Noise model (defaults from Dex-Net's `robust_ferrari_canny` config, see `Sigmas`):
 translations are N(0, σ²) per axis; rotations are expm(skew(ξ)), ξ ~ N(0, σ² I), applied
 about the grasp centre (gripper) or the object-frame origin (object); friction is
@@ -178,13 +190,16 @@ def _tangents(normals: np.ndarray):
     return t1, np.cross(normals, t1)
 
 
-def grasp_wrenches(c_a, c_b, n_a, n_b, mu: float, n_cone: int = 8, finger_radius: float = 0.01,
-                   torque_scaling: float = 1.0, center_of_mass=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Grasp matrix columns of two soft-finger contacts, as Dex-Net builds them.
+def grasp_wrenches(c_a, c_b, n_a, n_b, mu: float, *, torque_scaling: float,
+                   finger_radius: float = 0.005, n_cone: int = 8,
+                   center_of_mass=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Grasp matrix columns of two soft-finger contacts, every column dimensionless.
 
-    Per contact: `n_cone` force edges -n + mu (cos θ t1 + sin θ t2) with their torques
-    about the centre of mass, plus two soft-finger torsion columns ±π r² mu (-n).
-    Torques are multiplied by `torque_scaling` (Dex-Net: 1 / median bbox extent).
+    Per contact: `n_cone` force edges -n + mu (cos θ t1 + sin θ t2) (unit normal force)
+    with their torques about the centre of mass, plus two soft-finger torsion columns
+    ±(2/3) mu r (-n): the torsional friction limit of a disc of radius r under uniform
+    pressure, ∫ mu p ρ dA = (2/3) mu r f_n. Every torque, torsion included, is multiplied by
+    `torque_scaling` (1/length), so the columns do not depend on the length unit.
 
     Returns
     -------
@@ -200,7 +215,7 @@ def grasp_wrenches(c_a, c_b, n_a, n_b, mu: float, n_cone: int = 8, finger_radius
         f = inward[:, None, :] + mu * (np.cos(theta)[None, :, None] * t1[:, None, :]
                                        + np.sin(theta)[None, :, None] * t2[:, None, :])
         tau = torque_scaling * np.cross((p - com)[:, None, :], f)
-        torsion = torque_scaling * np.pi * finger_radius ** 2 * mu * inward
+        torsion = torque_scaling * (2.0 / 3.0) * mu * finger_radius * inward
         zeros = np.zeros_like(inward)
         soft = np.stack([np.concatenate([zeros, torsion], 1),
                          np.concatenate([zeros, -torsion], 1)], axis=1)
@@ -208,8 +223,9 @@ def grasp_wrenches(c_a, c_b, n_a, n_b, mu: float, n_cone: int = 8, finger_radius
     return np.concatenate(cols, axis=1)
 
 
-def ferrari_canny(c_a, c_b, n_a, n_b, mu: float, n_cone: int = 8, finger_radius: float = 0.01,
-                  torque_scaling: float = 1.0, center_of_mass=(0.0, 0.0, 0.0)) -> np.ndarray:
+def ferrari_canny(c_a, c_b, n_a, n_b, mu: float, *, torque_scaling: float,
+                  finger_radius: float = 0.005, n_cone: int = 8,
+                  center_of_mass=(0.0, 0.0, 0.0)) -> np.ndarray:
     """Ferrari-Canny L1 epsilon quality of two soft-finger contacts.
 
     ε is the distance from the origin to the nearest facet of the convex hull of the
@@ -221,19 +237,22 @@ def ferrari_canny(c_a, c_b, n_a, n_b, mu: float, n_cone: int = 8, finger_radius:
     ----------
     c_a, c_b, n_a, n_b : (n, 3) float   contacts and outward normals (NaN rows -> 0)
     mu : float                          friction coefficient
+    torque_scaling : float              1/length, multiplies every torque (no default: a
+                                        fixed value ties ε to the unit; the grasps stage
+                                        passes 1 / median(bbox extents))
+    finger_radius : float               soft-finger contact radius, same unit as the contacts
+                                        (Dex-Net's `grasp_matrix` default, 0.005 m)
     n_cone : int                        friction-cone edges per contact (Dex-Net: 8)
-    finger_radius : float               soft-finger contact radius, metres
-    torque_scaling : float              1/metres; Dex-Net uses 1 / median(bbox extents)
     center_of_mass : (3,) float         torque reference point
 
     Returns
     -------
-    eps : (n,) float64 >= 0
+    eps : (n,) float64 >= 0, dimensionless
     """
     from scipy.spatial import ConvexHull, QhullError
 
-    G = grasp_wrenches(c_a, c_b, n_a, n_b, mu, n_cone, finger_radius, torque_scaling,
-                       center_of_mass)
+    G = grasp_wrenches(c_a, c_b, n_a, n_b, mu, torque_scaling=torque_scaling,
+                       finger_radius=finger_radius, n_cone=n_cone, center_of_mass=center_of_mass)
     eps = np.zeros(len(G))
     for i, w in enumerate(G):
         if not np.isfinite(w).all():

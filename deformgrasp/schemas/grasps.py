@@ -1,4 +1,4 @@
-"""`grasps`: Dex-Net 1.0 antipodal parallel-jaw grasps ranked by robust force closure."""
+"""`grasps`: Dex-Net 1.0 antipodal parallel-jaw grasps, selected by robust force closure."""
 import pyarrow as pa
 
 from .arrow import f64, i32, i64, mat4, string, vec3
@@ -9,14 +9,16 @@ M_OBJ = "m, object frame"
 
 SCHEMA = TableSchema(
     name="grasps",
-    version=1,
-    doc="One row per grasp: the best `num_grasps` distinct antipodal grasps of the watertight "
-        "mesh, ranked by robust force closure (rfc). grasp_id is the rank (0 = best).",
+    version=2,
+    doc="One row per grasp: the `num_grasps` distinct antipodal grasps of the watertight mesh "
+        "with the best rfc_selection, those with a collision-free approach first. grasp_id is "
+        "the rank (0 = best). rfc comes from fresh draws, independent of the selection: use it "
+        "for statistics; keep only collision_free grasps for a gripper that must reach them.",
     key=("object_id", "grasp_id"),
     columns=[
         column("object_id", string, "the object"),
-        column("grasp_id", i64, "rank by rfc descending (ties: smaller worst friction-cone angle "
-               "first, then sampling order), from 0"),
+        column("grasp_id", i64, "rank from 0: collision_free grasps first, then rfc_selection "
+               "descending (ties: smaller worst friction-cone angle, then sampling order)"),
         column("contact_a", vec3, "(3,) contact of jaw a, on the meshes row's surface", M_OBJ),
         column("contact_b", vec3, "(3,) contact of jaw b", M_OBJ),
         column("center", vec3, "(3,) grasp centre, the midpoint of the contacts", M_OBJ),
@@ -28,14 +30,20 @@ SCHEMA = TableSchema(
         column("width", f64, "distance between the contacts (<= the gripper's max_width)", "m"),
         column("force_closure", pa.bool_(), "both contacts in their friction cones at the nominal "
                "friction (Nguyen's test); true for every sampled antipodal grasp"),
-        column("rfc", f64, "robust force closure: fraction of the rfc_samples Monte Carlo samples "
-               "(gripper pose, object pose and friction noise) in force closure, in [0, 1]"),
-        column("ferrari_canny", f64, "Ferrari-Canny L1 epsilon of the nominal grasp (8-edge "
-               "cones, soft-finger torsion, torques scaled by 1/median bbox extent, about the "
-               "centre of mass); NaN when grasps.ferrari_canny is off"),
+        column("rfc", f64, "robust force closure: fraction of rfc_samples fresh Monte Carlo "
+               "samples (gripper pose, object pose and friction noise) in force closure, in "
+               "[0, 1]; drawn after selection, so an unbiased estimate for the kept grasp"),
+        column("rfc_selection", f64, "the same probability estimated from the "
+               "grasps.selection_samples draws that ranked and selected the grasp; biased upward "
+               "by that selection (kept to reproduce the ranking, not to report)"),
+        column("ferrari_canny", f64, "Ferrari-Canny L1 epsilon of the nominal grasp, "
+               "dimensionless and unit-independent: 8-edge cones per unit normal force, torques "
+               "about the centre of mass scaled by 1/median bbox extent, soft-finger torsion "
+               "limit (2/3) mu r (r = grasps.soft_finger_radius) scaled the same; NaN when "
+               "grasps.ferrari_canny is off"),
         column("collision_free", pa.bool_(), "the open gripper moved along `approach` to `pose` "
                "does not touch the object; false when no tried approach is free (the grasp is "
-               "kept, with the first approach tried)"),
+               "kept, ranked after every free one, with the first approach tried)"),
         column("normal_a", vec3, "(3,) outward unit surface normal at contact_a", OBJ),
         column("normal_b", vec3, "(3,) outward unit surface normal at contact_b", OBJ),
         column("friction", f64, "nominal friction coefficient used to sample and score the grasp"),

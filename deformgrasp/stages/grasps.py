@@ -46,15 +46,16 @@ class GraspsParams(Params):
         description="grasps kept per object, best rfc first (the paper averages the top 50)")
     friction_coef: float = Field(
         0.5, ge=0, description="nominal friction coefficient mu (Dex-Net 0.5)")
-    # Gripper: Dex-Net yumi_metal_spline max width 0.05 m, finger radius 0.01 m; the rest chosen.
+    # Gripper: the opening is Dex-Net's yumi_metal_spline (0.05 m); the finger and palm boxes are
+    # ours (Dex-Net's config has no finger geometry for the collision check).
     max_width: float = Field(
         0.05, gt=0, description="gripper opening (Dex-Net yumi_metal_spline: 0.05 m)")
     min_width: float = Field(
         0.0025, ge=0, description="minimum contact distance (Dex-Net 0.0025 m)")
     finger_thickness: float = Field(
-        0.01, gt=0, description="finger size along the closing axis (= Dex-Net finger radius), m")
+        0.01, gt=0, description="finger size along the closing axis, m (ours)")
     finger_width: float = Field(
-        0.02, gt=0, description="finger size across the closing axis (2 x finger radius), m")
+        0.02, gt=0, description="finger size across the closing axis, m (ours)")
     finger_length: float = Field(
         0.04, gt=0, description="finger length along the approach, m (not in Dex-Net's config)")
     tip_past_center: float = Field(
@@ -76,8 +77,15 @@ class GraspsParams(Params):
         description="near-duplicates: centres closer than this, m (Dex-Net grasp_dist_thresh)")
     dedup_angle_deg: float = Field(
         10.0, ge=0, description="near-duplicates: and axes within this angle, degrees")
-    # Robust force closure (Dex-Net robust_ferrari_canny config).
-    rfc_samples: int = Field(25, ge=1, description="Monte Carlo samples per grasp (Dex-Net 25)")
+    # Robust force closure (noise: Dex-Net robust_ferrari_canny config). A score that selected a
+    # grasp is biased upward for it (the top of 400 noisy estimates is mostly lucky draws), so
+    # ranking uses `selection_samples` draws and the stored rfc fresh draws made afterwards.
+    selection_samples: int = Field(
+        25, ge=1, description="Monte Carlo samples per candidate that rank and select the grasps "
+                              "(Dex-Net 25); stored as rfc_selection")
+    rfc_samples: int = Field(
+        100, ge=1, description="fresh Monte Carlo samples per kept grasp behind the stored rfc, "
+                               "drawn after selection (independent of it: unbiased)")
     sigma_gripper_trans: float = Field(0.005, ge=0, description="gripper translation noise std, m")
     sigma_gripper_rot: float = Field(0.001, ge=0, description="gripper rotation noise std, rad")
     sigma_object_trans: float = Field(0.01, ge=0, description="object translation noise std, m")
@@ -98,7 +106,8 @@ class GraspsParams(Params):
     num_cone_faces: int = Field(
         8, ge=3, description="friction-cone edges for Ferrari-Canny (Dex-Net 8)")
     soft_finger_radius: float = Field(
-        0.01, ge=0, description="soft-finger contact radius for torsion, m (Dex-Net 0.01)")
+        0.005, ge=0, description="soft-finger contact radius r, m: torsion limit (2/3) mu r per "
+                                 "unit normal force (radius: Dex-Net grasp_matrix's 0.005 m)")
 
     def gripper(self) -> ParallelJaw:
         return ParallelJaw(self.max_width, self.finger_thickness, self.finger_width,
@@ -228,37 +237,44 @@ def grasps(obj: ObjectInput, p: GraspsParams) -> list[dict]:
     if len(cand["center"]) == 0:
         raise BadInput(_no_grasps_reason(mesh, stats, p))
 
-    rfc = robust_force_closure(caster, cand["center"], cand["axis"], mu, p.sigmas(),
-                               p.rfc_samples, rng, p.max_width)
-    # Rank: rfc, then the more antipodal grasp (smaller worst cone angle), then sampling order.
+    sel = robust_force_closure(caster, cand["center"], cand["axis"], mu, p.sigmas(),
+                               p.selection_samples, rng, p.max_width)
+    # Select: rfc_selection, then the more antipodal grasp (smaller worst cone angle), then
+    # sampling order.
     worst = np.nanmax(cand["angles"], axis=1)
-    order = np.lexsort((np.arange(len(rfc)), worst, -rfc))[:p.num_grasps]
-    g = {k: v[order] for k, v in cand.items()}
-    rfc = rfc[order]
-    if len(order) < p.num_grasps:
-        obj.warn(f"only {len(order)} distinct antipodal grasps found (num_grasps={p.num_grasps})")
-
-    approach, free, _ = find_approach(caster, g["center"], g["axis"], p.gripper(), p.n_approaches,
-                                      p.collision_spacing, toward=com)
+    keep = np.lexsort((np.arange(len(sel)), worst, -sel))[:p.num_grasps]
+    if len(keep) < p.num_grasps:
+        obj.warn(f"only {len(keep)} distinct antipodal grasps found (num_grasps={p.num_grasps})")
+    # The stored rfc: fresh draws from the same generator, after selection, so independent of it.
+    fresh = robust_force_closure(caster, cand["center"][keep], cand["axis"][keep], mu, p.sigmas(),
+                                 p.rfc_samples, rng, p.max_width)
+    approach, free, _ = find_approach(caster, cand["center"][keep], cand["axis"][keep],
+                                      p.gripper(), p.n_approaches, p.collision_spacing, toward=com)
+    # Rank: grasps with a collision-free approach first, then the selection order.
+    rank = np.lexsort((np.arange(len(keep)), ~free))
+    g = {k: v[keep][rank] for k, v in cand.items()}
+    sel, fresh, approach, free = sel[keep][rank], fresh[rank], approach[rank], free[rank]
     pose = grasp_pose(g["center"], g["axis"], approach)
     contacts = (g["contact_a"], g["contact_b"], g["normal_a"], g["normal_b"])
     fc = force_closure(*contacts, mu)
     if p.ferrari_canny:
-        eps = ferrari_canny(*contacts, mu, p.num_cone_faces, p.soft_finger_radius,
-                            1.0 / float(np.median(extents)), com)
+        eps = ferrari_canny(*contacts, mu, torque_scaling=1.0 / float(np.median(extents)),
+                            finger_radius=p.soft_finger_radius, n_cone=p.num_cone_faces,
+                            center_of_mass=com)
     else:
-        eps = np.full(len(order), np.nan)
+        eps = np.full(len(keep), np.nan)
 
     return [dict(object_id=obj.object_id, grasp_id=i, contact_a=g["contact_a"][i],
                  contact_b=g["contact_b"][i], center=g["center"][i], axis=g["axis"][i],
                  approach=approach[i], pose=pose[i], width=float(g["width"][i]),
-                 force_closure=bool(fc[i]), rfc=float(rfc[i]), ferrari_canny=float(eps[i]),
-                 collision_free=bool(free[i]), normal_a=g["normal_a"][i], normal_b=g["normal_b"][i],
-                 friction=float(mu), rfc_samples=int(p.rfc_samples))
-            for i in range(len(order))]
+                 force_closure=bool(fc[i]), rfc=float(fresh[i]), rfc_selection=float(sel[i]),
+                 ferrari_canny=float(eps[i]), collision_free=bool(free[i]),
+                 normal_a=g["normal_a"][i], normal_b=g["normal_b"][i], friction=float(mu),
+                 rfc_samples=int(p.rfc_samples))
+            for i in range(len(keep))]
 
 
 STAGE = Stage(name="grasps", table="grasps", reads=("meshes",), params=GraspsParams,
-              process=grasps, version=2,
-              doc="Dex-Net 1.0 antipodal grasps on the watertight mesh, ranked by robust force "
-                  "closure")
+              process=grasps, version=3,
+              doc="Dex-Net 1.0 antipodal grasps on the watertight mesh, selected by robust force "
+                  "closure, collision-free first, rfc from fresh draws")
