@@ -17,11 +17,11 @@ stages:
   ingest:
     max_file_mb: 512
   grasps:               # Dex-Net 1.0 antipodal grasps scored by robust force closure (defaults: Dex-Net)
-    num_grasps: 100       # kept per object, best rfc first (the paper reports top-50/top-5 averages)
+    num_grasps: 100       # kept per object by rfc_selection; collision-free ones ranked first
     friction_coef: 0.5
     max_width: 0.05       # gripper opening, m (Dex-Net yumi_metal_spline)
     min_width: 0.0025     # minimum contact distance, m
-    finger_thickness: 0.01
+    finger_thickness: 0.01    # finger and palm boxes: ours (not in Dex-Net's config)
     finger_width: 0.02
     finger_length: 0.04
     tip_past_center: 0.01
@@ -33,7 +33,8 @@ stages:
     cone_sampling: uniform    # or dexnet (r = mu*U(0,1), biased toward the normal)
     dedup_distance: 0.0025
     dedup_angle_deg: 10.0
-    rfc_samples: 25
+    selection_samples: 25     # rfc draws per candidate that rank and select (Dex-Net 25); rfc_selection
+    rfc_samples: 100          # fresh draws per kept grasp, after selection, behind the stored rfc
     sigma_gripper_trans: 0.005
     sigma_gripper_rot: 0.001
     sigma_object_trans: 0.01
@@ -43,7 +44,7 @@ stages:
     collision_spacing: 0.0025
     ferrari_canny: false      # optional metric (one qhull per kept grasp, ~0.3 ms each); NaN when off
     num_cone_faces: 8
-    soft_finger_radius: 0.01
+    soft_finger_radius: 0.005 # m (Dex-Net grasp_matrix); torsion limit (2/3) mu r, scaled like the torques
   watertight:
     resolution: 128       # flood-fill cells along the longest side ("128^3-equivalent")
     max_faces: 20000      # output face budget (decimated, re-validated)

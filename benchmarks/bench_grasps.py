@@ -6,12 +6,14 @@ Pinned to one core. For a ~20k-face noisy blob (about 0.045 m wide, so grasps fi
 0.05 m opening) it reports:
 - RFC-scored grasps per second (S = 25), and the ratio raw-Embree time / RFC time for
   the same number of rays on the same mesh (1.0 = no overhead beyond Embree itself);
-- each phase of the stage (mesh checks, BVH build, sampling, RFC, approach search,
-  Ferrari-Canny) with its rays, and the whole stage (run_one) with the same ratio: raw
+- each phase of the stage (mesh checks, BVH build, sampling, RFC of the candidates for
+  selection, fresh RFC of the kept grasps, approach search, Ferrari-Canny) with its rays, and
+  the share of the fresh draws, and the whole stage (run_one) with the same ratio: raw
   Embree time for exactly the rays the stage casts / stage time, with and without the
   BVH build (reported separately) and with ferrari_canny off (default) and on;
 - time against face count and against S;
-- the stage on bundled pybullet_data objects (longest side 0.08 m).
+- the stage on bundled pybullet_data objects (longest side 0.08 m), with the top-50 mean of
+  rfc_selection (biased by the selection) next to that of the stored, fresh rfc.
 Times are the best of several repeats: the machine is shared.
 """
 from __future__ import annotations
@@ -106,11 +108,14 @@ def stage_phases(mesh, repeats: int):
     cand, _ = phase("sample antipodal", lambda: sample_antipodal(
         caster, np.random.default_rng(0), mu=p.friction_coef, num_points=p.num_surface_points,
         target=p.num_candidates, max_rounds=p.max_rounds))
-    rfc = phase("robust force closure", lambda: robust_force_closure(
-        caster, cand["center"], cand["axis"], p.friction_coef, p.sigmas(), p.rfc_samples,
+    rfc = phase("rfc for selection", lambda: robust_force_closure(
+        caster, cand["center"], cand["axis"], p.friction_coef, p.sigmas(), p.selection_samples,
         np.random.default_rng(1)))
     top = np.argsort(-rfc, kind="stable")[:p.num_grasps]
     k = {key: v[top] for key, v in cand.items()}
+    phase("fresh rfc of kept", lambda: robust_force_closure(
+        caster, k["center"], k["axis"], p.friction_coef, p.sigmas(), p.rfc_samples,
+        np.random.default_rng(2)))
     phase("approach + collision", lambda: find_approach(
         caster, k["center"], k["axis"], p.gripper(), p.n_approaches, p.collision_spacing))
     phase("ferrari-canny", lambda: ferrari_canny(
@@ -159,7 +164,8 @@ def main() -> None:
     rows, n_cand, caster = stage_phases(mesh, repeats)
     total_rays = sum(r[2] for r in rows)
     t_check, _ = best(lambda: checked_mesh(mesh.vertices, mesh.faces), repeats)
-    print(f"\nstage phases (default parameters, {n_cand} distinct candidates, 100 kept):")
+    print(f"\nstage phases (default parameters, {n_cand} distinct candidates, 100 kept; "
+          f"selection S={GraspsParams().selection_samples}, fresh S={GraspsParams().rfc_samples}):")
     print(f"  {'mesh checks':22s} {t_check * 1e3:8.1f} ms         0 rays")
     print(f"  {'BVH build':22s} {t_build * 1e3:8.1f} ms         0 rays")
     for name, t, r in rows:
@@ -174,6 +180,9 @@ def main() -> None:
           f"the same rays {raw_all * 1e3:.1f} ms")
     print(f"    = {n_cand / t_stage:,.0f} candidates sampled + RFC-scored per s, "
           f"{len(out) / t_stage:,.0f} finished grasps per s")
+    t_fresh = next(r[1] for r in rows if r[0] == "fresh rfc of kept")
+    print(f"  fresh rfc draws: {t_fresh * 1e3:.1f} ms = {t_fresh / t_stage:.0%} of the stage "
+          f"(the stage without them would take {t_stage / (t_stage - t_fresh):.2f}x less)")
     print(f"  stage, ferrari_canny=True  {t_fc * 1e3:6.1f} ms  (the optional metric; off by default)")
     print("  ratio raw Embree / stage (target >= 0.25), same rays, same mesh, one core:")
     print(f"    {'':34s} {'whole stage':>12s} {'minus BVH build':>16s}")
@@ -204,10 +213,11 @@ def main() -> None:
         m = bundled(name)
         ts, out = stage_seconds(m, repeats)
         rfc = np.array([r["rfc"] for r in out])
+        sel = np.array([r["rfc_selection"] for r in out])
         free = np.mean([r["collision_free"] for r in out])
         print(f"  {name:26s} {len(m.faces):6d} faces {ts * 1e3:7.1f} ms  {len(out)} grasps "
-              f"({len(out) / ts:,.0f} finished grasps/s)  "
-              f"top-5 rfc {rfc[:5].mean():.2f}  top-50 {rfc[:50].mean():.2f}  "
+              f"({len(out) / ts:,.0f} finished grasps/s)  top-5 rfc {rfc[:5].mean():.2f}  "
+              f"top-50 rfc {rfc[:50].mean():.2f} (rfc_selection {sel[:50].mean():.2f})  "
               f"collision-free {free:.0%}")
 
 

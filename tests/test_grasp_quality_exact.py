@@ -96,9 +96,8 @@ def test_force_closure_is_symmetric_in_the_jaws_and_exact_at_the_cone_edge():
 
 # --- robust force closure against closed forms ------------------------------------------------
 
-@pytest.mark.parametrize("tilts,expected_tan", [((23.0, 23.0), np.tan(np.deg2rad(23.0))),
-                                                ((0.0, 31.0), np.tan(np.deg2rad(31.0)))])
-def test_friction_only_rfc_on_a_wedge_is_a_normal_cdf(tilts, expected_tan):
+@pytest.mark.parametrize("tilts", [(23.0, 23.0), (0.0, 31.0)], ids=["symmetric", "one-sided"])
+def test_friction_only_rfc_on_a_wedge_is_a_normal_cdf(tilts):
     """With every pose sigma zero, each sample closes on the same contacts, whose worst cone
     angle is alpha (a symmetric wedge of half-angle alpha, or one vertical face and one at
     alpha). Force closure <=> tan(alpha) <= mu_s, mu_s = mu + sigma_mu z, so
@@ -108,7 +107,7 @@ def test_friction_only_rfc_on_a_wedge_is_a_normal_cdf(tilts, expected_tan):
     sigma_mu, S = 0.1, 40000
     got = robust_force_closure(caster, center, axis, MU, Sigmas(0, 0, 0, 0, sigma_mu), S,
                                np.random.default_rng(7), MAX_WIDTH)[0]
-    want = stats.norm.cdf((MU - expected_tan) / sigma_mu)
+    want = stats.norm.cdf((MU - np.tan(np.deg2rad(max(tilts)))) / sigma_mu)
     assert abs(got - want) < binomial_tolerance(want, S), (got, want)
 
 
@@ -140,7 +139,7 @@ def sphere_caster():
 @pytest.mark.parametrize("sig,offset,along", [
     (Sigmas(0.002, 0.0, 0.003, 0.02, 0.2), 0.006, 0.0),
     (Sigmas(0.003, 0.0, 0.004, 0.05, 0.15), 0.005, 0.002),
-])
+], ids=["centred", "off-centre"])
 def test_rfc_on_a_sphere_matches_its_closed_form(sphere_caster, sig, offset, along):
     """A sphere of radius R at the object origin, a grasp line at perpendicular distance d0 from
     its centre, the grasp centre `along` the line from the foot of that perpendicular.

@@ -47,8 +47,8 @@ SCHEMA = TableSchema(
         column("normal_a", vec3, "(3,) outward unit surface normal at contact_a", OBJ),
         column("normal_b", vec3, "(3,) outward unit surface normal at contact_b", OBJ),
         column("friction", f64, "nominal friction coefficient used to sample and score the grasp"),
-        column("rfc_samples", i32, "Monte Carlo samples behind rfc (rfc is a multiple of "
-               "1/rfc_samples)"),
+        column("rfc_samples", i32, "fresh Monte Carlo samples behind rfc (grasps.rfc_samples; "
+               "rfc is a multiple of 1/rfc_samples)"),
     ],
     notes="Gripper frame: x = closing axis (contact_a -> contact_b), z = approach (palm -> "
           "object), y = z x x, origin = grasp centre. All geometry is in the object frame and "

@@ -1,19 +1,27 @@
-"""`grasps`: Dex-Net 1.0 antipodal grasps on the watertight mesh, ranked by robust force closure.
+"""`grasps`: Dex-Net 1.0 antipodal grasps on the watertight mesh, selected by robust force closure.
 
 Per object: refuse meshes that are not closed volumes; draw antipodal candidates
 (`geometry.antipodal`), drop near-duplicates, score every distinct candidate by RFC
-(`geometry.grasp_quality`, S Monte Carlo samples each), keep the best `num_grasps`,
-then find a collision-free approach for each (`geometry.gripper`) and their
-Ferrari-Canny epsilon. Grasps with no free approach are kept, flagged.
+(`geometry.grasp_quality`, `selection_samples` Monte Carlo samples each) and keep the best
+`num_grasps`; then score the kept grasps again with `rfc_samples` fresh samples, drawn from
+the object's generator after the selection and so independent of it, find a collision-free
+approach for each (`geometry.gripper`) and, optionally, their Ferrari-Canny epsilon.
 
-Cost (F faces, V vertices, C sampled axes, G distinct candidates, K kept, S samples,
-A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
+Why two estimates: the top 100 of ~400 noisy 25-sample estimates are mostly grasps whose
+draws were lucky, so the selection estimate overstates their RFC (on a 1.5 cm-radius
+cylinder, top-50 mean 0.36 against 0.24 re-scored). The stored `rfc` is the fresh one;
+`rfc_selection` keeps the other, to reproduce the ranking. The rank (`grasp_id`) puts grasps
+with a collision-free approach first (the others are kept, flagged, after them), then
+`rfc_selection`.
+
+Cost (F faces, V vertices, C sampled axes, G distinct candidates, K kept, S selection and
+S' fresh samples, A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
 - Embree scene build O(F log F) once. Most of it is not Embree: embreex copies the buffers
   one element at a time through Python-level indexing (see geometry.raycast._embree_scene,
   which halves that); Embree's own BVH build is ~3.4 ms of it at 20k faces;
-- 3·C + 2·G·S + K·A·R rays, O(log F) each, in about ten Embree calls (defaults on a
-  20k-face blob: 6k + 29k + 28k rays); RFC runs at ~0.47 of raw Embree speed, about
-  60k RFC-scored grasps per second on one core;
+- 3·C + 2·G·S + 2·K·S' + K·A·R rays, O(log F) each, in about ten Embree calls (defaults on
+  a 20k-face blob: 6k + 29k + 20k + 28k rays); RFC runs at ~0.47 of raw Embree speed, about
+  60k RFC-scored grasps (S = 25) per second on one core;
 - the vertex half of the collision test: O(K·A·C) over grid cells of vertices, plus exact
   tests of the vertices in the cells a column grazes (geometry.gripper);
 - RFC, its noise and its contacts in float32 (half the memory traffic of float64);
