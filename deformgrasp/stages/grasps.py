@@ -30,8 +30,10 @@ S' fresh samples, A approaches tried per kept grasp, R ≈ 273 rays per gripper 
 - mesh checks (watertight + consistent winding from sorted directed edges, volume,
   centre of mass) O(F log F), ~3 ms at 20k faces; trimesh's checks only when they fail,
   for the message.
-Measured on one core: ~36 ms for the 20k-face blob with defaults, 15-56 ms on bundled objects
-(benchmarks/bench_grasps.py).
+Measured on one core (stage version 2): ~36 ms for the 20k-face blob with defaults, 15-56 ms on
+bundled objects (benchmarks/bench_grasps.py). The fresh draws of version 3 (2·K·S' = 20k rays)
+cost 1.2x version 2's CPU time on the blob and four bundled objects, measured in the same run;
+the benchmark prints their share.
 Every random choice comes from `obj.rng`, so a seed gives identical rows.
 """
 from __future__ import annotations
