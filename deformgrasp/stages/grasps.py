@@ -53,7 +53,8 @@ from .base import BadInput, ObjectInput, Params, Stage
 class GraspsParams(Params):
     num_grasps: int = Field(
         100, ge=1,
-        description="grasps kept per object, best rfc first (the paper averages the top 50)")
+        description="grasps kept per object, the best by rfc_selection (the paper averages the "
+                    "top 50); ranked collision-free first")
     friction_coef: float = Field(
         0.5, ge=0, description="nominal friction coefficient mu (Dex-Net 0.5)")
     # Gripper: the opening is Dex-Net's yumi_metal_spline (0.05 m); the finger and palm boxes are
