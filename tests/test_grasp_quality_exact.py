@@ -17,8 +17,12 @@ from scipy import integrate, stats
 from scipy.spatial.transform import Rotation
 
 from deformgrasp.geometry.antipodal import sample_antipodal
-from deformgrasp.geometry.grasp_quality import (Sigmas, ferrari_canny, force_closure,
-                                               robust_force_closure)
+from deformgrasp.geometry.grasp_quality import (
+    Sigmas,
+    ferrari_canny,
+    force_closure,
+    robust_force_closure,
+)
 from deformgrasp.geometry.raycast import JAW_MARGIN, RayCaster, contacts_along_axis
 
 MU = 0.5
@@ -133,7 +137,8 @@ def sphere_rfc(radius, offset, along, sigma_t, mu, sigma_mu, max_width):
 def sphere_caster():
     # 81,920 faces: the inscribed polyhedron's facets and normals move the answer by ~0.002
     # (measured; 5,120 faces: 0.006), under the 0.006 tolerance
-    return RayCaster(*(lambda m: (m.vertices, m.faces))(trimesh.creation.icosphere(6, radius=0.02)))
+    sphere = trimesh.creation.icosphere(6, radius=0.02)
+    return RayCaster(sphere.vertices, sphere.faces)
 
 
 @pytest.mark.parametrize("sig,offset,along", [
