@@ -61,13 +61,13 @@ stages:
     shadow: false  # cast shadows (TinyRenderer shadow map)
     png_level: 1  # ISA-L deflate level of the rgb/depth/mask PNGs: 0 is fastest (~25% larger PNGs, ~+0.03 on bench_render's ratio), 3 smallest
     max_total_vertices: 2000000  # source visuals with more vertices are replaced by the watertight mesh (untextured, with a warning)
-  grasps:  # Dex-Net 1.0 antipodal grasps on the watertight mesh, ranked by robust force closure
-    num_grasps: 100  # grasps kept per object, best rfc first (the paper averages the top 50)
+  grasps:  # Dex-Net 1.0 antipodal grasps on the watertight mesh, selected by robust force closure, collision-free first, rfc from fresh draws
+    num_grasps: 100  # grasps kept per object, the best by rfc_selection (the paper averages the top 50); ranked collision-free first
     friction_coef: 0.5  # nominal friction coefficient mu (Dex-Net 0.5)
     max_width: 0.05  # gripper opening (Dex-Net yumi_metal_spline: 0.05 m)
     min_width: 0.0025  # minimum contact distance (Dex-Net 0.0025 m)
-    finger_thickness: 0.01  # finger size along the closing axis (= Dex-Net finger radius), m
-    finger_width: 0.02  # finger size across the closing axis (2 x finger radius), m
+    finger_thickness: 0.01  # finger size along the closing axis, m (ours)
+    finger_width: 0.02  # finger size across the closing axis, m (ours)
     finger_length: 0.04  # finger length along the approach, m (not in Dex-Net's config)
     tip_past_center: 0.01  # how far the fingertips reach past the contact line, m
     palm_thickness: 0.01  # palm size along the approach, m
@@ -78,7 +78,8 @@ stages:
     cone_sampling: uniform  # axis in the friction cone: uniform over its solid angle, or Dex-Net's r = mu*U(0,1)
     dedup_distance: 0.0025  # near-duplicates: centres closer than this, m (Dex-Net grasp_dist_thresh)
     dedup_angle_deg: 10.0  # near-duplicates: and axes within this angle, degrees
-    rfc_samples: 25  # Monte Carlo samples per grasp (Dex-Net 25)
+    selection_samples: 25  # Monte Carlo samples per candidate that rank and select the grasps (Dex-Net 25); stored as rfc_selection
+    rfc_samples: 100  # fresh Monte Carlo samples per kept grasp behind the stored rfc, drawn after selection (independent of it: unbiased)
     sigma_gripper_trans: 0.005  # gripper translation noise std, m
     sigma_gripper_rot: 0.001  # gripper rotation noise std, rad
     sigma_object_trans: 0.01  # object translation noise std, m
@@ -88,7 +89,7 @@ stages:
     collision_spacing: 0.0025  # ray grid spacing of the swept-gripper collision test, m
     ferrari_canny: false  # compute Ferrari-Canny epsilon of kept grasps (one qhull each); NaN when off
     num_cone_faces: 8  # friction-cone edges for Ferrari-Canny (Dex-Net 8)
-    soft_finger_radius: 0.01  # soft-finger contact radius for torsion, m (Dex-Net 0.01)
+    soft_finger_radius: 0.005  # soft-finger contact radius r, m: torsion limit (2/3) mu r per unit normal force (radius: Dex-Net grasp_matrix's 0.005 m)
   parts:  # per-face part labels of the watertight mesh, from the source's sidecar labels
     warn_distance: 0.005  # warn when a watertight face centroid is farther than this (m) from the source face it takes its label from
   grasp_parts:  # the part each grasp holds, and whether it is the category's preferred part

@@ -1,19 +1,27 @@
-"""`grasps`: Dex-Net 1.0 antipodal grasps on the watertight mesh, ranked by robust force closure.
+"""`grasps`: Dex-Net 1.0 antipodal grasps on the watertight mesh, selected by robust force closure.
 
 Per object: refuse meshes that are not closed volumes; draw antipodal candidates
 (`geometry.antipodal`), drop near-duplicates, score every distinct candidate by RFC
-(`geometry.grasp_quality`, S Monte Carlo samples each), keep the best `num_grasps`,
-then find a collision-free approach for each (`geometry.gripper`) and their
-Ferrari-Canny epsilon. Grasps with no free approach are kept, flagged.
+(`geometry.grasp_quality`, `selection_samples` Monte Carlo samples each) and keep the best
+`num_grasps`; then score the kept grasps again with `rfc_samples` fresh samples, drawn from
+the object's generator after the selection and so independent of it, find a collision-free
+approach for each (`geometry.gripper`) and, optionally, their Ferrari-Canny epsilon.
 
-Cost (F faces, V vertices, C sampled axes, G distinct candidates, K kept, S samples,
-A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
+Why two estimates: the top 100 of ~400 noisy 25-sample estimates are mostly grasps whose
+draws were lucky, so the selection estimate overstates their RFC (on a 1.5 cm-radius
+cylinder, top-50 mean 0.36 against 0.24 re-scored). The stored `rfc` is the fresh one;
+`rfc_selection` keeps the other, to reproduce the ranking. The rank (`grasp_id`) puts grasps
+with a collision-free approach first (the others are kept, flagged, after them), then
+`rfc_selection`.
+
+Cost (F faces, V vertices, C sampled axes, G distinct candidates, K kept, S selection and
+S' fresh samples, A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
 - Embree scene build O(F log F) once. Most of it is not Embree: embreex copies the buffers
   one element at a time through Python-level indexing (see geometry.raycast._embree_scene,
   which halves that); Embree's own BVH build is ~3.4 ms of it at 20k faces;
-- 3·C + 2·G·S + K·A·R rays, O(log F) each, in about ten Embree calls (defaults on a
-  20k-face blob: 6k + 29k + 28k rays); RFC runs at ~0.47 of raw Embree speed, about
-  60k RFC-scored grasps per second on one core;
+- 3·C + 2·G·S + 2·K·S' + K·A·R rays, O(log F) each, in about ten Embree calls (defaults on
+  a 20k-face blob: 6k + 29k + 20k + 28k rays); RFC runs at ~0.47 of raw Embree speed, about
+  60k RFC-scored grasps (S = 25) per second on one core;
 - the vertex half of the collision test: O(K·A·C) over grid cells of vertices, plus exact
   tests of the vertices in the cells a column grazes (geometry.gripper);
 - RFC, its noise and its contacts in float32 (half the memory traffic of float64);
@@ -22,8 +30,10 @@ A approaches tried per kept grasp, R ≈ 273 rays per gripper sweep):
 - mesh checks (watertight + consistent winding from sorted directed edges, volume,
   centre of mass) O(F log F), ~3 ms at 20k faces; trimesh's checks only when they fail,
   for the message.
-Measured on one core: ~36 ms for the 20k-face blob with defaults, 15-56 ms on bundled objects
-(benchmarks/bench_grasps.py).
+Measured on one core (stage version 2): ~36 ms for the 20k-face blob with defaults, 15-56 ms on
+bundled objects (benchmarks/bench_grasps.py). The fresh draws of version 3 (2·K·S' = 20k rays)
+cost 1.2x version 2's CPU time on the blob and four bundled objects, measured in the same run;
+the benchmark prints their share.
 Every random choice comes from `obj.rng`, so a seed gives identical rows.
 """
 from __future__ import annotations
@@ -43,18 +53,20 @@ from .base import BadInput, ObjectInput, Params, Stage
 class GraspsParams(Params):
     num_grasps: int = Field(
         100, ge=1,
-        description="grasps kept per object, best rfc first (the paper averages the top 50)")
+        description="grasps kept per object, the best by rfc_selection (the paper averages the "
+                    "top 50); ranked collision-free first")
     friction_coef: float = Field(
         0.5, ge=0, description="nominal friction coefficient mu (Dex-Net 0.5)")
-    # Gripper: Dex-Net yumi_metal_spline max width 0.05 m, finger radius 0.01 m; the rest chosen.
+    # Gripper: the opening is Dex-Net's yumi_metal_spline (0.05 m); the finger and palm boxes are
+    # ours (Dex-Net's config has no finger geometry for the collision check).
     max_width: float = Field(
         0.05, gt=0, description="gripper opening (Dex-Net yumi_metal_spline: 0.05 m)")
     min_width: float = Field(
         0.0025, ge=0, description="minimum contact distance (Dex-Net 0.0025 m)")
     finger_thickness: float = Field(
-        0.01, gt=0, description="finger size along the closing axis (= Dex-Net finger radius), m")
+        0.01, gt=0, description="finger size along the closing axis, m (ours)")
     finger_width: float = Field(
-        0.02, gt=0, description="finger size across the closing axis (2 x finger radius), m")
+        0.02, gt=0, description="finger size across the closing axis, m (ours)")
     finger_length: float = Field(
         0.04, gt=0, description="finger length along the approach, m (not in Dex-Net's config)")
     tip_past_center: float = Field(
@@ -76,8 +88,15 @@ class GraspsParams(Params):
         description="near-duplicates: centres closer than this, m (Dex-Net grasp_dist_thresh)")
     dedup_angle_deg: float = Field(
         10.0, ge=0, description="near-duplicates: and axes within this angle, degrees")
-    # Robust force closure (Dex-Net robust_ferrari_canny config).
-    rfc_samples: int = Field(25, ge=1, description="Monte Carlo samples per grasp (Dex-Net 25)")
+    # Robust force closure (noise: Dex-Net robust_ferrari_canny config). A score that selected a
+    # grasp is biased upward for it (the top of 400 noisy estimates is mostly lucky draws), so
+    # ranking uses `selection_samples` draws and the stored rfc fresh draws made afterwards.
+    selection_samples: int = Field(
+        25, ge=1, description="Monte Carlo samples per candidate that rank and select the grasps "
+                              "(Dex-Net 25); stored as rfc_selection")
+    rfc_samples: int = Field(
+        100, ge=1, description="fresh Monte Carlo samples per kept grasp behind the stored rfc, "
+                               "drawn after selection (independent of it: unbiased)")
     sigma_gripper_trans: float = Field(0.005, ge=0, description="gripper translation noise std, m")
     sigma_gripper_rot: float = Field(0.001, ge=0, description="gripper rotation noise std, rad")
     sigma_object_trans: float = Field(0.01, ge=0, description="object translation noise std, m")
@@ -98,7 +117,8 @@ class GraspsParams(Params):
     num_cone_faces: int = Field(
         8, ge=3, description="friction-cone edges for Ferrari-Canny (Dex-Net 8)")
     soft_finger_radius: float = Field(
-        0.01, ge=0, description="soft-finger contact radius for torsion, m (Dex-Net 0.01)")
+        0.005, ge=0, description="soft-finger contact radius r, m: torsion limit (2/3) mu r per "
+                                 "unit normal force (radius: Dex-Net grasp_matrix's 0.005 m)")
 
     def gripper(self) -> ParallelJaw:
         return ParallelJaw(self.max_width, self.finger_thickness, self.finger_width,
@@ -228,37 +248,44 @@ def grasps(obj: ObjectInput, p: GraspsParams) -> list[dict]:
     if len(cand["center"]) == 0:
         raise BadInput(_no_grasps_reason(mesh, stats, p))
 
-    rfc = robust_force_closure(caster, cand["center"], cand["axis"], mu, p.sigmas(),
-                               p.rfc_samples, rng, p.max_width)
-    # Rank: rfc, then the more antipodal grasp (smaller worst cone angle), then sampling order.
+    sel = robust_force_closure(caster, cand["center"], cand["axis"], mu, p.sigmas(),
+                               p.selection_samples, rng, p.max_width)
+    # Select: rfc_selection, then the more antipodal grasp (smaller worst cone angle), then
+    # sampling order.
     worst = np.nanmax(cand["angles"], axis=1)
-    order = np.lexsort((np.arange(len(rfc)), worst, -rfc))[:p.num_grasps]
-    g = {k: v[order] for k, v in cand.items()}
-    rfc = rfc[order]
-    if len(order) < p.num_grasps:
-        obj.warn(f"only {len(order)} distinct antipodal grasps found (num_grasps={p.num_grasps})")
-
-    approach, free, _ = find_approach(caster, g["center"], g["axis"], p.gripper(), p.n_approaches,
-                                      p.collision_spacing, toward=com)
+    keep = np.lexsort((np.arange(len(sel)), worst, -sel))[:p.num_grasps]
+    if len(keep) < p.num_grasps:
+        obj.warn(f"only {len(keep)} distinct antipodal grasps found (num_grasps={p.num_grasps})")
+    # The stored rfc: fresh draws from the same generator, after selection, so independent of it.
+    fresh = robust_force_closure(caster, cand["center"][keep], cand["axis"][keep], mu, p.sigmas(),
+                                 p.rfc_samples, rng, p.max_width)
+    approach, free, _ = find_approach(caster, cand["center"][keep], cand["axis"][keep],
+                                      p.gripper(), p.n_approaches, p.collision_spacing, toward=com)
+    # Rank: grasps with a collision-free approach first, then the selection order.
+    rank = np.lexsort((np.arange(len(keep)), ~free))
+    g = {k: v[keep][rank] for k, v in cand.items()}
+    sel, fresh, approach, free = sel[keep][rank], fresh[rank], approach[rank], free[rank]
     pose = grasp_pose(g["center"], g["axis"], approach)
     contacts = (g["contact_a"], g["contact_b"], g["normal_a"], g["normal_b"])
     fc = force_closure(*contacts, mu)
     if p.ferrari_canny:
-        eps = ferrari_canny(*contacts, mu, p.num_cone_faces, p.soft_finger_radius,
-                            1.0 / float(np.median(extents)), com)
+        eps = ferrari_canny(*contacts, mu, torque_scaling=1.0 / float(np.median(extents)),
+                            finger_radius=p.soft_finger_radius, n_cone=p.num_cone_faces,
+                            center_of_mass=com)
     else:
-        eps = np.full(len(order), np.nan)
+        eps = np.full(len(keep), np.nan)
 
     return [dict(object_id=obj.object_id, grasp_id=i, contact_a=g["contact_a"][i],
                  contact_b=g["contact_b"][i], center=g["center"][i], axis=g["axis"][i],
                  approach=approach[i], pose=pose[i], width=float(g["width"][i]),
-                 force_closure=bool(fc[i]), rfc=float(rfc[i]), ferrari_canny=float(eps[i]),
-                 collision_free=bool(free[i]), normal_a=g["normal_a"][i], normal_b=g["normal_b"][i],
-                 friction=float(mu), rfc_samples=int(p.rfc_samples))
-            for i in range(len(order))]
+                 force_closure=bool(fc[i]), rfc=float(fresh[i]), rfc_selection=float(sel[i]),
+                 ferrari_canny=float(eps[i]), collision_free=bool(free[i]),
+                 normal_a=g["normal_a"][i], normal_b=g["normal_b"][i], friction=float(mu),
+                 rfc_samples=int(p.rfc_samples))
+            for i in range(len(keep))]
 
 
 STAGE = Stage(name="grasps", table="grasps", reads=("meshes",), params=GraspsParams,
-              process=grasps, version=2,
-              doc="Dex-Net 1.0 antipodal grasps on the watertight mesh, ranked by robust force "
-                  "closure")
+              process=grasps, version=3,
+              doc="Dex-Net 1.0 antipodal grasps on the watertight mesh, selected by robust force "
+                  "closure, collision-free first, rfc from fresh draws")
