@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from .base import BadInput, ObjectInput, Params, Stage, run_one
-from . import collision, grasp_parts, grasps, ingest, parts, points, render, voxels, watertight
+from . import collision, grasp_parts, grasp_sim, grasps, ingest, parts, points, render, voxels, watertight
 
 REGISTRY: list[Stage] = [
     ingest.STAGE,
@@ -14,6 +14,7 @@ REGISTRY: list[Stage] = [
     parts.STAGE,
     grasp_parts.STAGE,
     collision.STAGE,
+    grasp_sim.STAGE,
 ]
 
 __all__ = ["BadInput", "ObjectInput", "Params", "Stage", "run_one", "REGISTRY", "get", "by_table"]

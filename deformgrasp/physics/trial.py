@@ -1,0 +1,250 @@
+"""One grasp trial: place the open gripper, close it, tug the object, and name the outcome.
+
+Owns: the protocol (`Protocol`, every number of it), running it on a built object and
+gripper, and the outcome classification. Does not own the bodies (`grippers`, `body`).
+
+Protocol (GraspGen's, gravity off; the numbers are `Protocol` fields):
+1. Place: the gripper, fully open, is placed with its base at `pose @ base_in_grasp`. If a
+   finger or the palm penetrates the hulls deeper than `penetration_tol`: `initial_collision`,
+   nothing is simulated. Otherwise the fingers may be pre-shaped: set (not driven) to
+   `preshape_clearance` outside the grasp's contacts on each side, where that does not touch
+   the object, which saves the steps of an empty approach.
+2. Close: the fingers approach at `close_speed` (a velocity motor of at most `grip_force`);
+   once both touch the object they are pushed with a constant `grip_force` (N per finger)
+   until they stall (finger speed below `stall_speed` for `stall_steps` steps) or `close_s`
+   passes. The push goes on to the end of the trial.
+3. Tug: hold `settle_s`, then for each of `tug_directions` (grasp frame, normalised;
+   GraspGen's [0,0,1], [0,2,1], [0,-2,1], [2,0,1], [-2,0,1]: +z pulls the object out of the
+   hand, away from the palm) a force of `tug_accel` x object mass pulls the object's centre of
+   mass for `tug_s`. An optional shake (ACRONYM's; `shake_s` = 0 turns it off) then moves the
+   hand sinusoidally along the grasp frame's (y + z) / sqrt(2), `shake_amplitude` at
+   `shake_frequency`.
+4. Judge: the object is held when both pads touch it from the inside at the end: each finger
+   has a contact with positive normal force whose normal is within 60 deg of the closing axis
+   and points at that finger.
+
+Outcome words: `initial_collision` (step 1); `no_contact` (after closing, the pads do not both
+touch the object and it has moved less than `pushed_out_distance`: the fingers closed on
+nothing, or on one side only); `pushed_out` (the same, but the closing moved the object
+farther: it was squeezed out, as a wedge steeper than the friction cone is); `slipped` (held
+after closing, lost by the end); `held`.
+
+Ending early (`early_stop`, off in the benchmark's reference setting), only where the outcome
+is certain: closing ends when the fingers meet; a tug ends once the object has been at rest
+(moved less than `rest_speed` and turned less than `rest_spin` x the time between checks) at
+`rest_checks` checks in a row, after at
+least `min_tug_steps` (under a constant load, static friction that holds keeps holding); the tugs
+end at the first check (every `check_steps` steps) at which the pads have lost the object and
+it has moved `lost_distance` from where it was held (gravity off and a constant tug: a lost
+object does not come back).
+
+Motion (ACRONYM's object motion during closing and during shaking): the object's centre-of-
+mass displacement (m) and rotation angle (rad) over step 2, relative to the world (the hand is
+held still), and over step 3, relative to the gripper base.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from .body import ObjectBody
+from .grippers import GripperBody
+
+GRASPGEN_TUGS = ((0.0, 0.0, 1.0), (0.0, 2.0, 1.0), (0.0, -2.0, 1.0), (2.0, 0.0, 1.0), (-2.0, 0.0, 1.0))
+INNER_COS = 0.5  # a pad contact's normal within 60 deg of the closing axis
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """Every number of a trial (SI units; the module docstring gives each step)."""
+
+    penetration_tol: float = 0.001
+    preshape_clearance: float | None = 0.005
+    close_speed: float = 0.1
+    grip_force: float = 5.0
+    grip_ramp_s: float = 0.05
+    close_s: float = 1.0
+    stall_speed: float = 0.002
+    stall_steps: int = 4
+    settle_s: float = 0.05
+    tug_s: float = 0.5
+    tug_accel: float = 9.81
+    tug_directions: tuple = GRASPGEN_TUGS
+    shake_s: float = 0.0
+    shake_amplitude: float = 0.01
+    shake_frequency: float = 2.0
+    pushed_out_distance: float = 0.01
+    lost_distance: float = 0.01
+    early_stop: bool = True
+    check_steps: int = 4
+    min_tug_steps: int = 8
+    rest_speed: float = 0.01
+    rest_spin: float = 0.5
+    rest_checks: int = 2
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    outcome: str
+    final_width: float  # m, the opening at the end (NaN for initial_collision)
+    close_linear: float  # m
+    close_angular: float  # rad
+    shake_linear: float  # m
+    shake_angular: float  # rad
+    steps: int  # simulation steps run
+    penetration: float  # m, deepest overlap of the open gripper with the hulls as placed
+
+    @property
+    def held(self) -> bool:
+        return self.outcome == "held"
+
+
+def _angle(q0, q1) -> float:
+    """Rotation angle (rad) between two xyzw quaternions."""
+    return float(2.0 * np.arccos(np.clip(abs(np.dot(q0, q1)), 0.0, 1.0)))
+
+
+def penetration(gripper: GripperBody, obj: ObjectBody) -> float:
+    """Deepest overlap (m, >= 0) between the gripper and the object as placed."""
+    pts = pb.getClosestPoints(gripper.body, obj.body, 0.0, physicsClientId=gripper.client)
+    return max([0.0] + [-pt[8] for pt in pts])
+
+
+def in_grasp(gripper: GripperBody, obj: ObjectBody, closing_axis: np.ndarray) -> bool:
+    """Both pads touch the object from the inside (the module docstring, step 4)."""
+    for finger, sign in zip(gripper.fingers, (-1.0, 1.0)):
+        pts = pb.getContactPoints(gripper.body, obj.body, finger, -1, physicsClientId=gripper.client)
+        # contactNormalOnB points from the object toward the finger: -x at finger a, +x at b
+        if not any(pt[9] > 0.0 and sign * np.dot(pt[7], closing_axis) > INNER_COS for pt in pts):
+            return False
+    return True
+
+
+def _touching(gripper: GripperBody, obj: ObjectBody) -> bool:
+    c = gripper.client
+    return all(pb.getContactPoints(gripper.body, obj.body, f, -1, physicsClientId=c)
+               for f in gripper.fingers)
+
+
+def preshape(gripper: GripperBody, obj: ObjectBody, width: float, clearance: float) -> None:
+    """Set the fingers to `width` + 2 `clearance` (no simulation), unless they would touch the
+    object there; then they stay fully open."""
+    q = 0.5 * (gripper.model.max_opening - width) - clearance
+    if q <= 0:
+        return
+    gripper.set_closed(q)
+    if penetration(gripper, obj) > 0.0:
+        gripper.set_closed(0.0)
+
+
+def _close(world, gripper: GripperBody, obj: ObjectBody, p: Protocol) -> int:
+    """Step 2; returns the steps run."""
+    gripper.drive(p.close_speed, p.grip_force)
+    dt = world.solver.time_step
+    n_max = max(1, int(round(p.close_s / dt)))
+    ramp = max(1, int(round(p.grip_ramp_s / dt)))
+    pushed, still = 0, 0  # steps since both pads touched, steps at rest
+    for step in range(1, n_max + 1):
+        if not pushed and _touching(gripper, obj):
+            # a velocity motor competes with the contacts inside the solver, and at low
+            # iteration counts a light object then sinks into the pads; an applied force is
+            # met by the contacts in full. It ramps up: a sudden full force on a light
+            # object is a transient the solver does not resolve in one step.
+            gripper.release_motors()
+            pushed = 1
+        if pushed:
+            gripper.push(p.grip_force * min(1.0, pushed / ramp))
+            pushed += 1
+        world.step()
+        if pushed > ramp:
+            still = still + 1 if max(map(abs, gripper.finger_speeds())) < p.stall_speed else 0
+            if still >= p.stall_steps:
+                return step
+        if p.early_stop and gripper.width() <= 1e-4:
+            return step
+    return n_max
+
+
+def _object_in_base(gripper: GripperBody, obj: ObjectBody):
+    """The object's com frame in the gripper base frame: (position (3,), xyzw (4,))."""
+    c = gripper.client
+    bp, bq = pb.getBasePositionAndOrientation(gripper.body, physicsClientId=c)
+    op, oq = pb.getBasePositionAndOrientation(obj.body, physicsClientId=c)
+    ip, iq = pb.invertTransform(bp, bq)
+    rp, rq = pb.multiplyTransforms(ip, iq, op, oq)
+    return np.asarray(rp), np.asarray(rq)
+
+
+def _phases(R: np.ndarray, p: Protocol) -> list:
+    """(load, seconds) of step 3: None = settle, a (3,) world direction = a tug, 'shake'."""
+    dirs = [R @ (np.asarray(d, float) / np.linalg.norm(d)) for d in p.tug_directions]
+    return [(None, p.settle_s)] + [(d, p.tug_s) for d in dirs] + [("shake", p.shake_s)]
+
+
+def _tug_and_shake(world, gripper: GripperBody, obj: ObjectBody, R: np.ndarray,
+                   p: Protocol) -> int:
+    """Step 3; returns the steps run. R : (3, 3) the grasp frame's axes in the world."""
+    client, dt = gripper.client, world.solver.time_step
+    held_at, _ = _object_in_base(gripper, obj)
+    pull = obj.mass.mass * p.tug_accel
+    # at rest = moved less than this between two checks (a position test: a held object
+    # that vibrates in place is at rest, though its speed never is)
+    still_m, still_rad = p.rest_speed * p.check_steps * dt, p.rest_spin * p.check_steps * dt
+    steps = 0
+    for load, seconds in _phases(R, p):
+        rest, last = 0, _object_in_base(gripper, obj)
+        for k in range(1, int(round(seconds / dt)) + 1):
+            if isinstance(load, np.ndarray):
+                com, _ = pb.getBasePositionAndOrientation(obj.body, physicsClientId=client)
+                pb.applyExternalForce(obj.body, -1, (pull * load).tolist(), com,
+                                      pb.WORLD_FRAME, physicsClientId=client)
+            elif load == "shake":
+                s = p.shake_amplitude * np.sin(2 * np.pi * p.shake_frequency * k * dt)
+                gripper.move_hold(gripper.hold_pos + s * (R[:, 1] + R[:, 2]) / np.sqrt(2))
+            gripper.push(p.grip_force)
+            world.step()
+            steps += 1
+            if not p.early_stop or k % p.check_steps:
+                continue
+            now = _object_in_base(gripper, obj)
+            if np.linalg.norm(now[0] - held_at) > p.lost_distance and \
+                    not in_grasp(gripper, obj, R[:, 0]):
+                return steps
+            if isinstance(load, np.ndarray):
+                still = (np.linalg.norm(now[0] - last[0]) < still_m
+                         and _angle(now[1], last[1]) < still_rad)
+                rest = rest + 1 if still else 0
+                if k >= p.min_tug_steps and rest >= p.rest_checks:
+                    break
+            last = now
+    return steps
+
+
+def run_trial(world, gripper: GripperBody, obj: ObjectBody, grasp_pose: np.ndarray,
+              width: float, p: Protocol) -> TrialResult:
+    """Run the protocol on a freshly built, fully open gripper and the object at rest.
+
+    grasp_pose : (4, 4) the grasp frame in the world (= object) frame (tug directions and
+                 the closing axis);  width : the grasp's contact distance, m (pre-shape)
+    """
+    R = np.asarray(grasp_pose, np.float64)[:3, :3]
+    depth = penetration(gripper, obj)
+    if depth > p.penetration_tol:
+        return TrialResult("initial_collision", float("nan"), 0.0, 0.0, 0.0, 0.0, 0, depth)
+    if p.preshape_clearance is not None:
+        preshape(gripper, obj, width, p.preshape_clearance)
+    p0, q0 = obj.com_pose()
+    steps = _close(world, gripper, obj, p)
+    p1, q1 = obj.com_pose()
+    close_lin, close_ang = float(np.linalg.norm(p1 - p0)), _angle(q0, q1)
+    if not in_grasp(gripper, obj, R[:, 0]):
+        word = "pushed_out" if close_lin > p.pushed_out_distance else "no_contact"
+        return TrialResult(word, gripper.width(), close_lin, close_ang, 0.0, 0.0, steps, depth)
+    b1, r1 = _object_in_base(gripper, obj)
+    steps += _tug_and_shake(world, gripper, obj, R, p)
+    b2, r2 = _object_in_base(gripper, obj)
+    word = "held" if in_grasp(gripper, obj, R[:, 0]) else "slipped"
+    return TrialResult(word, gripper.width(), close_lin, close_ang,
+                       float(np.linalg.norm(b2 - b1)), _angle(r1, r2), steps, depth)

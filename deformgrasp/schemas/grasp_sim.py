@@ -1,0 +1,56 @@
+"""`grasp_sim`: physics trials of grasps in pybullet, one row per grasp tried."""
+import pyarrow as pa
+
+from .arrow import f64, i64, mat4, string
+from .table import TableSchema, column
+
+SCHEMA = TableSchema(
+    name="grasp_sim",
+    version=1,
+    doc="One row per grasp tried in pybullet (gravity off; close under a force limit, then "
+        "GraspGen's five tugs of 1 g x object mass in the grasp frame): the outcome and the "
+        "object's motion, as ACRONYM records it. Joins the grasps table on (object_id, grasp_id); "
+        "not every grasp is tried (`selected_by` says why each one was).",
+    key=("object_id", "grasp_id"),
+    columns=[
+        column("object_id", string, "the object"),
+        column("grasp_id", i64, "the grasp, as in the grasps table"),
+        column("selected_by", string, "top_k: among the object's grasp_sim.top_k best by rfc; "
+               "spread: drawn at random across the rfc range (one per rfc stratum; an unbiased "
+               "sample for calibration)"),
+        column("gripper", string, "parallel_jaw (the grasps stage's) | panda (Franka hand)"),
+        column("outcome", string, "held | slipped (held after closing, lost under the tugs) | "
+               "pushed_out (the closing squeezed the object out) | no_contact (the pads closed "
+               "without both touching it) | initial_collision (the open gripper already "
+               "penetrates the hulls; nothing simulated)"),
+        column("success", pa.bool_(), "outcome == held: both pads touch the object from the "
+               "inside at the end (GraspGen's criterion)"),
+        column("final_width", f64, "opening between the pads at the end; NaN for "
+               "initial_collision", "m"),
+        column("close_linear_motion", f64, "object centre-of-mass displacement during closing "
+               "(ACRONYM's object motion during closing), world = object frame", "m"),
+        column("close_angular_motion", f64, "object rotation angle during closing", "rad"),
+        column("shake_linear_motion", f64, "object centre-of-mass displacement relative to the "
+               "gripper base from the end of closing to the end of the trial (ACRONYM's motion "
+               "during shaking); 0 when the closing already failed", "m"),
+        column("shake_angular_motion", f64, "object rotation relative to the gripper base over "
+               "the same span", "rad"),
+        column("initial_penetration", f64, "deepest overlap of the open gripper, as placed, with "
+               "the hulls (pybullet's closest points; includes its ~1 mm hull margin)", "m"),
+        column("base_pose", mat4, "(4, 4) the gripper's base frame in the object frame: the "
+               "grasp `pose` @ the gripper's base_in_grasp (parallel_jaw: 0.04 m back along "
+               "the approach, axes kept; panda: the panda_hand frame, 0.105 m back, turned "
+               "-90 deg about the approach)", "m, object frame"),
+        column("mass", f64, "object mass = grasp_sim.density x the meshes row's volume", "kg"),
+        column("time_step", f64, "simulation step used for this object (shortened for light "
+               "objects, see grasp_sim.max_grip_dv)", "s"),
+        column("sim_steps", i64, "simulation steps run (a trial ends once its outcome is "
+               "certain)"),
+    ],
+    notes="Frames: the object frame of the meshes row; the grasp frame is the grasps table's "
+          "`pose` (x = closing axis contact_a -> contact_b, z = approach from the palm toward the "
+          "object, origin = grasp centre). The object is one dynamic body of its CoACD hulls "
+          "(collision table) with the watertight mesh's mass, centre of mass and inertia "
+          "(geometry.mass.mass_properties, the same as geometry.urdf.write_urdf writes). Rows "
+          "are deterministic: no timings.",
+)

@@ -1,0 +1,189 @@
+"""`grasp_sim`: try grasps in pybullet and record what happens, as ACRONYM and GraspGen do.
+
+Reads `meshes` (volume, and the watertight mesh for mass properties), `collision` (the CoACD
+hulls the object is made of) and `grasps` (pose, width, rfc); writes one row per grasp tried.
+The physics (grippers, the hull body, the protocol, the outcome words) is
+`deformgrasp.physics`; this module chooses the grasps, maps parameters and builds rows.
+
+Which grasps (`top_k`, `num_spread`): the object's top_k grasps by rfc (what a user who
+keeps the best grasps would get, and what the report's top-1/5/10 success rates need), plus
+`num_spread` drawn across the rest of the rfc range: the range from the lowest to the highest
+remaining rfc is cut into num_spread equal bins and one grasp is drawn at random (obj.rng)
+from each non-empty bin, then the count is topped up at random from what is left. The spread
+rows are a random sample within each rfc bin, so the report's calibration curve can be read
+on them without the selection that chose the top_k.
+
+Cost: about 6-10 ms of CPU per trial (benchmarks/bench_grasp_sim.py), plus ~30 ms per object
+(a pybullet world, the hull files, mass properties); 20 trials per object by default.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from ..geometry.gripper import ParallelJaw
+from ..geometry.mass import ACRONYM_DENSITY, ACRONYM_FRICTION, mass_properties
+from ..geometry.urdf import hulls_of
+from ..physics.grippers import base_pose, gripper_model
+from ..physics.session import Contact, run_trials
+from ..physics.trial import GRASPGEN_TUGS, Protocol
+from ..physics.world import Solver
+from ..schemas import arrow as A
+from .base import BadInput, ObjectInput, Params, Stage
+
+
+class GraspSimParams(Params):
+    gripper: Literal["parallel_jaw", "panda"] = Field(
+        "parallel_jaw", description="parallel_jaw: the grasps stage's gripper (its sizes below); "
+                                    "panda: the Franka hand of pybullet_data (0.08 m opening)")
+    top_k: int = Field(10, ge=0, description="try the object's top_k grasps by rfc")
+    num_spread: int = Field(10, ge=0, description="and this many more drawn across the rfc range")
+    # The parallel jaw: the grasps stage's sizes (its defaults; keep them equal to grasps.*)
+    max_width: float = Field(0.05, gt=0, description="opening, m (= grasps.max_width)")
+    finger_thickness: float = Field(0.01, gt=0, description="m (= grasps.finger_thickness)")
+    finger_width: float = Field(0.02, gt=0, description="m (= grasps.finger_width)")
+    finger_length: float = Field(0.04, gt=0, description="m (= grasps.finger_length)")
+    tip_past_center: float = Field(0.01, ge=0, description="m (= grasps.tip_past_center)")
+    palm_thickness: float = Field(0.01, gt=0, description="m (= grasps.palm_thickness)")
+    # Object and contact
+    density: float = Field(ACRONYM_DENSITY, gt=0, description="kg/m^3 (ACRONYM 150)")
+    friction: float = Field(ACRONYM_FRICTION, ge=0, description="Coulomb friction of object "
+                                                                "on pad (ACRONYM 1.0)")
+    pad_spinning_friction: float = Field(
+        0.005, ge=0, description="m; torsional friction = this x friction x normal force "
+                                 "(a soft-finger patch of Dex-Net's 5 mm finger radius)")
+    max_hull_vertices: int = Field(32, ge=0, description="simplify each hull to at most this "
+                                                         "many vertices; 0: as CoACD made it")
+    hold_force: float = Field(300.0, gt=0, description="N, the constraint holding the hand "
+                                                       "(VGN 300)")
+    finger_mass_ratio: float = Field(
+        1.0, gt=0, description="finger mass / object mass (a numerical choice: force-driven, "
+                               "held fingers' inertia does not enter the outcome, and pybullet "
+                               "converges when they weigh about what the object does)")
+    # Solver
+    time_step: float = Field(1 / 240, gt=0, description="s, the longest step (pybullet 1/240)")
+    solver_iterations: int = Field(20, ge=1, description="pybullet solver iterations per step")
+    max_grip_dv: float = Field(4.0, gt=0, description="m/s; light objects get a shorter step: "
+                                                      "dt <= max_grip_dv x mass / grip_force")
+    # Protocol (deformgrasp.physics.trial.Protocol documents each step)
+    penetration_tol: float = Field(0.001, ge=0, description="m; deeper initial overlap of the "
+                                                            "open gripper: initial_collision")
+    preshape_clearance: float | None = Field(0.005, ge=0, description="m; start the fingers "
+                                             "this far outside the contacts (None: fully open)")
+    close_speed: float = Field(0.1, gt=0, description="m/s per finger while approaching")
+    grip_force: float = Field(5.0, gt=0, description="N per finger once both touch")
+    grip_ramp_s: float = Field(0.05, ge=0, description="s for the grip force to ramp up")
+    close_s: float = Field(1.0, gt=0, description="s, the longest closing (GraspGen 1.0)")
+    stall_speed: float = Field(0.002, gt=0, description="m/s; slower fingers have stalled")
+    stall_steps: int = Field(4, ge=1, description="steps below stall_speed that end closing")
+    settle_s: float = Field(0.05, ge=0, description="s held still before the tugs")
+    tug_s: float = Field(0.5, ge=0, description="s per tug, at most (GraspGen 0.5)")
+    tug_accel: float = Field(9.81, ge=0, description="m/s^2; tug force = this x mass (1 g)")
+    tug_directions: list[tuple[float, float, float]] = Field(
+        list(GRASPGEN_TUGS), description="grasp frame, normalised (GraspGen's)")
+    shake_s: float = Field(0.0, ge=0, description="s of ACRONYM-style shaking after the tugs "
+                                                  "(0: off)")
+    shake_amplitude: float = Field(0.01, ge=0, description="m")
+    shake_frequency: float = Field(2.0, gt=0, description="Hz")
+    pushed_out_distance: float = Field(0.01, gt=0, description="m moved while closing: "
+                                                               "pushed_out, not no_contact")
+    lost_distance: float = Field(0.01, gt=0, description="m moved and pads off: lost, stop")
+    early_stop: bool = Field(True, description="end a trial once its outcome is certain")
+    check_steps: int = Field(4, ge=1, description="steps between checks during the tugs")
+    min_tug_steps: int = Field(8, ge=1, description="steps each tug lasts at least")
+    rest_speed: float = Field(0.01, gt=0, description="m/s; slower (between checks) is at rest")
+    rest_spin: float = Field(0.5, gt=0, description="rad/s; slower turning is at rest")
+    rest_checks: int = Field(2, ge=1, description="checks at rest in a row that end a tug")
+
+    def protocol(self) -> Protocol:
+        names = [f.name for f in dataclasses.fields(Protocol)]
+        kw = {n: getattr(self, n) for n in names}
+        kw["tug_directions"] = tuple(tuple(float(x) for x in d) for d in self.tug_directions)
+        return Protocol(**kw)
+
+    def solver(self) -> Solver:
+        return Solver(self.time_step, self.solver_iterations, self.max_grip_dv)
+
+    def contact(self) -> Contact:
+        return Contact(self.friction, self.pad_spinning_friction, self.hold_force,
+                       self.finger_mass_ratio)
+
+    def jaw(self) -> ParallelJaw:
+        return ParallelJaw(self.max_width, self.finger_thickness, self.finger_width,
+                           self.finger_length, self.tip_past_center, self.palm_thickness)
+
+
+def select_grasps(rfc: np.ndarray, grasp_id: np.ndarray, top_k: int, num_spread: int,
+                  rng: np.random.Generator):
+    """Indices of the grasps to try and why each was chosen (see the module docstring).
+
+    rfc, grasp_id : (n,) arrays;  returns (m,) int indices, (m,) str 'top_k' | 'spread',
+    in the order top_k (best first), then spread (by rfc descending)
+    """
+    rfc = np.nan_to_num(np.asarray(rfc, np.float64), nan=-np.inf)
+    order = np.lexsort((np.asarray(grasp_id), -rfc))  # rfc descending, then grasp_id
+    top, rest = order[:top_k], order[top_k:]
+    picked: list[int] = []
+    if num_spread > 0 and len(rest):
+        lo, hi = rfc[rest].min(), rfc[rest].max()
+        edges = np.linspace(lo, hi, num_spread + 1)
+        bin_of = np.clip(np.searchsorted(edges, rfc[rest], side="right") - 1, 0, num_spread - 1)
+        for b in range(num_spread):
+            members = rest[bin_of == b]
+            if len(members):
+                picked.append(int(members[rng.integers(len(members))]))
+        left = np.setdiff1d(rest, picked)
+        extra = min(num_spread - len(picked), len(left))
+        if extra > 0:
+            picked += [int(i) for i in rng.choice(left, size=extra, replace=False)]
+    spread = np.asarray(picked, np.int64)
+    spread = spread[np.lexsort((np.asarray(grasp_id)[spread], -rfc[spread]))] if len(spread) else spread
+    idx = np.concatenate([top, spread]).astype(np.int64)
+    return idx, np.array(["top_k"] * len(top) + ["spread"] * len(spread), dtype=object)
+
+
+def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
+    g = obj.table("grasps")
+    if g.num_rows == 0:
+        raise BadInput("object has no grasps to try")
+    mesh = obj.row("meshes")
+    hulls = hulls_of(obj.row("collision"))
+    if not hulls:
+        raise BadInput("collision row has no hulls")
+    try:
+        mass = mass_properties(mesh["vertices"], mesh["faces"], p.density, float(mesh["volume"]))
+    except ValueError as e:
+        raise BadInput(f"meshes row: {e}") from None
+    grasp_id = np.asarray(A.to_numpy(g.column("grasp_id")), np.int64)
+    idx, why = select_grasps(A.to_numpy(g.column("rfc")), grasp_id, p.top_k, p.num_spread, obj.rng)
+    if len(idx) == 0:
+        raise BadInput("grasp_sim.top_k and grasp_sim.num_spread are both 0: no grasp to try")
+    poses = np.asarray(A.to_numpy(g.column("pose")), np.float64).reshape(-1, 4, 4)[idx]
+    widths = np.asarray(A.to_numpy(g.column("width")), np.float64)[idx]
+    model = gripper_model(p.gripper, p.jaw())
+    if p.gripper == "parallel_jaw" and (widths > p.max_width).any():
+        obj.warn(f"{int((widths > p.max_width).sum())} grasps are wider than grasp_sim.max_width="
+                 f"{p.max_width:g} m (is it equal to grasps.max_width?)")
+    solver = p.solver()
+    with tempfile.TemporaryDirectory(dir=obj.scratch) as folder:
+        results = run_trials(hulls, mass, poses, widths, model, p.protocol(), solver, p.contact(),
+                             Path(folder), p.max_hull_vertices)
+    dt = solver.for_object(mass.mass, p.grip_force).time_step
+    bases = base_pose(poses, model)
+    return [dict(object_id=obj.object_id, grasp_id=int(grasp_id[i]), selected_by=str(w),
+                 gripper=p.gripper, outcome=r.outcome, success=r.held,
+                 final_width=float(r.final_width), close_linear_motion=r.close_linear,
+                 close_angular_motion=r.close_angular, shake_linear_motion=r.shake_linear,
+                 shake_angular_motion=r.shake_angular, initial_penetration=float(r.penetration),
+                 base_pose=b, mass=float(mass.mass), time_step=float(dt), sim_steps=int(r.steps))
+            for i, w, r, b in zip(idx, why, results, bases)]
+
+
+STAGE = Stage(name="grasp_sim", table="grasp_sim", reads=("meshes", "collision", "grasps"),
+              params=GraspSimParams, process=grasp_sim,
+              doc="physics trials of grasps in pybullet (gravity off, close, GraspGen's tugs)")
