@@ -10,9 +10,10 @@ Protocol (GraspGen's, gravity off; the numbers are `Protocol` fields):
    `preshape_clearance` outside the grasp's contacts on each side, where that does not touch
    the object, which saves the steps of an empty approach.
 2. Close: the fingers approach at `close_speed` (a velocity motor of at most `grip_force`);
-   once both touch the object they are pushed with a constant `grip_force` (N per finger)
-   until they stall (finger speed below `stall_speed` for `stall_steps` steps) or `close_s`
-   passes. The push goes on to the end of the trial.
+   once both touch the object they are pushed with a force that ramps up to `grip_force`
+   (N per finger) over `grip_ramp_s`, until they stall (finger speed below `stall_speed` and
+   object speed below `rest_speed`, for `stall_steps` steps) or `close_s` passes. The push goes
+   on to the end of the trial.
 3. Tug: hold `settle_s`, then for each of `tug_directions` (grasp frame, normalised;
    GraspGen's [0,0,1], [0,2,1], [0,-2,1], [2,0,1], [-2,0,1]: +z pulls the object out of the
    hand, away from the palm) a force of `tug_accel` x object mass pulls the object's centre of
@@ -20,14 +21,13 @@ Protocol (GraspGen's, gravity off; the numbers are `Protocol` fields):
    hand sinusoidally along the grasp frame's (y + z) / sqrt(2), `shake_amplitude` at
    `shake_frequency`.
 4. Judge: the object is held when both pads touch it from the inside at the end: each finger
-   has a contact with positive normal force whose normal is within 60 deg of the closing axis
+   has a contact with positive normal force whose normal is within 84 deg of the closing axis
    and points at that finger.
 
-Outcome words: `initial_collision` (step 1); `no_contact` (after closing, the pads do not both
-touch the object and it has moved less than `pushed_out_distance`: the fingers closed on
-nothing, or on one side only); `pushed_out` (the same, but the closing moved the object
-farther: it was squeezed out, as a wedge steeper than the friction cone is); `slipped` (held
-after closing, lost by the end); `held`.
+Outcome words: `initial_collision` (step 1); `no_contact` (the pads never both touched the
+object: they closed on nothing, or on one side only, pushing it away); `pushed_out` (both pads
+touched it, but after closing they no longer do: it was squeezed out, as a wedge steeper than
+the friction cone is); `slipped` (held after closing, lost by the end); `held`.
 
 Ending early (`early_stop`, off in the benchmark's reference setting), only where the outcome
 is certain: closing ends when the fingers meet; a tug ends once the object has been at rest
@@ -53,7 +53,10 @@ from .body import ObjectBody
 from .grippers import GripperBody
 
 GRASPGEN_TUGS = ((0.0, 0.0, 1.0), (0.0, 2.0, 1.0), (0.0, -2.0, 1.0), (2.0, 0.0, 1.0), (-2.0, 0.0, 1.0))
-INNER_COS = 0.5  # a pad contact's normal within 60 deg of the closing axis
+# A pad contact's normal within 84 deg of the closing axis, toward that finger: a touch from the
+# inside. Not tighter: a pad edge on a face takes the face's normal, which friction 2.5 still
+# holds at 68 deg; a touch on the outer face or the fingertip's front does not count.
+INNER_COS = 0.1
 
 
 @dataclass(frozen=True)
@@ -75,7 +78,6 @@ class Protocol:
     shake_s: float = 0.0
     shake_amplitude: float = 0.01
     shake_frequency: float = 2.0
-    pushed_out_distance: float = 0.01
     lost_distance: float = 0.01
     early_stop: bool = True
     check_steps: int = 4
@@ -139,8 +141,9 @@ def preshape(gripper: GripperBody, obj: ObjectBody, width: float, clearance: flo
         gripper.set_closed(0.0)
 
 
-def _close(world, gripper: GripperBody, obj: ObjectBody, p: Protocol) -> int:
-    """Step 2; returns the steps run."""
+def _close(world, gripper: GripperBody, obj: ObjectBody, p: Protocol) -> tuple[int, bool, bool]:
+    """Step 2; returns (steps run, whether both pads touched the object, whether the fingers
+    met: nothing is between them, whatever the contacts of this instant say)."""
     gripper.drive(p.close_speed, p.grip_force)
     dt = world.solver.time_step
     n_max = max(1, int(round(p.close_s / dt)))
@@ -159,12 +162,16 @@ def _close(world, gripper: GripperBody, obj: ObjectBody, p: Protocol) -> int:
             pushed += 1
         world.step()
         if pushed > ramp:
-            still = still + 1 if max(map(abs, gripper.finger_speeds())) < p.stall_speed else 0
+            # stalled: the fingers have stopped, and on the object, which has stopped too (a
+            # wedge being squeezed out can hold the fingers back while it slides)
+            stopped = max(map(abs, gripper.finger_speeds())) < p.stall_speed and \
+                np.linalg.norm(pb.getBaseVelocity(obj.body, physicsClientId=obj.client)[0]) < p.rest_speed
+            still = still + 1 if stopped else 0
             if still >= p.stall_steps:
-                return step
-        if p.early_stop and gripper.width() <= 1e-4:
-            return step
-    return n_max
+                return step, True, False
+        if gripper.width() <= 1e-4 and (p.early_stop or step == n_max):
+            return step, pushed > 0, True
+    return n_max, pushed > 0, False
 
 
 def _object_in_base(gripper: GripperBody, obj: ObjectBody):
@@ -236,11 +243,11 @@ def run_trial(world, gripper: GripperBody, obj: ObjectBody, grasp_pose: np.ndarr
     if p.preshape_clearance is not None:
         preshape(gripper, obj, width, p.preshape_clearance)
     p0, q0 = obj.com_pose()
-    steps = _close(world, gripper, obj, p)
+    steps, touched, met = _close(world, gripper, obj, p)
     p1, q1 = obj.com_pose()
     close_lin, close_ang = float(np.linalg.norm(p1 - p0)), _angle(q0, q1)
-    if not in_grasp(gripper, obj, R[:, 0]):
-        word = "pushed_out" if close_lin > p.pushed_out_distance else "no_contact"
+    if met or not in_grasp(gripper, obj, R[:, 0]):
+        word = "pushed_out" if touched else "no_contact"
         return TrialResult(word, gripper.width(), close_lin, close_ang, 0.0, 0.0, steps, depth)
     b1, r1 = _object_in_base(gripper, obj)
     steps += _tug_and_shake(world, gripper, obj, R, p)

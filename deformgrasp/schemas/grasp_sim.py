@@ -20,8 +20,8 @@ SCHEMA = TableSchema(
                "sample for calibration)"),
         column("gripper", string, "parallel_jaw (the grasps stage's) | panda (Franka hand)"),
         column("outcome", string, "held | slipped (held after closing, lost under the tugs) | "
-               "pushed_out (the closing squeezed the object out) | no_contact (the pads closed "
-               "without both touching it) | initial_collision (the open gripper already "
+               "pushed_out (both pads touched it while closing, then it was squeezed out) | "
+               "no_contact (the pads never both touched it) | initial_collision (the open gripper already "
                "penetrates the hulls; nothing simulated)"),
         column("success", pa.bool_(), "outcome == held: both pads touch the object from the "
                "inside at the end (GraspGen's criterion)"),

@@ -90,8 +90,6 @@ class GraspSimParams(Params):
                                                   "(0: off)")
     shake_amplitude: float = Field(0.01, ge=0, description="m")
     shake_frequency: float = Field(2.0, gt=0, description="Hz")
-    pushed_out_distance: float = Field(0.01, gt=0, description="m moved while closing: "
-                                                               "pushed_out, not no_contact")
     lost_distance: float = Field(0.01, gt=0, description="m moved and pads off: lost, stop")
     early_stop: bool = Field(True, description="end a trial once its outcome is certain")
     check_steps: int = Field(4, ge=1, description="steps between checks during the tugs")

@@ -1,0 +1,277 @@
+"""grasp_sim: pybullet trials of grasps, their outcome words, the gripper placement, the body's
+mass properties (shared with write_urdf), the grasp selection and determinism."""
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pybullet as pb
+import pytest
+import trimesh
+
+from deformgrasp.geometry.gripper import gripper_boxes, grasp_pose
+from deformgrasp.geometry.mass import mass_properties
+from deformgrasp.geometry.urdf import hulls_of, write_urdf
+from deformgrasp.physics import grippers as G
+from deformgrasp.physics.body import build_object, hull_shape
+from deformgrasp.physics.session import run_trials
+from deformgrasp.physics.world import World
+from deformgrasp.pipeline.rows import rows_to_table
+from deformgrasp.schemas import get
+from deformgrasp.stages import grasp_sim as S
+from deformgrasp.stages import grasps as grasps_stage
+from deformgrasp.stages import run_one
+
+from test_geometry_tables import meshes_table
+
+WORDS = {"held", "slipped", "pushed_out", "no_contact", "initial_collision"}
+ACROSS_X_FROM_ABOVE = (np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, -1.0]))
+
+
+def hull_row(*meshes) -> dict:
+    """A collision row whose hulls are the given convex meshes."""
+    v = [np.asarray(m.vertices, np.float32) for m in meshes]
+    f = [np.asarray(m.faces, np.int32) for m in meshes]
+    vo = np.concatenate([[0], np.cumsum([len(x) for x in v])]).astype(np.int32)
+    fo = np.concatenate([[0], np.cumsum([len(x) for x in f])]).astype(np.int32)
+    return dict(object_id="t", num_hulls=len(meshes), vertices=np.concatenate(v),
+                faces=np.concatenate([x + vo[i] for i, x in enumerate(f)]), hull_vertex_offsets=vo,
+                hull_face_offsets=fo, volume=0.0, mesh_volume=0.0, coverage=1.0)
+
+
+def trials(mesh, poses, widths, tmp_path, **params):
+    """Trials with the stage's own defaults (overridden by params), the mesh as its one hull."""
+    p = S.GraspSimParams(**params)
+    mass = mass_properties(mesh.vertices, mesh.faces, p.density)
+    return run_trials(hulls_of(hull_row(mesh)), mass, np.asarray(poses).reshape(-1, 4, 4),
+                      np.atleast_1d(widths), G.gripper_model(p.gripper, p.jaw()), p.protocol(),
+                      p.solver(), p.contact(), tmp_path, p.max_hull_vertices)
+
+
+def trial(mesh, pose, width, tmp_path, **params):
+    return trials(mesh, pose[None], [width], tmp_path, **params)[0]
+
+
+def pose_of(center, axis, approach):
+    return grasp_pose(np.atleast_2d(center), np.atleast_2d(axis), np.atleast_2d(approach))[0]
+
+
+def wedge(theta_deg: float, z_apex: float, z_wide: float, length: float = 0.03):
+    """A prism in the grasp frame of the identity pose: its two faces x = +-(z - z_apex) tan
+    theta meet at an apex edge (along y) nearer the palm and widen away from it."""
+    hw = (z_wide - z_apex) * np.tan(np.radians(theta_deg))
+    y = length / 2
+    pts = [(0, -y, z_apex), (0, y, z_apex), (-hw, -y, z_wide), (-hw, y, z_wide),
+           (hw, -y, z_wide), (hw, y, z_wide)]
+    return trimesh.convex.convex_hull(np.array(pts, float))
+
+
+@pytest.mark.parametrize("gripper", ["parallel_jaw", "panda"])
+def test_box_grasped_across_opposite_faces_is_held(gripper, tmp_path):
+    box = trimesh.creation.box((0.03, 0.04, 0.05))
+    r = trial(box, pose_of(*ACROSS_X_FROM_ABOVE), 0.03, tmp_path, gripper=gripper)
+    assert r.outcome == "held", r
+    # the pads rest on the faces (pybullet keeps ~1 mm of collision margin on each side; the
+    # Panda's finger hull adds about 1 mm more)
+    assert 0.029 < r.final_width < (0.0335 if gripper == "parallel_jaw" else 0.0355)
+    assert r.close_linear < 2e-3 and r.shake_linear < 5e-3
+
+
+def test_wedge_steeper_than_the_friction_cone_is_pushed_out_and_a_shallow_one_held(tmp_path):
+    # friction 1.0: the cone's half-angle is 45 deg; the pads meet the faces at the fingertips
+    # (z = +0.01), where the faces' normals are theta from the closing axis
+    steep = wedge(60, 0.004, 0.0155)
+    shallow = wedge(20, -0.02, 0.03)
+    eye = np.eye(4)
+    r = trial(steep, eye, 2 * 0.006 * np.tan(np.radians(60)), tmp_path)
+    assert r.outcome == "pushed_out", r
+    assert r.close_linear > 0.004  # out along the approach, past the fingertips
+    r = trial(shallow, eye, 2 * 0.03 * np.tan(np.radians(20)), tmp_path)
+    assert r.outcome == "held", r
+    # a 60 deg wedge holds once friction exceeds tan 60 = 1.73 (this is friction, not geometry)
+    r = trial(steep, eye, 2 * 0.006 * np.tan(np.radians(60)), tmp_path, friction=2.5)
+    assert r.outcome == "held", r
+
+
+@pytest.mark.parametrize("gripper, width", [("parallel_jaw", 0.06), ("panda", 0.09)])
+def test_object_wider_than_the_opening_is_never_held(gripper, width, tmp_path):
+    box = trimesh.creation.box((width, 0.03, 0.03))
+    poses = [pose_of(*ACROSS_X_FROM_ABOVE), pose_of(np.array([0.004, 0, 0]), *ACROSS_X_FROM_ABOVE[1:])]
+    for r in trials(box, np.stack(poses), [width, width], tmp_path, gripper=gripper):
+        assert r.outcome in ("initial_collision", "no_contact"), r
+        assert r.steps == 0 or r.outcome == "no_contact"
+
+
+def test_heavier_or_lower_friction_object_slips_under_the_tug_when_a_light_one_does_not(tmp_path):
+    box = trimesh.creation.box((0.03, 0.04, 0.05))
+    pose = pose_of(*ACROSS_X_FROM_ABOVE)
+    assert trial(box, pose, 0.03, tmp_path).outcome == "held"
+    # 2 mu F = 10 N of friction against a 1 g tug: 150 kg/m^3 (9 g) holds, 40000 (2.4 kg) does not
+    heavy = trial(box, pose, 0.03, tmp_path, density=40000.0)
+    assert heavy.outcome == "slipped" and heavy.shake_linear > 0.01, heavy
+    # friction 0.005: 0.05 N against the 9 g box's 0.09 N tug
+    slick = trial(box, pose, 0.03, tmp_path, friction=0.005)
+    assert slick.outcome == "slipped", slick
+    # and a stronger grip holds the heavy box again
+    assert trial(box, pose, 0.03, tmp_path, density=40000.0, grip_force=40.0).outcome == "held"
+
+
+def test_the_gear_keeps_the_fingers_symmetric_on_an_off_centre_object(tmp_path):
+    box = trimesh.creation.box((0.02, 0.04, 0.04))
+    box.apply_translation([0.008, 0, 0])  # 8 mm off the grasp centre, toward finger b
+    model = G.parallel_jaw()
+    pose = pose_of(*ACROSS_X_FROM_ABOVE)
+    with World() as w:
+        obj = build_object(w.client, hull_shape(w.client, hulls_of(hull_row(box)), tmp_path),
+                           mass_properties(box.vertices, box.faces), 1.0)
+        g = G.build_gripper(w.client, G.ShapeCache(w.client), model, G.base_pose(pose, model),
+                            1.0, 0.005, 300.0)
+        g.drive(0.1, 5.0)
+        for _ in range(240):
+            w.step()
+        qa, qb = (s[0] for s in pb.getJointStates(g.body, [0, 1], physicsClientId=w.client))
+        com, _ = obj.com_pose()
+    assert abs(qa - qb) < 1e-3
+    assert abs(com[0]) < 4e-3  # pushed toward the centre (from 8 mm), as a real parallel gripper does
+
+
+def test_pose_to_parallel_jaw_base_puts_the_boxes_where_the_grasps_stage_checks_them():
+    rng = np.random.default_rng(3)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    approach = np.cross(axis, rng.normal(size=3))
+    approach /= np.linalg.norm(approach)
+    pose = pose_of(rng.normal(size=3) * 0.05, axis, approach)
+    model = G.parallel_jaw()
+    base = G.base_pose(pose, model)
+    # the documented offset: 0.04 m behind the grasp centre along the approach, axes kept
+    assert np.allclose(base[:3, :3], pose[:3, :3])
+    assert np.allclose(base[:3, 3], pose[:3, 3] - 0.04 * approach)
+    T, _ = gripper_boxes(pose)  # finger a, finger b, palm: box-centre frames
+    with World() as w:
+        g = G.build_gripper(w.client, G.ShapeCache(w.client), model, base, 1.0, 0.005, 300.0)
+        for link in (0, 1):
+            pos = pb.getLinkState(g.body, link, physicsClientId=w.client)[4]
+            assert np.allclose(pos, T[0, link, :3, 3], atol=1e-6)
+        bpos, bquat = pb.getBasePositionAndOrientation(g.body, physicsClientId=w.client)
+        R = np.array(pb.getMatrixFromQuaternion(bquat)).reshape(3, 3)
+        assert np.allclose(R, pose[:3, :3], atol=1e-6)
+        assert np.allclose(np.asarray(bpos) + R @ [0, 0, 0.005], T[0, 2, :3, 3], atol=1e-6)
+
+
+def test_pose_to_panda_hand_frame_and_the_urdf_numbers_it_uses():
+    urdf = ET.parse(G.PANDA_DIR / "panda.urdf").getroot()
+    joint = urdf.find("joint[@name='panda_finger_joint1']")
+    assert float(joint.find("origin").get("xyz").split()[2]) == G.PANDA_FINGER_Z
+    assert float(joint.find("limit").get("upper")) == G.PANDA_FINGER_TRAVEL
+    target = urdf.find("joint[@name='panda_grasptarget_hand']")
+    assert float(target.find("origin").get("xyz").split()[2]) == G.PANDA_GRASP_TARGET_Z
+    assert float(urdf.find("link[@name='panda_hand']/inertial/mass").get("value")) == G.PANDA_HAND_MASS
+    pose = pose_of(np.array([0.1, -0.2, 0.3]), np.array([0, 1.0, 0]), np.array([1.0, 0, 0]))
+    model = G.panda()
+    base = G.base_pose(pose, model)
+    # hand z = approach, hand y = closing axis, hand x = -(grasp y); origin 0.105 m back
+    assert np.allclose(base[:3, 2], pose[:3, 2]) and np.allclose(base[:3, 1], pose[:3, 0])
+    assert np.allclose(base[:3, 0], -pose[:3, 1])
+    assert np.allclose(base[:3, 3] + 0.105 * base[:3, 2], pose[:3, 3])
+    with World() as w:
+        g = G.build_gripper(w.client, G.ShapeCache(w.client), model, base, 1.0, 0.005, 300.0)
+        inv = np.linalg.inv(pose)
+        for link, side in ((0, -1), (1, 1)):
+            lo, hi = (np.asarray(x) for x in pb.getAABB(g.body, link, physicsClientId=w.client))
+            pad = inv[:3, :3] @ (0.5 * (lo + hi)) + inv[:3, 3]
+            assert np.sign(pad[0]) == side and 0.04 < abs(pad[0]) < 0.04 + 0.0264
+        assert g.width() == pytest.approx(0.08)
+
+
+def test_mass_properties_of_a_turned_box_are_analytic_and_write_urdf_gives_the_stage_body(tmp_path):
+    a, b, c = 0.03, 0.04, 0.06
+    box = trimesh.creation.box((a, b, c))
+    turn = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3], [0, 0, 0])
+    turn[:3, 3] = [0.01, -0.02, 0.005]
+    box.apply_transform(turn)
+    mp = mass_properties(box.vertices, box.faces, 150.0)
+    m = 150.0 * a * b * c
+    assert mp.mass == pytest.approx(m)
+    assert np.allclose(mp.com, turn[:3, 3])
+    principal = m / 12 * np.array([b * b + c * c, a * a + c * c, a * a + b * b])
+    assert np.allclose(np.sort(mp.principal_moments), np.sort(principal), rtol=1e-9)
+    R = mp.principal_axes
+    assert np.allclose(R @ np.diag(mp.principal_moments) @ R.T, mp.inertia, atol=1e-15)
+    # the stored volume decides the mass (mass = density x the meshes row's volume)
+    assert mass_properties(box.vertices, box.faces, 150.0, volume=2e-5).mass == pytest.approx(3e-3)
+
+    meshes_row = dict(vertices=box.vertices, faces=box.faces, volume=box.volume)
+    path = write_urdf(hull_row(box), tmp_path, "box", meshes_row=meshes_row)
+    with World() as w:
+        loaded = pb.loadURDF(str(path), flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=w.client)
+        shape = hull_shape(w.client, hulls_of(hull_row(box)), tmp_path / "h")
+        stage = build_object(w.client, shape, mp, 1.0).body
+        got, want = (pb.getDynamicsInfo(x, -1, physicsClientId=w.client) for x in (loaded, stage))
+    assert got[0] == pytest.approx(want[0])  # mass
+    assert np.allclose(got[2], want[2], rtol=1e-6)  # inertia diagonal
+    assert np.allclose(got[3], want[3], atol=1e-8)  # inertial frame position
+    qa, qb = np.asarray(got[4]), np.asarray(want[4])  # and orientation (q and -q alike)
+    assert min(np.abs(qa - qb).max(), np.abs(qa + qb).max()) < 1e-6
+
+
+def test_a_trial_gives_the_same_result_alone_and_after_others(tmp_path):
+    cyl = trimesh.creation.cylinder(radius=0.02, height=0.05, sections=24)
+    rng = np.random.default_rng(0)
+    poses, widths = [], []
+    for _ in range(4):
+        ang = rng.uniform(0, np.pi)
+        axis = np.array([np.cos(ang), np.sin(ang), 0.0])
+        poses.append(pose_of(np.array([0, 0, rng.uniform(-0.01, 0.01)]), axis, np.array([0, 0, -1.0])))
+        widths.append(0.04)
+    together = trials(cyl, np.stack(poses), widths, tmp_path)
+    alone = trials(cyl, poses[-1][None], widths[-1:], tmp_path)
+    assert together[-1] == alone[0]
+    assert all(r.outcome in WORDS for r in together)
+
+
+@pytest.fixture(scope="module")
+def box_tables():
+    """A box's meshes, collision (the box as its one hull) and grasps (the real grasps stage)."""
+    box = trimesh.creation.box((0.04, 0.05, 0.06))
+    meshes = meshes_table("box", box)
+    rows = run_one(grasps_stage.STAGE, {"object_id": "box"}, tables={"meshes": meshes})
+    return {"meshes": meshes, "collision": rows_to_table(get("collision"), [hull_row(box)]),
+            "grasps": rows_to_table(get("grasps"), rows)}
+
+
+def test_stage_tries_top_k_and_a_spread_and_same_seed_gives_same_rows(box_tables):
+    params = S.GraspSimParams(top_k=5, num_spread=5)
+    rows = run_one(S.STAGE, {"object_id": "box"}, tables=box_tables, params=params, seed=1)
+    again = run_one(S.STAGE, {"object_id": "box"}, tables=box_tables, params=params, seed=1)
+    t = rows_to_table(get("grasp_sim"), rows)  # fits the schema
+    assert t.to_pandas().equals(rows_to_table(get("grasp_sim"), again).to_pandas())  # NaN == NaN
+    assert len({r["grasp_id"] for r in rows}) == len(rows) == 10
+    rfc = dict(zip(box_tables["grasps"]["grasp_id"].to_pylist(), box_tables["grasps"]["rfc"].to_pylist()))
+    top = [rfc[r["grasp_id"]] for r in rows if r["selected_by"] == "top_k"]
+    assert len(top) == 5 and min(top) >= max(rfc[r["grasp_id"]] for r in rows[5:])
+    assert min(top) >= sorted(rfc.values())[-5]
+    assert all(r["outcome"] in WORDS and r["success"] == (r["outcome"] == "held") for r in rows)
+    assert all(r["mass"] == pytest.approx(150.0 * 0.04 * 0.05 * 0.06) for r in rows)
+    # antipodal grasps on a box's faces, at friction 1: the reachable ones hold
+    free = [r for r in rows if r["outcome"] != "initial_collision"]
+    assert free and sum(r["success"] for r in free) >= 0.8 * len(free)
+
+
+def test_select_grasps_spreads_over_the_rfc_range_and_follows_the_seed():
+    rng = np.random.default_rng(0)
+    rfc = np.round(rng.beta(5, 3, 200), 2)
+    ids = np.arange(200)
+    idx, why = S.select_grasps(rfc, ids, 10, 8, np.random.default_rng(5))
+    assert list(why) == ["top_k"] * 10 + ["spread"] * 8 and len(set(idx)) == 18
+    assert set(idx[:10]) == set(np.lexsort((ids, -rfc))[:10])
+    rest = rfc[np.lexsort((ids, -rfc))[10:]]
+    spread = rfc[idx[10:]]
+    # one per equal-width rfc bin of the rest: the lowest and the highest bin are both drawn from
+    width = (rest.max() - rest.min()) / 8
+    assert spread.min() <= rest.min() + width and spread.max() >= rest.max() - width
+    again, _ = S.select_grasps(rfc, ids, 10, 8, np.random.default_rng(5))
+    other, _ = S.select_grasps(rfc, ids, 10, 8, np.random.default_rng(6))
+    assert np.array_equal(idx, again) and not np.array_equal(idx, other)
+    small, why = S.select_grasps(rfc[:12], ids[:12], 10, 8, np.random.default_rng(5))
+    assert len(small) == 12 and list(why).count("spread") == 2
