@@ -105,3 +105,44 @@ stages:
     threads: 1
     coverage_points: 4096
     coverage_tol_m: 0.001
+  grasp_sim:              # pybullet trials of grasps (gravity off; close under a force limit; GraspGen's tugs)
+    gripper: parallel_jaw   # the grasps stage's gripper (sizes below = grasps.*), or panda (Franka hand, 0.08 m)
+    top_k: 10               # try each object's top_k grasps by rfc ...
+    num_spread: 10          # ... plus this many drawn across the rest of the rfc range (one per equal-width bin)
+    max_width: 0.05
+    finger_thickness: 0.01
+    finger_width: 0.02
+    finger_length: 0.04
+    tip_past_center: 0.01
+    palm_thickness: 0.01
+    density: 150.0          # kg/m^3, mass = density x watertight volume (ACRONYM)
+    friction: 1.0           # object on pad (ACRONYM)
+    pad_spinning_friction: 0.005   # m, torsional friction radius (Dex-Net finger radius 0.005)
+    max_hull_vertices: 32   # simplify each CoACD hull for contact speed; 0: as made
+    hold_force: 300.0       # N, the constraint holding the free-floating hand (VGN)
+    finger_mass_ratio: 1.0  # finger mass / object mass (numerical: pybullet converges at about 1)
+    time_step: 0.004166666666666667   # s (1/240), shortened for light objects:
+    max_grip_dv: 4.0        # dt <= max_grip_dv x mass / grip_force
+    solver_iterations: 20
+    penetration_tol: 0.001  # m of initial overlap that makes initial_collision
+    preshape_clearance: 0.005   # m outside the contacts the fingers start (null: fully open)
+    close_speed: 0.1        # m/s per finger
+    grip_force: 5.0         # N per finger once both touch
+    grip_ramp_s: 0.05
+    close_s: 1.0            # GraspGen closes for 1 s at most
+    stall_speed: 0.002
+    stall_steps: 4
+    settle_s: 0.05
+    tug_s: 0.5              # GraspGen: five 0.5 s tugs of 1 g x mass in the grasp frame
+    tug_accel: 9.81
+    tug_directions: [[0.0, 0.0, 1.0], [0.0, 2.0, 1.0], [0.0, -2.0, 1.0], [2.0, 0.0, 1.0], [-2.0, 0.0, 1.0]]
+    shake_s: 0.0            # ACRONYM-style shaking after the tugs (off)
+    shake_amplitude: 0.01
+    shake_frequency: 2.0
+    lost_distance: 0.01
+    early_stop: true        # end a trial once its outcome is certain
+    check_steps: 4
+    min_tug_steps: 8
+    rest_speed: 0.01
+    rest_spin: 0.5
+    rest_checks: 2

@@ -341,6 +341,22 @@ def show(object_id: str = typer.Argument(..., help="object id (see the objects t
 
 
 @app.command()
+def report(out: Path = _OUT, to: Path = typer.Option(Path("report"), "--to", help="folder for the PNGs")):
+    """Print what the analytic scores are worth against the grasp_sim trials, and write the
+    calibration curve and the outcome histogram as PNGs."""
+    from .viz import calibration as C
+
+    try:
+        rep = C.calibration_report(C.load(out))
+    except (FileNotFoundError, ValueError) as e:
+        _fail(str(e))
+    out_console.print(C.format_report(rep), highlight=False, markup=False)
+    to.mkdir(parents=True, exist_ok=True)
+    for p in (C.draw_calibration(rep, to / "calibration.png"), C.draw_outcomes(rep, to / "outcomes.png")):
+        out_console.print(str(p))
+
+
+@app.command()
 def recipe(config: Optional[Path] = _CONFIG, set_: Optional[List[str]] = _SET):
     """Print the fully resolved recipe, every default included."""
     import yaml

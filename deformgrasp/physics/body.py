@@ -10,9 +10,10 @@ so world coordinates at the start of a trial are object coordinates.
 
 Hull simplification (the `max_hull_vertices` lever): contact cost grows with the vertices per
 hull (pybullet's convex-convex tests walk them), and CoACD hulls have up to 256. A hull is
-reduced by keeping a farthest-point subset of its vertices (which always keeps the extreme
-points the subset has reached) and taking their hull: the result lies inside the original,
-off it by at most the largest gap left between kept vertices.
+reduced by keeping a farthest-point subset of its vertices and taking their hull: the result
+lies inside the original, off it by at most the largest gap left between kept vertices. The
+placement test (initial_collision) still sees the full hulls, through a `probe_body` that
+collides with nothing.
 """
 from __future__ import annotations
 
@@ -109,3 +110,11 @@ def build_object(client: int, shape: int, mass: MassProperties, friction: float)
                       lateralFriction=friction, spinningFriction=0.0, rollingFriction=0.0,
                       linearDamping=0.0, angularDamping=0.0, physicsClientId=client)
     return ObjectBody(client, body, mass)
+
+
+def probe_body(client: int, shape: int) -> int:
+    """A static copy of a shape at the origin that collides with nothing (collision filter 0):
+    closest-point queries against it still work, so placement can be tested against it."""
+    body = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, physicsClientId=client)
+    pb.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=client)
+    return body

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..geometry.mass import MassProperties
-from .body import build_object, hull_shape, simplify_hulls
+from .body import build_object, hull_shape, probe_body, simplify_hulls
 from .grippers import GripperModel, ShapeCache, base_pose, build_gripper
 from .trial import Protocol, TrialResult, run_trial
 from .world import Solver, World
@@ -57,11 +57,14 @@ def run_trials(hulls: list, mass: MassProperties, poses: np.ndarray, widths: np.
     with World(solver.for_object(mass.mass, protocol.grip_force)) as world:
         shapes = ShapeCache(world.client)
         shape = hull_shape(world.client, simplify_hulls(hulls, max_hull_vertices), folder)
+        # the placement tests see the full hulls (see run_trial's probe)
+        probe = None if max_hull_vertices <= 0 else probe_body(
+            world.client, hull_shape(world.client, hulls, Path(folder) / "full"))
         for pose, base, width in zip(poses, bases, np.asarray(widths, np.float64)):
             obj = build_object(world.client, shape, mass, contact.friction)
             gripper = build_gripper(world.client, shapes, model, base, 1.0,
                                     contact.pad_spinning_friction, contact.hold_force)
-            out.append(run_trial(world, gripper, obj, pose, float(width), protocol))
+            out.append(run_trial(world, gripper, obj, pose, float(width), protocol, probe))
             gripper.remove()
             obj.remove()
     return out

@@ -108,9 +108,9 @@ def _angle(q0, q1) -> float:
     return float(2.0 * np.arccos(np.clip(abs(np.dot(q0, q1)), 0.0, 1.0)))
 
 
-def penetration(gripper: GripperBody, obj: ObjectBody) -> float:
-    """Deepest overlap (m, >= 0) between the gripper and the object as placed."""
-    pts = pb.getClosestPoints(gripper.body, obj.body, 0.0, physicsClientId=gripper.client)
+def penetration(gripper: GripperBody, body: int) -> float:
+    """Deepest overlap (m, >= 0) between the gripper and a body as placed."""
+    pts = pb.getClosestPoints(gripper.body, body, 0.0, physicsClientId=gripper.client)
     return max([0.0] + [-pt[8] for pt in pts])
 
 
@@ -130,14 +130,14 @@ def _touching(gripper: GripperBody, obj: ObjectBody) -> bool:
                for f in gripper.fingers)
 
 
-def preshape(gripper: GripperBody, obj: ObjectBody, width: float, clearance: float) -> None:
+def preshape(gripper: GripperBody, probe: int, width: float, clearance: float) -> None:
     """Set the fingers to `width` + 2 `clearance` (no simulation), unless they would touch the
-    object there; then they stay fully open."""
+    object (`probe`, its body) there; then they stay fully open."""
     q = 0.5 * (gripper.model.max_opening - width) - clearance
     if q <= 0:
         return
     gripper.set_closed(q)
-    if penetration(gripper, obj) > 0.0:
+    if penetration(gripper, probe) > 0.0:
         gripper.set_closed(0.0)
 
 
@@ -230,18 +230,22 @@ def _tug_and_shake(world, gripper: GripperBody, obj: ObjectBody, R: np.ndarray,
 
 
 def run_trial(world, gripper: GripperBody, obj: ObjectBody, grasp_pose: np.ndarray,
-              width: float, p: Protocol) -> TrialResult:
+              width: float, p: Protocol, probe: int | None = None) -> TrialResult:
     """Run the protocol on a freshly built, fully open gripper and the object at rest.
 
     grasp_pose : (4, 4) the grasp frame in the world (= object) frame (tug directions and
                  the closing axis);  width : the grasp's contact distance, m (pre-shape)
+    probe : a body that steps 1 and the pre-shape test instead of the object (the full hulls
+            when the object's are simplified: a simplified hull lies inside its original,
+            and must not let a gripper that meets the real hulls through)
     """
     R = np.asarray(grasp_pose, np.float64)[:3, :3]
-    depth = penetration(gripper, obj)
+    probe = obj.body if probe is None else probe
+    depth = penetration(gripper, probe)
     if depth > p.penetration_tol:
         return TrialResult("initial_collision", float("nan"), 0.0, 0.0, 0.0, 0.0, 0, depth)
     if p.preshape_clearance is not None:
-        preshape(gripper, obj, width, p.preshape_clearance)
+        preshape(gripper, probe, width, p.preshape_clearance)
     p0, q0 = obj.com_pose()
     steps, touched, met = _close(world, gripper, obj, p)
     p1, q1 = obj.com_pose()

@@ -1,0 +1,236 @@
+"""Grasp trials per second per core, and outcome agreement with a slow reference setting.
+
+    python benchmarks/bench_grasp_sim.py [--quick] [--data DIR] [--objects N] [--levers]
+
+One process, one core; times are CPU seconds of this process (time.process_time), so other
+load on the machine inflates them less than wall time would, but they still move: read the
+ratios, and re-measure absolute numbers on a quiet machine.
+
+Cases:
+- the test cases of tests/test_grasp_sim.py (box, steep and shallow wedge, too-wide box,
+  heavy and slick box, off-centre box, cylinder), both grippers;
+- bundled objects of a dataset folder (`--data`, default /work/base_ds, else /tmp/wt12_ds;
+  it needs the meshes, collision and grasps tables): a seeded sample of `--objects` objects,
+  each with the grasps the stage's default selection tries (top_k + spread, same seed rule).
+
+Settings: `default` = the stage's defaults (GraspSimParams()); `reference` = 150 solver
+iterations at half the default's step (1/480 s, and half its max_grip_dv), full CoACD hulls,
+no pre-shape, no early ending, a 0.5 s hold before the tugs (GraspGen holds 1 s with the
+closing). With --levers, each lever alone against the reference: the default solver with the
+reference protocol, the default protocol with the reference solver, and hull simplification.
+Also printed: the stage's cost per object (run_one of grasp_sim with its defaults, CPU s).
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+import pyarrow as pa  # noqa: E402
+import pyarrow.compute as pc  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+import trimesh  # noqa: E402
+
+from deformgrasp.geometry.gripper import grasp_pose  # noqa: E402
+from deformgrasp.geometry.mass import mass_properties  # noqa: E402
+from deformgrasp.geometry.urdf import hulls_of  # noqa: E402
+from deformgrasp.physics.grippers import gripper_model  # noqa: E402
+from deformgrasp.physics.session import run_trials  # noqa: E402
+from deformgrasp.pipeline.hashing import object_seed  # noqa: E402
+from deformgrasp.schemas import arrow as A  # noqa: E402
+from deformgrasp.stages import grasp_sim as S  # noqa: E402
+from deformgrasp.stages import run_one  # noqa: E402
+
+
+@dataclasses.dataclass
+class Case:
+    name: str
+    hulls: list
+    mass: object
+    poses: np.ndarray
+    widths: np.ndarray
+    params: S.GraspSimParams  # what differs from the defaults (gripper, density, friction)
+
+
+def reference(p: S.GraspSimParams) -> S.GraspSimParams:
+    return p.model_copy(update=dict(time_step=p.time_step / 2, solver_iterations=150,
+                                    max_grip_dv=p.max_grip_dv / 2, max_hull_vertices=0,
+                                    preshape_clearance=None, early_stop=False, settle_s=0.5))
+
+
+def run_case(c: Case, p: S.GraspSimParams, folder: Path):
+    return run_trials(c.hulls, c.mass, c.poses, c.widths, gripper_model(p.gripper, p.jaw()),
+                      p.protocol(), p.solver(), p.contact(), folder, p.max_hull_vertices)
+
+
+def _one_hull(mesh):
+    return [(np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64))]
+
+
+def _wedge(theta, z0, z1, length=0.03):
+    hw, y = (z1 - z0) * np.tan(np.radians(theta)), length / 2
+    pts = [(0, -y, z0), (0, y, z0), (-hw, -y, z1), (-hw, y, z1), (hw, -y, z1), (hw, y, z1)]
+    return trimesh.convex.convex_hull(np.array(pts, float))
+
+
+def test_cases() -> list[Case]:
+    top = lambda c: grasp_pose(np.atleast_2d(c), [[1.0, 0, 0]], [[0, 0, -1.0]])  # noqa: E731
+    box = trimesh.creation.box((0.03, 0.04, 0.05))
+    off = trimesh.creation.box((0.02, 0.04, 0.04))
+    off.apply_translation([0.008, 0, 0])
+    cyl = trimesh.creation.cylinder(radius=0.02, height=0.05, sections=24)
+    out = []
+    for gripper, wide in (("parallel_jaw", 0.06), ("panda", 0.09)):
+        g = dict(gripper=gripper)
+        specs = [("box", box, top([0, 0, 0]), 0.03, {}),
+                 ("heavy box", box, top([0, 0, 0]), 0.03, dict(density=40000.0)),
+                 ("slick box", box, top([0, 0, 0]), 0.03, dict(friction=0.005)),
+                 ("off-centre box", off, top([0, 0, 0]), 0.02, {}),
+                 ("too wide", trimesh.creation.box((wide, 0.03, 0.03)), top([0, 0, 0]), wide, {}),
+                 ("cylinder", cyl, top([0, 0, 0.01]), 0.04, {}),
+                 ("steep wedge", _wedge(60, 0.004, 0.0155), np.eye(4)[None], 0.0208, {}),
+                 ("shallow wedge", _wedge(20, -0.02, 0.03), np.eye(4)[None], 0.0218, {})]
+        for name, mesh, poses, width, kw in specs:
+            p = S.GraspSimParams(**g, **kw)
+            out.append(Case(f"{gripper}: {name}", _one_hull(mesh),
+                            mass_properties(mesh.vertices, mesh.faces, p.density), poses,
+                            np.full(len(poses), width), p))
+    return out
+
+
+def _read(data: Path, table: str, ids=None, columns=None):
+    t = pq.read_table(data / table, columns=columns)
+    return t if ids is None else t.filter(pc.is_in(t["object_id"], value_set=pa.array(ids)))
+
+
+def bundled_cases(data: Path, n: int, seed: int = 0) -> tuple[list[Case], dict]:
+    ids = sorted(set(_read(data, "collision", columns=["object_id"])["object_id"].to_pylist())
+                 & set(_read(data, "grasps", columns=["object_id"])["object_id"].to_pylist()))
+    ids = sorted(np.random.default_rng(seed).choice(ids, size=min(n, len(ids)), replace=False))
+    meshes = _read(data, "meshes", ids, ["object_id", "vertices", "faces", "volume"])
+    coll = _read(data, "collision", ids)
+    grasps = _read(data, "grasps", ids, ["object_id", "grasp_id", "pose", "width", "rfc"])
+    p = S.GraspSimParams()
+    cases, tables = [], {}
+    for oid in ids:
+        c = coll.filter(pc.equal(coll["object_id"], oid))
+        g = grasps.filter(pc.equal(grasps["object_id"], oid))
+        mt = meshes.filter(pc.equal(meshes["object_id"], oid))
+        m = {k: A.to_numpy(mt.column(k))[0] for k in mt.column_names}
+        row = {k: A.to_numpy(c.column(k))[0] for k in c.column_names}
+        rng = np.random.default_rng(object_seed(0, "grasp_sim", oid))
+        idx, _ = S.select_grasps(A.to_numpy(g.column("rfc")), A.to_numpy(g.column("grasp_id")),
+                                 p.top_k, p.num_spread, rng)
+        poses = np.asarray(A.to_numpy(g.column("pose")), float).reshape(-1, 4, 4)[idx]
+        v, f = np.asarray(m["vertices"], float).reshape(-1, 3), np.asarray(m["faces"]).reshape(-1, 3)
+        cases.append(Case(oid, hulls_of(row), mass_properties(v, f, p.density, m["volume"]), poses,
+                          np.asarray(A.to_numpy(g.column("width")), float)[idx], p))
+        tables[oid] = (mt, c, g)
+    return cases, tables
+
+
+def timed(cases: list[Case], change, folder: Path):
+    """(results per case, CPU seconds) with `change(case.params)` as the settings."""
+    t = time.process_time()
+    out = [run_case(c, change(c.params), folder) for c in cases]
+    return out, time.process_time() - t
+
+
+def agreement(a, b) -> tuple[float, collections.Counter]:
+    pairs = [(x.outcome, y.outcome) for ra, rb in zip(a, b) for x, y in zip(ra, rb)]
+    miss = collections.Counter((r, d) for d, r in pairs if d != r)
+    return float(np.mean([d == r for d, r in pairs])) if pairs else float("nan"), miss
+
+
+def stage_cost(tables: dict, limit: int) -> np.ndarray:
+    """CPU seconds of run_one(grasp_sim) per object, defaults (mass properties, hull files,
+    world and every trial included)."""
+    secs = []
+    for oid, (m, c, g) in list(tables.items())[:limit]:
+        t = {"meshes": m, "collision": c, "grasps": g}
+        t0 = time.process_time()
+        run_one(S.STAGE, {"object_id": oid}, tables=t)
+        secs.append(time.process_time() - t0)
+    return np.asarray(secs)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="8 bundled objects")
+    ap.add_argument("--objects", type=int, default=30)
+    ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--levers", action="store_true", help="each lever alone against the reference")
+    a = ap.parse_args()
+    n = 8 if a.quick else a.objects
+    data = a.data or next((d for d in (Path("/work/base_ds"), Path("/tmp/wt12_ds"))
+                           if (d / "collision").is_dir() and (d / "grasps").is_dir()), None)
+    if data is None:
+        sys.exit("no dataset with meshes, collision and grasps tables: pass --data DIR (e.g. after "
+                 "`deformgrasp run --out DIR --stages ingest,watertight,grasps,collision --limit 30`)")
+    tests = test_cases()
+    bundled, tables = bundled_cases(data, n)
+    keep = lambda p: p  # noqa: E731
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        print(f"cases: {len(tests)} test cases, {len(bundled)} bundled objects from {data} "
+              f"({sum(len(c.poses) for c in bundled)} grasps)")
+        rows = []
+        for label, cases in (("test cases", tests), ("bundled", bundled)):
+            ref, t_ref = timed(cases, reference, folder)
+            dflt, t_dflt = timed(cases, keep, folder)
+            n_trials = sum(len(r) for r in dflt)
+            rate_d, rate_r = n_trials / t_dflt, n_trials / t_ref
+            agree, miss = agreement(dflt, ref)
+            rows.append((label, n_trials, rate_d, rate_r, agree, miss, dflt, ref))
+            print(f"\n{label}: {n_trials} trials")
+            print(f"  default   {rate_d:8.1f} trials/s/core  ({1000 / rate_d:6.2f} ms per trial)")
+            print(f"  reference {rate_r:8.1f} trials/s/core  ({1000 / rate_r:6.2f} ms per trial)")
+            print(f"  speed-up default / reference: {rate_d / rate_r:.1f}x;  outcome agreement "
+                  f"{agree:.3f}" + (f";  (reference, default) where not: {dict(miss)}" if miss else ""))
+            print("  outcomes (default):", dict(collections.Counter(x.outcome for r in dflt for x in r)))
+            print("  outcomes (reference):", dict(collections.Counter(x.outcome for r in ref for x in r)))
+            if label == "test cases":
+                for c, d, r in zip(cases, dflt, ref):
+                    print(f"    {c.name:32s} default {d[0].outcome:18s} reference {r[0].outcome}")
+        free = [(x, y) for r in rows[1:] for dd, rr in zip(r[6], r[7]) for x, y in zip(dd, rr)
+                if y.outcome != "initial_collision"]
+        if free:
+            print(f"\nbundled, trials the reference simulates (not initial_collision): {len(free)}, "
+                  f"agreement {np.mean([x.outcome == y.outcome for x, y in free]):.3f}")
+        if a.levers:
+            ref_b = rows[1][7]
+            p0 = S.GraspSimParams()
+            levers = {
+                "default solver, reference protocol and hulls":
+                    lambda p: reference(p).model_copy(update=dict(time_step=p0.time_step, solver_iterations=p0.solver_iterations, max_grip_dv=p0.max_grip_dv)),
+                "reference solver and hulls, default protocol":
+                    lambda p: reference(p).model_copy(update=dict(preshape_clearance=p0.preshape_clearance, early_stop=True, settle_s=p0.settle_s)),
+                "reference solver and protocol, default hulls":
+                    lambda p: reference(p).model_copy(update=dict(max_hull_vertices=p0.max_hull_vertices)),
+                "default, full hulls": lambda p: p.model_copy(update=dict(max_hull_vertices=0)),
+                "default, 10 iterations": lambda p: p.model_copy(update=dict(solver_iterations=10)),
+                "default, 40 iterations": lambda p: p.model_copy(update=dict(solver_iterations=40)),
+            }
+            print("\nlevers on the bundled sample, each against the reference:")
+            for name, change in levers.items():
+                res, t = timed(bundled, change, folder)
+                ag, miss = agreement(res, ref_b)
+                print(f"  {name:46s} {sum(len(r) for r in res) / t:8.1f} trials/s/core  agreement {ag:.3f}  {dict(miss)}")
+    secs = stage_cost(tables, n)
+    if len(secs):
+        print(f"\ngrasp_sim stage per object (run_one, defaults, {len(secs)} objects): median "
+              f"{np.median(secs):.3f} CPU s, mean {secs.mean():.3f}, max {secs.max():.3f}")
+
+
+if __name__ == "__main__":
+    main()
