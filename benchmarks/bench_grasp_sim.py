@@ -219,7 +219,9 @@ def main() -> None:
                     lambda p: reference(p).model_copy(update=dict(max_hull_vertices=p0.max_hull_vertices)),
                 "default, full hulls": lambda p: p.model_copy(update=dict(max_hull_vertices=0)),
                 "default, 10 iterations": lambda p: p.model_copy(update=dict(solver_iterations=10)),
+                "default, 30 iterations": lambda p: p.model_copy(update=dict(solver_iterations=30)),
                 "default, 40 iterations": lambda p: p.model_copy(update=dict(solver_iterations=40)),
+                "default, 1/120 s step": lambda p: p.model_copy(update=dict(time_step=1 / 120)),
             }
             print("\nlevers on the bundled sample, each against the reference:")
             for name, change in levers.items():

@@ -8,8 +8,9 @@ import numpy as np
 import pybullet as pb
 import pytest
 import trimesh
+from test_geometry_tables import meshes_table
 
-from deformgrasp.geometry.gripper import gripper_boxes, grasp_pose
+from deformgrasp.geometry.gripper import grasp_pose, gripper_boxes
 from deformgrasp.geometry.mass import mass_properties
 from deformgrasp.geometry.urdf import hulls_of, write_urdf
 from deformgrasp.physics import grippers as G
@@ -21,8 +22,6 @@ from deformgrasp.schemas import get
 from deformgrasp.stages import grasp_sim as S
 from deformgrasp.stages import grasps as grasps_stage
 from deformgrasp.stages import run_one
-
-from test_geometry_tables import meshes_table
 
 WORDS = {"held", "slipped", "pushed_out", "no_contact", "initial_collision"}
 ACROSS_X_FROM_ABOVE = (np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, -1.0]))

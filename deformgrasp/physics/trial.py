@@ -146,8 +146,8 @@ def _close(world, gripper: GripperBody, obj: ObjectBody, p: Protocol) -> tuple[i
     met: nothing is between them, whatever the contacts of this instant say)."""
     gripper.drive(p.close_speed, p.grip_force)
     dt = world.solver.time_step
-    n_max = max(1, int(round(p.close_s / dt)))
-    ramp = max(1, int(round(p.grip_ramp_s / dt)))
+    n_max = max(1, round(p.close_s / dt))
+    ramp = max(1, round(p.grip_ramp_s / dt))
     pushed, still = 0, 0  # steps since both pads touched, steps at rest
     for step in range(1, n_max + 1):
         if not pushed and _touching(gripper, obj):
@@ -202,7 +202,7 @@ def _tug_and_shake(world, gripper: GripperBody, obj: ObjectBody, R: np.ndarray,
     steps = 0
     for load, seconds in _phases(R, p):
         rest, last = 0, _object_in_base(gripper, obj)
-        for k in range(1, int(round(seconds / dt)) + 1):
+        for k in range(1, round(seconds / dt) + 1):
             if isinstance(load, np.ndarray):
                 com, _ = pb.getBasePositionAndOrientation(obj.body, physicsClientId=client)
                 pb.applyExternalForce(obj.body, -1, (pull * load).tolist(), com,

@@ -29,7 +29,7 @@ class Solver:
     iterations: int = 20
     max_grip_dv: float | None = 4.0
 
-    def for_object(self, mass: float, grip_force: float) -> "Solver":
+    def for_object(self, mass: float, grip_force: float) -> Solver:
         """This setting with the step shortened for an object of `mass` kg (see max_grip_dv)."""
         if self.max_grip_dv is None or grip_force <= 0:
             return self
@@ -62,7 +62,7 @@ class World:
             pb.disconnect(self.client)
         self.client = None
 
-    def __enter__(self) -> "World":
+    def __enter__(self) -> World:
         return self
 
     def __exit__(self, *exc) -> None:
