@@ -72,8 +72,7 @@ class GripperModel:
     palm : the base link's shape;  finger_shape : (a, b) each finger link's shape in its frame
     finger_origin : (a, b) the finger link frames in the base frame when fully open
     finger_axis : (a, b) unit closing directions of the two prismatic joints, base frame
-    pad_half_width : half the pads' size along the grasp frame's y, m
-    pad_z : (lo, hi) the pads' extent along the grasp frame's z, m
+    hand_mass, finger_mass : kg (the stage overrides finger_mass, see session.Contact)
     """
 
     name: str
@@ -85,8 +84,6 @@ class GripperModel:
     finger_axis: tuple
     hand_mass: float
     finger_mass: float
-    pad_half_width: float
-    pad_z: tuple
 
 
 def translate(x: float, y: float, z: float) -> np.ndarray:
@@ -97,7 +94,8 @@ def translate(x: float, y: float, z: float) -> np.ndarray:
 
 def parallel_jaw(jaw: ParallelJaw = ParallelJaw(), hand_mass: float = PANDA_HAND_MASS,
                  finger_mass: float = PANDA_FINGER_MASS) -> GripperModel:
-    """The grasps stage's parallel jaw (geometry.gripper.ParallelJaw): box palm, box fingers.
+    """The grasps stage's parallel jaw (geometry.gripper.ParallelJaw): box palm, box fingers,
+    the Panda's masses (Dex-Net gives none; the hand is held still, so its mass hardly matters).
 
     Base frame: grasp-frame axes, origin at the palm's back face. The open fingers and palm
     occupy exactly ParallelJaw.local_boxes() once moved by base_in_grasp (tested).
@@ -112,8 +110,7 @@ def parallel_jaw(jaw: ParallelJaw = ParallelJaw(), hand_mass: float = PANDA_HAND
         name="parallel_jaw", max_opening=w, base_in_grasp=translate(0, 0, -depth), palm=palm,
         finger_shape=(finger, finger), finger_origin=((-(w + t) / 2, 0.0, z), ((w + t) / 2, 0.0, z)),
         finger_axis=((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0)), hand_mass=hand_mass,
-        finger_mass=finger_mass, pad_half_width=fw / 2,
-        pad_z=(jaw.tip_past_center - L, jaw.tip_past_center))
+        finger_mass=finger_mass)
 
 
 def panda() -> GripperModel:
@@ -132,15 +129,12 @@ def panda() -> GripperModel:
     # the URDF turns the right finger's mesh by pi about z
     right = Shape(left.kwargs, orientation=tuple(pb.getQuaternionFromEuler((0.0, 0.0, np.pi))))
     s = PANDA_FINGER_TRAVEL
-    mesh_lo, mesh_hi = 0.0001317, 0.053849  # finger.obj z bounds (tested)
     return GripperModel(
         name="panda", max_opening=2 * s, base_in_grasp=base_in_grasp, palm=hand,
         finger_shape=(right, left),
         finger_origin=((0.0, -s, PANDA_FINGER_Z), (0.0, s, PANDA_FINGER_Z)),
         finger_axis=((0.0, 1.0, 0.0), (0.0, -1.0, 0.0)), hand_mass=PANDA_HAND_MASS,
-        finger_mass=PANDA_FINGER_MASS, pad_half_width=0.0105,
-        pad_z=(PANDA_FINGER_Z + mesh_lo - PANDA_GRASP_TARGET_Z,
-               PANDA_FINGER_Z + mesh_hi - PANDA_GRASP_TARGET_Z))
+        finger_mass=PANDA_FINGER_MASS)
 
 
 def gripper_model(name: str, jaw: ParallelJaw = ParallelJaw()) -> GripperModel:
