@@ -108,3 +108,44 @@ stages:
     threads: 1  # OpenMP threads of the CoACD child (the pipeline parallelises objects)
     coverage_points: 4096  # surface samples used to measure coverage
     coverage_tol_m: 0.001  # a sample within this distance of a hull counts as covered
+  grasp_sim:  # physics trials of grasps in pybullet (gravity off, close, GraspGen's tugs)
+    gripper: parallel_jaw  # parallel_jaw: the grasps stage's gripper (its sizes below); panda: the Franka hand of pybullet_data (0.08 m opening)
+    top_k: 10  # try the object's top_k grasps by rfc
+    num_spread: 10  # and this many more drawn across the rfc range
+    max_width: 0.05  # opening, m (= grasps.max_width)
+    finger_thickness: 0.01  # m (= grasps.finger_thickness)
+    finger_width: 0.02  # m (= grasps.finger_width)
+    finger_length: 0.04  # m (= grasps.finger_length)
+    tip_past_center: 0.01  # m (= grasps.tip_past_center)
+    palm_thickness: 0.01  # m (= grasps.palm_thickness)
+    density: 150.0  # kg/m^3 (ACRONYM 150)
+    friction: 1.0  # Coulomb friction of object on pad (ACRONYM 1.0)
+    pad_spinning_friction: 0.005  # m; torsional friction = this x friction x normal force (a soft-finger patch of Dex-Net's 5 mm finger radius)
+    max_hull_vertices: 32  # simplify each hull to at most this many vertices; 0: as CoACD made it
+    hold_force: 300.0  # N, the constraint holding the hand (VGN 300)
+    finger_mass_ratio: 1.0  # finger mass / object mass (a numerical choice: force-driven, held fingers' inertia does not enter the outcome, and pybullet converges when they weigh about what the object does)
+    time_step: 0.004166666666666667  # s, the longest step (pybullet 1/240)
+    solver_iterations: 20  # pybullet solver iterations per step
+    max_grip_dv: 4.0  # m/s; light objects get a shorter step: dt <= max_grip_dv x mass / grip_force
+    penetration_tol: 0.001  # m; deeper initial overlap of the open gripper: initial_collision
+    preshape_clearance: 0.005  # m; start the fingers this far outside the contacts (None: fully open)
+    close_speed: 0.1  # m/s per finger while approaching
+    grip_force: 5.0  # N per finger once both touch
+    grip_ramp_s: 0.05  # s for the grip force to ramp up
+    close_s: 1.0  # s, the longest closing (GraspGen 1.0)
+    stall_speed: 0.002  # m/s; slower fingers have stalled
+    stall_steps: 4  # steps below stall_speed that end closing
+    settle_s: 0.05  # s held still before the tugs
+    tug_s: 0.5  # s per tug, at most (GraspGen 0.5)
+    tug_accel: 9.81  # m/s^2; tug force = this x mass (1 g)
+    tug_directions: [[0.0, 0.0, 1.0], [0.0, 2.0, 1.0], [0.0, -2.0, 1.0], [2.0, 0.0, 1.0], [-2.0, 0.0, 1.0]]  # grasp frame, normalised (GraspGen's)
+    shake_s: 0.0  # s of ACRONYM-style shaking after the tugs (0: off)
+    shake_amplitude: 0.01  # m
+    shake_frequency: 2.0  # Hz
+    lost_distance: 0.01  # m moved and pads off: lost, stop
+    early_stop: true  # end a trial once its outcome is certain
+    check_steps: 4  # steps between checks during the tugs
+    min_tug_steps: 8  # steps each tug lasts at least
+    rest_speed: 0.01  # m/s; slower (between checks) is at rest
+    rest_spin: 0.5  # rad/s; slower turning is at rest
+    rest_checks: 2  # checks at rest in a row that end a tug

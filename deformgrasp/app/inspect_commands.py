@@ -1,4 +1,4 @@
-"""Commands that explain: `stages`, `schema`, `recipe`, and `show` (pictures of one object)."""
+"""Commands that explain: `stages`, `schema`, `recipe`, `show` (pictures of one object), `report` (scores vs physics)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,6 +12,7 @@ from ..reader import open_dataset
 from ..schemas import TABLES
 from ..schemas.docs import schema_markdown, shape_text
 from ..stages import REGISTRY
+from ..viz import calibration
 from ..viz.grasps import draw_grasps
 from ..viz.views import contact_sheet
 from .console import app, fail, out_console, recipe_or_fail
@@ -96,4 +97,20 @@ def show(object_id: str = typer.Argument(..., help="object id (see the objects t
     if not made:
         fail(f"nothing to show for {object_id!r} in {out} (no meshes+grasps or renders rows for it)")
     for p in made:
+        out_console.print(str(p))
+
+
+@app.command()
+def report(out: Path = typer.Option(Path("dataset"), "--out", "-o", help="output folder"),
+           to: Path = typer.Option(Path("report"), "--to", help="folder for the PNGs")):
+    """What the analytic scores are worth against the grasp_sim trials: success per rfc bin, ROC AUC,
+    top-1/5/10 success, by collision_free; writes the calibration curve and the outcome histogram."""
+    try:
+        rep = calibration.calibration_report(calibration.load(out))
+    except (FileNotFoundError, ValueError, KeyError) as e:
+        fail(str(e).strip("'\""))
+    out_console.print(calibration.format_report(rep), highlight=False, markup=False)
+    to.mkdir(parents=True, exist_ok=True)
+    for p in (calibration.draw_calibration(rep, to / "calibration.png"),
+              calibration.draw_outcomes(rep, to / "outcomes.png")):
         out_console.print(str(p))

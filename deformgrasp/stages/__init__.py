@@ -1,7 +1,18 @@
 """The stage registry: the run order of every stage. A new stage is one module plus one line here."""
 from __future__ import annotations
 
-from . import collision, grasp_parts, grasps, ingest, parts, points, render, voxels, watertight
+from . import (
+    collision,
+    grasp_parts,
+    grasp_sim,
+    grasps,
+    ingest,
+    parts,
+    points,
+    render,
+    voxels,
+    watertight,
+)
 from .base import BadInput, ObjectInput, Params, Stage, run_one
 
 REGISTRY: list[Stage] = [
@@ -14,6 +25,7 @@ REGISTRY: list[Stage] = [
     parts.STAGE,
     grasp_parts.STAGE,
     collision.STAGE,
+    grasp_sim.STAGE,
 ]
 
 __all__ = ["BadInput", "ObjectInput", "Params", "Stage", "run_one", "REGISTRY", "get", "by_table"]
