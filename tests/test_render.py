@@ -241,7 +241,7 @@ def test_png_level_changes_only_the_compression():
         va, vb = decode_view(a), decode_view(b)
         for k in ("rgb", "depth", "mask"):
             assert np.array_equal(va[k], vb[k]), k
-    size = lambda rows: sum(len(r[k]) for r in rows for k in ("rgb", "depth", "mask"))  # noqa: E731
+    size = lambda rows: sum(len(r[k]["bytes"]) for r in rows for k in ("rgb", "depth", "mask"))  # noqa: E731
     assert size(fast) > size(small)
 
 

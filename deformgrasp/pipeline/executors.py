@@ -88,9 +88,12 @@ class Loky(Executor):
         self.slots = workers
 
     def _map(self, fn, tasks):
-        from joblib.externals.loky import as_completed, get_reusable_executor
+        from joblib.executor import get_memmapping_executor
+        from joblib.externals.loky import as_completed
 
-        pool = get_reusable_executor(max_workers=self.slots, timeout=300)
+        # joblib's own reusable pool (what Parallel(backend="loky") uses): one pool per process,
+        # shared with any joblib code in it, kept between stages so workers start once
+        pool = get_memmapping_executor(self.slots, timeout=300)
         with warnings.catch_warnings():
             # loky retires a worker whose memory grew 300 MB since it started (its leak guard) and
             # starts another; no task is lost, yet it warns "A worker stopped ... memory leak" on

@@ -2,7 +2,7 @@
 
 Owns: `build_toy_dataset`, the stand-in for a pipeline run that the train tests and the
 benchmark use while (and where) the full pipeline is too slow to run: the same table
-folders (`<out>/<table>/part-0000.parquet`) and columns, made with the same functions
+folders (`<out>/<table>/train-00000-of-00001.parquet`) and columns, made with the same functions
 (voxelize, sample_surface, antipodal sampling, robust force closure), but with a plain
 Embree depth renderer instead of the render stage and no watertight repair (parametric
 shapes are already closed). Splits are fixed per family: every 5th object is test.
@@ -32,7 +32,7 @@ MU, MAX_WIDTH, RFC_SAMPLES = 0.5, 0.085, 16
 def _write(out: Path, table: str, cols: dict[str, tuple[list, pa.DataType]]) -> None:
     d = out / table
     d.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.table({k: A.to_arrow(v, t) for k, (v, t) in cols.items()}), d / "part-0000.parquet")
+    pq.write_table(pa.table({k: A.to_arrow(v, t) for k, (v, t) in cols.items()}), d / "train-00000-of-00001.parquet")
 
 
 def render_view(caster, K: np.ndarray, T: np.ndarray, width: int, height: int, background=(255, 255, 255)):
