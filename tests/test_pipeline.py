@@ -244,6 +244,13 @@ def test_outputs_load_in_pyarrow_pandas_and_hf_datasets(tmp_path):
     assert "objects" in ds.tables and ds["objects"].count_rows() == 12
 
 
+def test_one_parallel_jaw_for_the_grasps_and_their_trials():
+    with pytest.raises(RecipeError, match=r"grasp_sim.max_width \(0.05\) differs from grasps.max_width \(0.08\)"):
+        load_recipe(overrides=["grasps.max_width=0.08"])
+    assert load_recipe(overrides=["grasps.max_width=0.08", "grasp_sim.max_width=0.08"]).stages.grasp_sim.max_width == 0.08
+    assert load_recipe(overrides=["grasps.max_width=0.08", "grasp_sim.gripper=panda"])  # another gripper: no match needed
+
+
 def test_recipe_errors_name_the_key(tmp_path):
     bad = tmp_path / "r.yaml"
     bad.write_text("seed: 1\nstages:\n  ingest:\n    max_file_mb: -3\n")

@@ -53,6 +53,11 @@ def _stages_model():
     return create_model("StageParams", __config__=ConfigDict(extra="forbid", frozen=True), **fields)
 
 
+# The parallel jaw is one gripper: the grasps stage samples and checks collisions with it, and the
+# grasp_sim stage tries the grasps with it, so their sizes must agree.
+JAW_SIZES = ("max_width", "finger_thickness", "finger_width", "finger_length", "tip_past_center", "palm_thickness")
+
+
 class _RecipeBase(Strict):
     version: int = Field(1, description="recipe format version")
     name: str = Field("default", description="a name for the dataset")
@@ -64,6 +69,18 @@ class _RecipeBase(Strict):
     limit: int | None = Field(None, ge=1, description="take only the first N objects (by object_id)")
     splits: Splits = Field(default_factory=Splits, description="train/val/test shares, fixed per object by a hash")
     run: RunSettings = Field(default_factory=RunSettings, description="how work is cut and merged")
+
+    @model_validator(mode="after")
+    def _one_parallel_jaw(self):
+        g, s = getattr(self.stages, "grasps", None), getattr(self.stages, "grasp_sim", None)
+        if g is None or s is None or s.gripper != "parallel_jaw":
+            return self
+        differ = [k for k in JAW_SIZES if getattr(g, k) != getattr(s, k)]
+        if differ:
+            k = differ[0]
+            raise ValueError(f"grasp_sim.{k} ({getattr(s, k):g}) differs from grasps.{k} ({getattr(g, k):g}): the "
+                             f"simulated parallel jaw must be the one the grasps were made for; set both")
+        return self
 
 
 _MODEL = None
