@@ -59,7 +59,7 @@ stages:
     diffuse: 0.35  # diffuse coefficient (pybullet default 0.35)
     specular: 0.05  # specular coefficient (pybullet default 0.05)
     shadow: false  # cast shadows (TinyRenderer shadow map)
-    png_level: 1  # ISA-L deflate level of the rgb/depth/mask PNGs: 0 is fastest (~25% larger PNGs, ~+0.03 on bench_render's ratio), 3 smallest
+    png_level: 1  # zlib deflate level of the rgb/depth/mask PNGs: 1 is fast, 9 smallest, 0 stores them uncompressed; the pixels are the same
     max_total_vertices: 2000000  # source visuals with more vertices are replaced by the watertight mesh (untextured, with a warning)
   grasps:  # Dex-Net 1.0 antipodal grasps on the watertight mesh, selected by robust force closure, collision-free first, rfc from fresh draws
     num_grasps: 100  # grasps kept per object, the best by rfc_selection (the paper averages the top 50); ranked collision-free first

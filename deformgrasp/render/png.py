@@ -6,12 +6,13 @@ Encodings (also in the `renders` schema docs):
           0 = no surface. z-depth is the camera-frame z (along the optical axis), not the ray length.
 - mask  : 1-bit greyscale PNG, 1 (white) = object, 0 = background (a mask needs one bit; the
           encode is 3x cheaper and the file half the size of an 8-bit one).
-PNGs are written by `encode_png` (Up filter, none on 1-bit masks; deflate by ISA-L level 1). The stage's per-view paths
+PNGs are written by `encode_png` (Up filter, none on 1-bit masks; deflate by zlib level 1). The stage's per-view paths
 (`rgb_scanlines`, `depth_scanlines` + `finish_png`) give the same bytes with fewer numpy passes.
-Why ISA-L (python-isal) and not zlib: at 137 px the three compressions were the largest cost after
-the render itself (zlib level 1 + Z_RLE 0.20 ms per view against ~1 ms of rendering); ISA-L level 1
-takes 0.075 ms and its streams are 8% smaller. Its output is a standard zlib stream, so every PNG
-reader opens it; the bytes differ from zlib's, which is why the render stage's version went to 2.
+Why zlib and not ISA-L (python-isal), which deflated these PNGs about twice as fast: ISA-L's output
+for the same input differed between processes. In a main job, 10 of 24,288 depth PNGs came out
+with other (valid) bytes than a fresh process gives for the same scanlines (the pixels were
+equal), so a rerun did not reproduce the dataset's bytes. zlib is deterministic for a given
+level; the extra ~0.3 ms per view is about 7 s of a main job.
 """
 from __future__ import annotations
 
@@ -22,7 +23,6 @@ import zlib
 from typing import NamedTuple
 
 import numpy as np
-from isal import isal_zlib
 from PIL import Image
 
 DEPTH_UNIT_M = 1e-4
@@ -135,8 +135,8 @@ _IDAT_CRC = zlib.crc32(b"IDAT")
 
 
 def finish_png(s: Scanlines, level: int = PNG_LEVEL) -> bytes:
-    """Compress scanlines into PNG bytes (one IDAT, ISA-L `level` 0-3). ISA-L releases the GIL while it works."""
-    idat = isal_zlib.compress(s.raw, level)  # raw is C-contiguous: no bytes copy
+    """Compress scanlines into PNG bytes (one IDAT, zlib `level` 0-9: 0 stores, 9 is smallest)."""
+    idat = zlib.compress(s.raw, level)  # raw is C-contiguous: no bytes copy
     return b"".join((_png_head(s.width, s.height, s.bit_depth, s.colour), struct.pack(">I", len(idat)), b"IDAT",
                      idat, struct.pack(">I", zlib.crc32(idat, _IDAT_CRC)), _PNG_TAIL))
 

@@ -66,8 +66,8 @@ class RenderParams(Params):
     diffuse: float = Field(0.35, ge=0, description="diffuse coefficient (pybullet default 0.35)")
     specular: float = Field(0.05, ge=0, description="specular coefficient (pybullet default 0.05)")
     shadow: bool = Field(False, description="cast shadows (TinyRenderer shadow map)")
-    png_level: int = Field(1, ge=0, le=3, description="ISA-L deflate level of the rgb/depth/mask PNGs: 0 is "
-                           "fastest (~25% larger PNGs, ~+0.03 on bench_render's ratio), 3 smallest")
+    png_level: int = Field(1, ge=0, le=9, description="zlib deflate level of the rgb/depth/mask PNGs: 1 is fast, "
+                           "9 smallest, 0 stores them uncompressed; the pixels are the same")
     max_total_vertices: int = Field(2_000_000, ge=3, description="source visuals with more vertices are replaced by "
                                     "the watertight mesh (untextured, with a warning)")
 
@@ -175,6 +175,7 @@ def _images(object_id: str, view: int, pngs: dict) -> dict:
     return {k: {"bytes": b, "path": f"{object_id}-{view:03d}-{k}.png"} for k, b in pngs.items()}
 
 
-# version 5: the PNG columns became Image structs {bytes, path} (the pixels are those of version 4)
+# version 5: the PNG columns became Image structs {bytes, path}, deflated by zlib (deterministic; ISA-L
+# was not across processes); the pixels are those of version 4
 STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=5,
               doc="multi-view RGB/depth/mask renders of the textured source mesh, exact OpenCV cameras")
