@@ -3,7 +3,7 @@
 stage : run_one(render) per object, everything the stage does: reading the meshes row, loading the
         textured source visual (tinyobjloader for OBJ), writing/loading its textures, creating the
         pybullet bodies, every view's camera + getCameraImage, depth linearisation and quantisation,
-        background compositing, three PNG encodes (ISA-L deflate) and the row dicts.
+        background compositing, three PNG encodes (zlib deflate) and the row dicts.
 write : what the pipeline's worker then does with the rows: rows_to_table per object and one
         Parquet chunk (atomic_write_parquet, fsync included) for all objects, as one task writes.
         The headline ratio counts stage + write; the stage alone is printed beside it.
@@ -200,7 +200,7 @@ def main():
     over = (res.stage - res.bare) / res.n
     z = deflate_share(res.rows)
     floor = res.bare + z * res.n + res.upload + res.write
-    print(f"  stage overhead over bare: {over * 1e3:.2f} ms/image, of which deflate (ISA-L, 3 PNGs) "
+    print(f"  stage overhead over bare: {over * 1e3:.2f} ms/image, of which deflate (zlib, 3 PNGs) "
           f"{z * 1e3:.2f} ms -> ratio ceiling with deflate as the only overhead {res.bare / (res.bare + z * res.n):.2f}")
     # the work no stage can skip: pybullet takes shapes as Python lists and textures as files,
     # the PNGs must be deflated and the rows written; everything else (parsing, normals, cameras,
@@ -210,7 +210,7 @@ def main():
           f"deflate and the write as overhead: {res.bare / floor:.2f}; left for all other work under 0.8: "
           f"{spare * 1e3:.3f} ms/image (it takes {(res.stage + res.write - floor) / res.n * 1e3:.3f})")
     fast = measure(objs, RenderParams(num_views=views, png_level=0), rep)
-    print(f"  png_level=0 (fastest deflate, larger PNGs): ratio (stage + write) / bare "
+    print(f"  png_level=0 (PNGs stored, no deflate): ratio (stage + write) / bare "
           f"{fast.bare / (fast.stage + fast.write):.2f}, "
           f"{sum(len(r[k]) for r in fast.rows for k in ('rgb', 'depth', 'mask')) / fast.n / 1024:.1f} KiB of PNG/image "
           f"against {sum(len(r[k]) for r in res.rows for k in ('rgb', 'depth', 'mask')) / res.n / 1024:.1f} at level 1")
