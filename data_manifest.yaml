@@ -92,7 +92,7 @@ stages:
   grasp_parts:
     prefer: {mug: handle}   # category -> part whose grasps are marked preferred ("grasp the mug by its handle")
     keep_only_preferred: false
-  collision:              # CoACD convex decomposition, run in a child process
+  collision:              # the source's convex parts when the mesh is their union, else CoACD in a child process
     input_faces: 2000       # decimate the watertight mesh for CoACD (coverage is measured on the full mesh)
     threshold: 0.08         # CoACD's own defaults (0.05, -1, 2000, 20, 150, 3) are ~10x slower
     max_convex_hull: 16
@@ -105,3 +105,6 @@ stages:
     threads: 1
     coverage_points: 4096
     coverage_tol_m: 0.001
+    source_parts: true      # all source parts closed and convex (random_urdfs): they are the hulls (merged to the cap)
+    convex_fill: 0.98       # a mesh filling this share of its convex hull is that one hull
+    merge_free_volume: 0.001  # below the cap, merge two parts anyway when that adds < 0.1% empty volume

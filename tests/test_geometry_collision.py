@@ -126,3 +126,114 @@ def test_collision_row_fits_schema_and_reads_back(annulus_row):
     assert [len(h[1]) for h in hulls_of(back)] == [len(h[1]) for h in hulls_of(annulus_row)]
     df = t.to_pandas()  # plain pandas reads it: lists of arrays
     assert len(df["hull_face_offsets"][0]) == annulus_row["num_hulls"] + 1
+
+
+# ------------------------------------------------- the source's convex parts, the merge, the tail
+
+def _bundled(oid):
+    from deformgrasp.sources.bundled import candidates, data_root
+
+    return {c["object_id"]: c for c in candidates(data_root())}[oid], data_root()
+
+
+def _chain(row, root, params=collision_stage.CollisionParams()):
+    from deformgrasp.pipeline.rows import rows_to_table
+    from deformgrasp.schemas import get
+    from deformgrasp.stages import watertight as watertight_stage
+
+    meshes = run_one(watertight_stage.STAGE, row, source_root=root)
+    out = run_one(collision_stage.STAGE, row, tables={"meshes": rows_to_table(get("meshes"), meshes)},
+                  params=params, source_root=root)
+    return meshes[0], out[0]
+
+
+def _volume_ratio(row):
+    return row["volume"] / row["mesh_volume"]
+
+
+@pytest.mark.parametrize("oid", ["bundled-random-000", "bundled-random-125"])
+def test_convex_parts_under_the_cap_are_the_hulls_exactly(oid):
+    mesh_row, row = _chain(*_bundled(oid))
+    assert mesh_row["method"] == "hair_gap_union"
+    src = trimesh.load(str(_bundled(oid)[1] / _bundled(oid)[0]["source_path"]), force="mesh")
+    parts = len(trimesh.graph.connected_components(src.face_adjacency, nodes=np.arange(len(src.faces))))
+    assert row["num_hulls"] == parts <= 16
+    assert row["coverage"] == 1.0
+    # the hulls are the (grown) parts, so they hold the mesh's volume and hardly more
+    assert 0.999 < _volume_ratio(row) < 1.005
+
+
+@pytest.mark.parametrize("oid", ["bundled-random-444", "bundled-random-321"])
+def test_many_parts_merge_to_the_cap_tighter_than_coacd_did(oid):
+    # CoACD (v1 of this stage) gave 16 hulls at 4.05x the mesh volume (444) and 7 at 3.45x (321), in 10-17 s
+    mesh_row, row = _chain(*_bundled(oid))
+    assert row["num_hulls"] == 16 and row["coverage"] == 1.0
+    assert _volume_ratio(row) < 2.5
+    for v, f in hulls_of(row):
+        h = trimesh.Trimesh(v, f, process=False)
+        assert h.is_volume and h.volume == pytest.approx(h.convex_hull.volume, rel=1e-6)
+
+
+def test_merge_parts_takes_the_cheapest_pairs_and_respects_the_cap():
+    def box(lo, hi):
+        return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])], float)
+
+    stacked = [box((0, 0, 0), (1, 1, 1)), box((0, 0, 1), (1, 1, 2))]  # one footprint: their hull adds nothing
+    far = [box((5, 0, 0), (6, 1, 1)), box((0, 5, 0), (1, 6, 1))]
+    out = convex.merge_parts(stacked + far, max_hulls=16, free_volume=1e-3, near=0.1)
+    assert len(out) == 3  # the stacked pair merged for free, the far ones stay apart
+    vols = sorted(trimesh.convex.convex_hull(p).volume for p in out)
+    assert vols == pytest.approx([1.0, 1.0, 2.0])
+    capped = convex.merge_parts(stacked + far, max_hulls=2, free_volume=0.0, near=0.1)
+    assert len(capped) == 2
+    assert convex.merge_parts(stacked + far, max_hulls=2, free_volume=0.0, near=0.1)[0].tolist() == capped[0].tolist()
+
+
+def test_near_convex_mesh_is_one_hull_within_the_vertex_limit():
+    ball = trimesh.creation.icosphere(subdivisions=5, radius=0.05)  # 10242 vertices on its hull
+    row = run("ball", ball, FAST)[0]
+    assert row["num_hulls"] == 1 and row["coverage"] == 1.0
+    assert len(row["vertices"]) <= FAST.max_ch_vertex
+    assert 0.98 < _volume_ratio(row) <= 1.0
+
+
+def open_cup(segments=64, rings=24, radius=0.04, height=0.09, tube=0.006):
+    """An open, thin-walled cup with a handle, as ShapeNet mugs are: the wall and bottom are single
+    sheets (no thickness, open at the top) and the handle a bent tube; (vertices, faces)."""
+    th = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    ring = np.stack([radius * np.cos(th), radius * np.sin(th)], 1)
+    z = np.linspace(0, height, rings + 1)
+    wall = np.concatenate([np.c_[ring, np.full(segments, h)] for h in z] + [[[0.0, 0.0, 0.0]]])
+    i, j = np.meshgrid(np.arange(rings), np.arange(segments), indexing="ij")
+    a, b = (i * segments + j).ravel(), (i * segments + (j + 1) % segments).ravel()
+    faces = [np.c_[a, b, b + segments], np.c_[a, b + segments, a + segments],
+             np.c_[np.full(segments, len(wall) - 1), (np.arange(segments) + 1) % segments, np.arange(segments)]]
+    u = np.linspace(-np.pi / 2, np.pi / 2, 24)
+    path = np.c_[radius + 0.022 * np.cos(u), np.zeros_like(u), height / 2 + 0.027 * np.sin(u)]
+    tangent = np.gradient(path, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.cross(tangent, [0.0, 1.0, 0.0])
+    binormal = np.cross(tangent, normal)
+    ph = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    tube_v = (path[:, None] + tube * (np.cos(ph)[None, :, None] * normal[:, None]
+                                      + np.sin(ph)[None, :, None] * binormal[:, None])).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(len(u) - 1), np.arange(12), indexing="ij")
+    a, b = (i * 12 + j).ravel(), (i * 12 + (j + 1) % 12).ravel()
+    faces += [len(wall) + np.c_[a, b, b + 12], len(wall) + np.c_[a, b + 12, a + 12]]
+    return np.concatenate([wall, tube_v]), np.concatenate(faces)
+
+
+def test_thin_walled_open_cup_decomposes_within_its_time_limit(tmp_path):
+    # An open ShapeNet mug ran past the 120 s limit (v1 of this stage): decimation tore the 0.5-cell
+    # wall and CoACD's manifold preprocess, then its own merge, took the time.
+    v, f = open_cup()
+    trimesh.Trimesh(v, f, process=False).export(tmp_path / "cup.obj")
+    row = dict(object_id="cup", category="mug", synset="", source="dir", source_path="cup.obj",
+               source_scale=1.0, split="train")
+    mesh_row, out = _chain(row, tmp_path, collision_stage.CollisionParams(timeout_s=60))
+    assert mesh_row["method"].startswith("flood_fill")
+    mesh = trimesh.Trimesh(mesh_row["vertices"], mesh_row["faces"], process=False)
+    # the decimated CoACD input stayed a closed manifold, so CoACD's preprocess stayed off
+    assert collision_stage._decimated(mesh, collision_stage.CollisionParams().input_faces)[2]
+    assert 1 < out["num_hulls"] <= 16 and out["coverage"] >= 0.99
+    assert _volume_ratio(out) < 5.0  # v1: 16 hulls at 6.3x the mesh volume, coverage 0.94, 49 s

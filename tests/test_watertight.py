@@ -185,3 +185,79 @@ def test_rows_are_deterministic():
     a = rows_to_table(get_schema("meshes"), run_one(STAGE, row, source_root=root, params=WatertightParams(resolution=64)))
     b = rows_to_table(get_schema("meshes"), run_one(STAGE, row, source_root=root, params=WatertightParams(resolution=64)))
     assert a.equals(b)
+
+
+# ------------------------------------------------------------- closed convex parts a hair apart
+
+def _stack(gaps, sizes=((1.0, 1.0, 0.5), (0.6, 0.8, 0.4), (0.9, 0.3, 0.7))):
+    """Closed boxes stacked along z with the given gaps between them (pybullet random_urdfs style)."""
+    boxes, z = [], 0.0
+    for k, size in enumerate(sizes):
+        b = trimesh.creation.box(size)
+        b.apply_translation([0.05 * k, -0.03 * k, z + size[2] / 2])
+        boxes.append(b)
+        z += size[2] + (gaps[k] if k < len(gaps) else 0.0)
+    return trimesh.util.concatenate(boxes), boxes
+
+
+def _survives_float32_row(v, f):
+    """What a meshes row promises: float32 vertices, all distinct, no zero-area face, and trimesh's
+    default processing (which merges coincident vertices) leaves it a volume with nothing merged."""
+    v32 = np.asarray(v, np.float32).astype(np.float64)
+    assert len(np.unique(v32, axis=0)) == len(v32), "two vertices at one float32 position"
+    t = v32[f]
+    assert (np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1) > 0).all(), "zero-area face"
+    m = trimesh.Trimesh(v32, f)  # default processing
+    assert m.is_volume and len(m.vertices) == len(v32) and len(m.faces) == len(f)
+    assert check_volume(v32, f) == []
+
+
+@pytest.mark.parametrize("gap", [0.0, 2e-6, 2e-5, 2e-4])
+def test_boxes_a_hair_apart_become_one_shell_without_flood_fill(gap):
+    both, boxes = _stack([gap, gap])
+    v, f, info = _solid(both.vertices, both.faces)
+    # exactly touching faces already union into one shell; any gap needs the grown union
+    assert info["method"] == ("closed_union" if gap == 0 else "hair_gap_union") and info["resolution"] == 0
+    m = trimesh.Trimesh(v, f, process=False)
+    assert len(m.split(only_watertight=False)) == 1  # one shell: no faces left at one place
+    diag = float(np.linalg.norm(both.extents))
+    # every part grows by 2e-4 of the diagonal, so the volume grows by about that times the area
+    grown = sum(b.volume for b in boxes) + (2e-4 * diag * sum(b.area for b in boxes) if gap else 0.0)
+    assert m.volume == pytest.approx(grown, rel=0.01)
+    fid = surface_fidelity(both.vertices, both.faces, v, f)
+    assert fid["visible"] < 5e-4 and fid["reverse"] < 5e-4, fid  # the 128^3 flood fill is ~1.3e-3
+    _survives_float32_row(v, f)
+
+
+def test_a_gap_too_wide_for_a_hair_but_closed_by_the_flood_fill_is_filled():
+    both, _ = _stack([2e-3, 0.0])  # ~1e-3 of the diagonal: not a hair, still under a flood-fill cell
+    v, f, info = _solid(both.vertices, both.faces)
+    assert info["method"].startswith("flood_fill")
+
+
+def test_well_separated_parts_stay_separate_closed_bodies():
+    both, _ = _stack([0.3, 0.3])
+    v, f, info = _solid(both.vertices, both.faces)
+    assert info["method"] == "already_closed"
+    assert len(trimesh.Trimesh(v, f, process=False).split(only_watertight=False)) == 3
+
+
+def test_non_convex_parts_a_hair_apart_go_to_the_flood_fill():
+    ring = trimesh.creation.annulus(0.2, 0.5, 0.3)  # closed, not convex
+    top = trimesh.creation.box((1.0, 1.0, 0.2))
+    top.apply_translation([0, 0, 0.15 + 0.1 + 2e-5])
+    both = trimesh.util.concatenate([ring, top])
+    v, f, info = _solid(both.vertices, both.faces)
+    assert info["method"].startswith("flood_fill")
+
+
+@pytest.mark.parametrize("oid", ["bundled-random-444", "bundled-random-321", "bundled-random-125",
+                                 "bundled-random-000", "bundled-random-990"])
+def test_random_urdfs_take_the_hair_gap_union_and_rows_stay_volumes(oid):
+    row, root = _bundled(oid)
+    r = run_one(STAGE, row, source_root=root)[0]
+    assert r["method"] == "hair_gap_union"
+    # its surface is 2e-4 of the diagonal off the source (the flood fill's is ~1.4e-3); source faces
+    # just under it (stacked parts' touching faces) count as visible, so `visible` is looser
+    assert r["fidelity_reverse"] < 5e-4 and r["fidelity_visible"] <= 0.005
+    _survives_float32_row(r["vertices"], r["faces"])

@@ -127,7 +127,7 @@ def decompose(vertices: np.ndarray, faces: np.ndarray, options: dict, timeout_s:
         with np.load(dst) as out:
             verts, fcs, voff, foff = out["vertices"], out["faces"], out["voff"], out["foff"]
     parts = [(verts[voff[i]:voff[i + 1]], fcs[foff[i]:foff[i + 1]]) for i in range(len(voff) - 1)]
-    hulls = [h for h in (_rehull(v) for v, _ in parts) if h is not None]
+    hulls = [h for h in (rehull(v) for v, _ in parts) if h is not None]
     if not hulls:
         raise CoacdFailed("CoACD returned no convex hull with volume")
     return hulls
@@ -142,27 +142,115 @@ def _kill(proc: subprocess.Popen) -> None:
     proc.wait()
 
 
-def _rehull(points: np.ndarray):
+def rehull(points: np.ndarray):
     """Closed outward convex hull (vertices, faces) of points, or None if flat or degenerate."""
     import trimesh
 
+    points = _distinct(np.asarray(points, dtype=np.float64))
     if len(points) < 4:
         return None
+    # Hulled at unit size: trimesh drops faces under an absolute area (1e-12), which at
+    # centimetre scale cuts holes in hulls with closely spaced corners.
+    centre, size = points.mean(axis=0), float(np.ptp(points, axis=0).max())
     try:
-        h = trimesh.convex.convex_hull(np.asarray(points, dtype=np.float64))
+        h = trimesh.convex.convex_hull((points - centre) / size)
     except Exception:  # qhull refuses coplanar input
         return None
-    if not h.volume > 0:
+    if not (h.volume > 0 and h.is_volume):
         return None
-    return np.asarray(h.vertices, dtype=np.float64), np.asarray(h.faces, dtype=np.int64)
+    return np.asarray(h.vertices, dtype=np.float64) * size + centre, np.asarray(h.faces, dtype=np.int64)
+
+
+def _distinct(points: np.ndarray, rel: float = 1e-6) -> np.ndarray:
+    """points without the ones within rel x extent of an earlier one (merged parts share corners a
+    rounding apart; trimesh's hull would weld such a pair into a face that is not closed)."""
+    from scipy.sparse.csgraph import connected_components
+    from scipy.sparse import coo_matrix
+    from scipy.spatial import cKDTree
+
+    if len(points) < 2:
+        return points
+    pairs = cKDTree(points).query_pairs(rel * float(np.ptp(points, axis=0).max()), output_type="ndarray")
+    if not len(pairs):
+        return points
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points),) * 2)
+    _, label = connected_components(graph, directed=False)
+    _, first = np.unique(label, return_index=True)
+    return points[np.sort(first)]
+
+
+def limit_vertices(points: np.ndarray, max_vertices: int) -> np.ndarray:
+    """Points whose convex hull has at most about `max_vertices` corners and keeps the hull's shape.
+
+    points : (k, 3). A hull over the limit (a near-convex mesh's own hull has thousands) is
+    quadric-decimated to 2 * max_vertices - 4 faces (a closed triangulated surface has
+    F = 2V - 4) and its vertices returned; the new hull lies within the decimation's error
+    of the old one. Used like CoACD's max_ch_vertex.
+    """
+    import fast_simplification
+
+    h = rehull(points)
+    if h is None or len(h[0]) <= max_vertices:
+        return np.asarray(points, np.float64) if h is None else h[0]
+    v, f = fast_simplification.simplify(h[0], h[1].astype(np.int32), target_count=max(4, 2 * max_vertices - 4))
+    return np.asarray(v, np.float64)
 
 
 def hull_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Outward unit normals (f, 3) and offsets (f,) of a convex hull: inside iff n.p - d <= 0 for all."""
     tri = vertices[faces]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    norm = np.linalg.norm(n, axis=1)
+    tri, n = tri[norm > 0], n[norm > 0] / norm[norm > 0, None]  # a zero-area face bounds nothing
     return n, np.einsum("ij,ij->i", n, tri[:, 0])
+
+
+def merge_parts(parts, max_hulls: int, free_volume: float, near: float):
+    """Greedy merge of convex parts into fewer, the cheapest first.
+
+    parts : list of (k_i, 3) point sets, each the corners of one convex part.
+    max_hulls : merge until at most this many remain (-1: no cap).
+    free_volume : also merge while the cheapest merge adds less empty volume than this
+        share of the parts' total volume (two stacked boxes of one footprint cost nothing).
+    near : only parts whose bounding boxes come within this distance are paired while any
+        such pair is left (far pairs are never cheap); then every pair is.
+    Cost of a merge: volume of the hull of both minus both volumes, i.e. the empty space the
+    merged hull adds (what `collision.volume` over `mesh_volume` measures). Deterministic:
+    ties go to the lowest index pair. Returns a list of (k, 3) point sets (hull vertices).
+    """
+    from scipy.spatial import ConvexHull
+
+    pts = [np.asarray(p, np.float64) for p in parts]
+    vol = [ConvexHull(p).volume for p in pts]
+    total, alive = sum(vol), set(range(len(pts)))
+    lo = np.array([p.min(axis=0) for p in pts])
+    hi = np.array([p.max(axis=0) for p in pts])
+
+    def merged(i, j):
+        h = ConvexHull(np.vstack([pts[i], pts[j]]))
+        return h.volume - vol[i] - vol[j], h
+
+    def close(i, j):
+        return bool(np.all(lo[i] - near <= hi[j]) and np.all(lo[j] - near <= hi[i]))
+
+    cost = {(i, j): merged(i, j)[0] for i in alive for j in alive if i < j and close(i, j)}
+    wide = False
+    while len(alive) > 1:
+        if not cost and not wide:  # no near pair left: all pairs from now on
+            wide = True
+            cost = {(i, j): merged(i, j)[0] for i in alive for j in alive if i < j}
+        (i, j), c = min(cost.items(), key=lambda kv: (kv[1], kv[0]))
+        if not (0 < max_hulls < len(alive)) and c > free_volume * total:
+            break
+        _, h = merged(i, j)
+        pts[i], vol[i] = h.points[h.vertices], h.volume
+        lo[i], hi[i] = np.minimum(lo[i], lo[j]), np.maximum(hi[i], hi[j])
+        alive.discard(j)
+        cost = {k: v for k, v in cost.items() if i not in k and j not in k}
+        for k in alive - {i}:
+            if wide or close(i, k):
+                cost[(min(i, k), max(i, k))] = merged(i, k)[0]
+    return [pts[i] for i in sorted(alive)]
 
 
 def coverage(points: np.ndarray, hulls, tol: float) -> float:

@@ -16,7 +16,7 @@ SCHEMA = TableSchema(
         column("extents", vec3, "(3,) axis-aligned bbox side lengths, object frame", "m"),
         column("scale", f64, "metres per source unit: object = source * scale + offset", "m/source unit"),
         column("offset", fixed(f64, 3), "(3,) translation of that map; puts the bbox centre at the origin", "m"),
-        column("method", string, "already_closed | closed_union | *_decimated | flood_fill_<resolution>"),
+        column("method", string, "already_closed | closed_union | hair_gap_union | *_decimated | flood_fill_<resolution>"),
         column("resolution", i32, "flood-fill grid cells along the longest side; 0 when the input was kept"),
         column("fidelity", f64, "mean distance from source-surface samples to this surface, over the source bbox "
                                 "diagonal (all samples, internal faces included)"),

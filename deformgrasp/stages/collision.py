@@ -1,22 +1,40 @@
-"""`collision`: CoACD convex decomposition of the watertight mesh, for physics and URDF export.
+"""`collision`: a convex decomposition of the watertight mesh, for physics and URDF export.
 
-Reads `meshes`; writes one `collision` row. CoACD runs in a child process with a time
-limit (`deformgrasp.geometry.convex`), so a crash or a hang costs this object an errors
-row and nothing else. Hulls approximate the shape anyway, so the mesh is first decimated to
-`input_faces` (CoACD's time grows with the input's size: about 5 s at 20k faces, under 1 s at
-2k here). A watertight input keeps CoACD's remeshing (preprocess) off; decimation can
-break that, and then CoACD's own manifold preprocess runs. Its seed is derived from the
-object's seed. Coverage is measured against the full watertight mesh.
+Reads `meshes` (and, for meshes made of convex parts, the source file); writes one
+`collision` row. Three ways, the cheapest that applies:
+1. *Parts.* When every face-connected part of the source is closed and convex (the 1000
+   random_urdfs are stacked convex blocks; the watertight mesh is their union: methods
+   ``already_closed``, ``closed_union``, ``hair_gap_union``, or a flood fill that closed
+   the gaps), those parts, mapped to the object frame, are an exact decomposition. CoACD
+   would re-derive an approximation of it from the surface, at 1-30 s an object.
+2. *Convex.* A mesh that fills `convex_fill` of its convex hull is that one hull.
+3. *CoACD* on the rest, in a child process with a time limit (`deformgrasp.geometry.convex`),
+   so a crash or a hang costs this object an errors row and nothing else. The mesh is
+   first decimated to about `input_faces` (CoACD's time grows with it) by a decimation
+   that keeps it a closed manifold: CoACD's own manifold preprocess then stays off (it
+   took 3-5x the time of the decomposition on the slow objects, and CoACD crashes
+   without it on a mesh that is not manifold). Its seed is derived from the object's seed.
+In 1 and 3 the parts are then merged greedily, the pair whose merged hull adds the least
+empty volume first, down to `max_convex_hull` (CoACD's own merge took a third of its time
+and left hulls up to 4x the mesh volume on the random_urdfs). Coverage is measured against
+the full watertight mesh.
 """
 from __future__ import annotations
 
 import numpy as np
 from pydantic import Field
 
-from ..geometry.convex import CoacdFailed, coverage, decompose
-from ..geometry.mesh import mesh_from_row
+from ..geometry.closed_union import HAIR_GAP, convex_parts
+from ..geometry.convex import CoacdFailed, coverage, decompose, limit_vertices, merge_parts, rehull
+from ..geometry.mesh import mesh_from_row, source_to_object
 from ..geometry.sampling import sample_surface
+from ..geometry.solid import MeshInputError, check_volume, clean_mesh
+from ..geometry.watertight import decimate
 from .base import BadInput, ObjectInput, Params, Stage
+from .ingest import load_mesh
+
+# Sources larger than this are not read again for their parts (assemblies of convex blocks are small).
+MAX_PART_SOURCE_FACES = 200_000
 
 
 class CollisionParams(Params):
@@ -34,23 +52,29 @@ class CollisionParams(Params):
     threads: int = Field(1, ge=1, description="OpenMP threads of the CoACD child (the pipeline parallelises objects)")
     coverage_points: int = Field(4096, ge=1, description="surface samples used to measure coverage")
     coverage_tol_m: float = Field(0.001, ge=0, description="a sample within this distance of a hull counts as covered")
+    source_parts: bool = Field(True, description="use the source's convex parts when the mesh is their union")
+    convex_fill: float = Field(0.98, gt=0, le=1, description="a mesh filling this share of its convex hull is one hull")
+    merge_free_volume: float = Field(0.001, ge=0, description="below the cap, still merge two parts when that adds "
+                                     "less empty volume than this share of the parts' volume")
 
 
 def collision(obj: ObjectInput, params: CollisionParams) -> list[dict]:
-    mesh = mesh_from_row(obj.row("meshes"))
+    row = obj.row("meshes")
+    mesh = mesh_from_row(row)
     if len(mesh.faces) < 4:
         raise BadInput(f"meshes row has {len(mesh.faces)} faces; a closed mesh needs at least 4")
-    v_in, f_in, closed = _decimated(mesh, params.input_faces)
-    options = dict(threshold=params.threshold, max_convex_hull=params.max_convex_hull,
-                   preprocess_mode="off" if closed else "auto",
-                   resolution=params.resolution, mcts_nodes=params.mcts_nodes,
-                   mcts_iterations=params.mcts_iterations, mcts_max_depth=params.mcts_max_depth,
-                   max_ch_vertex=params.max_ch_vertex, merge=True, seed=int(obj.seed % 2**31))
-    try:
-        hulls = decompose(v_in, f_in, options, params.timeout_s, threads=params.threads,
-                          workdir=obj.scratch)
-    except CoacdFailed as e:
-        raise BadInput(str(e)) from None
+    near = 0.01 * float(np.linalg.norm(mesh.extents))  # parts this close are paired first when merging
+    parts = _source_parts(obj, row) if params.source_parts else None
+    if parts is None:
+        hull = mesh.convex_hull
+        if mesh.volume >= params.convex_fill * hull.volume:
+            parts = [np.asarray(hull.vertices, np.float64)]
+    if parts is None:
+        parts = _coacd_parts(obj, mesh, params)
+    merged = merge_parts(parts, params.max_convex_hull, params.merge_free_volume, near)
+    hulls = [h for h in (rehull(limit_vertices(p, params.max_ch_vertex)) for p in merged) if h is not None]
+    if not hulls:
+        raise BadInput("the convex decomposition has no hull with volume")
     vo = np.concatenate([[0], np.cumsum([len(v) for v, _ in hulls])])
     fo = np.concatenate([[0], np.cumsum([len(f) for _, f in hulls])])
     verts = np.concatenate([v for v, _ in hulls])
@@ -63,17 +87,58 @@ def collision(obj: ObjectInput, params: CollisionParams) -> list[dict]:
                  coverage=coverage(samples, hulls, params.coverage_tol_m))]
 
 
+def _source_parts(obj: ObjectInput, row: dict):
+    """The source's convex parts in the object frame when the mesh is their union, else None."""
+    method = str(row["method"])
+    if int(row.get("num_input_faces") or 0) > MAX_PART_SOURCE_FACES:
+        return None
+    if not obj.object.get("source_path") or not obj.source_file.is_file():
+        return None
+    # Grown as in the mesh; a flood fill closed the gaps itself and covers the parts within ~1/4 cell.
+    grow = HAIR_GAP if method == "hair_gap_union" else 0.0
+    try:
+        src = load_mesh(obj.source_file)
+        v, f = clean_mesh(src.vertices, src.faces, winding=False)  # as the watertight stage cleans it
+    except (BadInput, MeshInputError):
+        return None
+    parts = convex_parts(v, f, grow)
+    if parts is None:
+        return None
+    return [source_to_object(p, row["scale"], row["offset"]) for p in parts]
+
+
+def _coacd_parts(obj: ObjectInput, mesh, params: CollisionParams) -> list[np.ndarray]:
+    """CoACD's parts (before its merge) of the mesh decimated for it, as point sets."""
+    v_in, f_in, closed = _decimated(mesh, params.input_faces)
+    options = dict(threshold=params.threshold, max_convex_hull=params.max_convex_hull,
+                   preprocess_mode="off" if closed else "auto",
+                   resolution=params.resolution, mcts_nodes=params.mcts_nodes,
+                   mcts_iterations=params.mcts_iterations, mcts_max_depth=params.mcts_max_depth,
+                   max_ch_vertex=params.max_ch_vertex, merge=False, seed=int(obj.seed % 2**31))
+    try:
+        hulls = decompose(v_in, f_in, options, params.timeout_s, threads=params.threads, workdir=obj.scratch)
+    except CoacdFailed as e:
+        raise BadInput(str(e)) from None
+    return [v for v, _ in hulls]
+
+
 def _decimated(mesh, target: int):
-    """(vertices, faces, still_watertight) with at most about `target` faces."""
+    """(vertices, faces, closed manifold) with about `target` faces, closed whenever a decimation keeps it so.
+
+    Quadric decimation first, kept when still a valid solid; else manifold3d's topology-safe
+    simplify with a growing tolerance in cells of the watertight grid (`decimate`); else the
+    quadric result, not closed (CoACD's preprocess then remeshes it).
+    """
     import fast_simplification
-    import trimesh
 
     if len(mesh.faces) <= target:
-        return mesh.vertices, mesh.faces, True
+        return mesh.vertices, mesh.faces, not check_volume(mesh.vertices, mesh.faces)
+    out = decimate(mesh.vertices, mesh.faces, target, float(mesh.extents.max()) / 128)
+    if out is not None:
+        return out[0], out[1], True
     v, f = fast_simplification.simplify(mesh.vertices.astype(np.float32), mesh.faces.astype(np.int32),
                                         target_reduction=1.0 - target / len(mesh.faces))
-    small = trimesh.Trimesh(v.astype(np.float64), f.astype(np.int64), process=False)
-    return small.vertices, small.faces, bool(small.is_watertight and small.is_winding_consistent)
+    return np.asarray(v, np.float64), np.asarray(f, np.int64), False
 
 
 def _hull_volume(v: np.ndarray, f: np.ndarray) -> float:
@@ -83,4 +148,5 @@ def _hull_volume(v: np.ndarray, f: np.ndarray) -> float:
 
 
 STAGE = Stage(name="collision", table="collision", reads=("meshes",), params=CollisionParams, process=collision,
-              doc="CoACD convex decomposition (child process, time-limited) for physics and URDF")
+              version=2, doc="convex decomposition for physics and URDF: the source's convex parts when the mesh "
+              "is their union, else CoACD (child process, time-limited); merged greedily to the hull cap")

@@ -80,5 +80,7 @@ def watertight(obj: ObjectInput, params: WatertightParams) -> list[dict]:
                  num_components=int(info["num_components"]))]
 
 
-STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=1,
-              doc="close every source mesh into a manifold solid (flood fill at 128^3), size it in metres, centre it")
+# v2: closed convex parts a hair apart (the random_urdfs) are unioned (`hair_gap_union`), not flood-filled.
+STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=2,
+              doc="close every source mesh into a manifold solid (kept, unioned, or flood fill at 128^3), "
+                  "size it in metres, centre it")
