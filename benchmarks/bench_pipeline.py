@@ -43,7 +43,6 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-SHAPENET_MODELS = 51_000
 
 
 # ----------------------------------------------------------------- one checkout, one object
@@ -281,10 +280,10 @@ def main():
     if a.serve:
         return serve(a.stages.split(","))
     if a.faces:
-        from bench_pipeline_scaling import face_scaling  # noqa: E402 (the benchmark's own helper module)
+        from pipeline_scaling import face_scaling  # the benchmark's own helper module, beside this file
         return face_scaling([int(x) for x in a.faces.split(",")], a)
     if a.workers:
-        from bench_pipeline_scaling import worker_scaling  # noqa: E402
+        from pipeline_scaling import worker_scaling
         return worker_scaling(a)
     compare(a)
 

@@ -6,6 +6,7 @@ import pytest
 import trimesh
 
 from deformgrasp.geometry import convex
+from deformgrasp.geometry.solid import check_volume
 from deformgrasp.geometry.urdf import hulls_of, write_urdf
 from deformgrasp.stages import BadInput, run_one
 from deformgrasp.stages import collision as collision_stage
@@ -54,18 +55,35 @@ def test_same_seed_same_row(annulus, annulus_row):
         assert np.array_equal(again[k], annulus_row[k]), k
 
 
-def test_coacd_timeout_is_an_error_not_a_hang(annulus):
-    with pytest.raises(BadInput, match=r"CoACD timed out after 0.01 s"):
-        run("annulus", annulus, FAST.model_copy(update={"timeout_s": 0.01}))
+def test_coacd_timeout_falls_back_to_voxel_boxes_not_a_hang(annulus, caplog):
+    row = run("annulus", annulus, FAST.model_copy(update={"timeout_s": 0.01}))[0]
+    assert "CoACD timed out after 0.01 s; hulls from voxel boxes instead" in caplog.text
+    assert row["num_hulls"] >= 1 and row["coverage"] == 1.0  # boxes hold every voxel the surface meets
+    for v, f in hulls_of(row):
+        assert trimesh.Trimesh(v, f, process=False).is_volume
 
 
-def test_coacd_crash_is_an_error_with_the_signal(annulus, monkeypatch):
+def test_coacd_crash_falls_back_with_the_signal_and_the_next_object_gets_a_fresh_child(annulus, annulus_row,
+                                                                                      monkeypatch, caplog):
     # the child really dies by SIGABRT, as CoACD's failed assertions do
     monkeypatch.setenv(convex.ABORT_ENV, "1")
-    with pytest.raises(BadInput, match=r"CoACD crashed \(exit code -6 / SIGABRT\)"):
-        run("annulus", annulus)
+    row = run("annulus", annulus)[0]
+    assert "CoACD crashed (exit code -6 / SIGABRT)" in caplog.text and row["coverage"] == 1.0
     monkeypatch.delenv(convex.ABORT_ENV)
-    assert run("annulus", trimesh.creation.box((0.05, 0.05, 0.05)))[0]["num_hulls"] == 1
+    again = run("annulus", annulus)[0]  # CoACD again, in a new child: the same hulls as before the crash
+    assert np.array_equal(again["vertices"], annulus_row["vertices"])
+
+
+def test_voxel_boxes_are_exactly_the_occupied_voxels():
+    from deformgrasp.geometry.voxel_boxes import greedy_boxes
+
+    occ = np.random.default_rng(3).random((9, 7, 8)) < 0.4
+    boxes = greedy_boxes(occ)
+    cover = np.zeros(occ.shape, int)
+    for lo, hi in boxes:
+        cover[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] += 1
+    assert np.array_equal(cover, occ.astype(int))  # each occupied voxel in exactly one box, no other voxel
+    assert len(greedy_boxes(np.ones((5, 5, 5), bool))) == 1
 
 
 def test_urdf_loads_in_pybullet_and_rests_on_a_plane(annulus, annulus_row, tmp_path):
@@ -223,7 +241,7 @@ def open_cup(segments=64, rings=24, radius=0.04, height=0.09, tube=0.006):
     return np.concatenate([wall, tube_v]), np.concatenate(faces)
 
 
-def test_thin_walled_open_cup_decomposes_within_its_time_limit(tmp_path):
+def test_thin_walled_open_cup_decomposes_within_its_time_limit(tmp_path, caplog):
     # An open ShapeNet mug ran past the 120 s limit (v1 of this stage): decimation tore the 0.5-cell
     # wall and CoACD's manifold preprocess, then its own merge, took the time.
     v, f = open_cup()
@@ -233,7 +251,9 @@ def test_thin_walled_open_cup_decomposes_within_its_time_limit(tmp_path):
     mesh_row, out = _chain(row, tmp_path, collision_stage.CollisionParams(timeout_s=60))
     assert mesh_row["method"].startswith("flood_fill")
     mesh = trimesh.Trimesh(mesh_row["vertices"], mesh_row["faces"], process=False)
-    # the decimated CoACD input stayed a closed manifold, so CoACD's preprocess stayed off
-    assert collision_stage._decimated(mesh, collision_stage.CollisionParams().input_faces)[2]
+    # the decimated CoACD input stayed a closed manifold, so CoACD ran, its preprocess off
+    small = collision_stage._decimated(mesh, collision_stage.CollisionParams().input_faces)
+    assert small is not None and check_volume(*small) == []
+    assert "voxel boxes" not in caplog.text  # CoACD finished, well inside the limit
     assert 1 < out["num_hulls"] <= 16 and out["coverage"] >= 0.99
     assert _volume_ratio(out) < 5.0  # v1: 16 hulls at 6.3x the mesh volume, coverage 0.94, 49 s

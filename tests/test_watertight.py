@@ -231,7 +231,7 @@ def test_boxes_a_hair_apart_become_one_shell_without_flood_fill(gap):
 
 def test_a_gap_too_wide_for_a_hair_but_closed_by_the_flood_fill_is_filled():
     both, _ = _stack([2e-3, 0.0])  # ~1e-3 of the diagonal: not a hair, still under a flood-fill cell
-    v, f, info = _solid(both.vertices, both.faces)
+    _, _, info = _solid(both.vertices, both.faces)
     assert info["method"].startswith("flood_fill")
 
 
@@ -247,7 +247,7 @@ def test_non_convex_parts_a_hair_apart_go_to_the_flood_fill():
     top = trimesh.creation.box((1.0, 1.0, 0.2))
     top.apply_translation([0, 0, 0.15 + 0.1 + 2e-5])
     both = trimesh.util.concatenate([ring, top])
-    v, f, info = _solid(both.vertices, both.faces)
+    _, _, info = _solid(both.vertices, both.faces)
     assert info["method"].startswith("flood_fill")
 
 

@@ -164,8 +164,8 @@ def rehull(points: np.ndarray):
 def _distinct(points: np.ndarray, rel: float = 1e-6) -> np.ndarray:
     """points without the ones within rel x extent of an earlier one (merged parts share corners a
     rounding apart; trimesh's hull would weld such a pair into a face that is not closed)."""
-    from scipy.sparse.csgraph import connected_components
     from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
     if len(points) < 2:

@@ -118,12 +118,12 @@ def _quadric(vertices, faces, max_faces: int):
     return np.asarray(dv, np.float64), np.asarray(df, np.int64)
 
 
-def _manifold_simplify(vertices, faces, max_faces: int, pitch: float):
+def _manifold_simplify(vertices, faces, max_faces: int, pitch: float, tolerances=(0.25, 0.5, 1.0)):
     """manifold3d's topology-safe simplify with a growing tolerance (cells); unchecked, or None."""
     man = manifold_or_none(vertices, faces)
     if man is None:
         return None
-    for tol in (0.25, 0.5, 1.0):  # in cells: manifold3d keeps topology, so only the count can fail
+    for tol in tolerances:  # in cells: manifold3d keeps topology, so only the count can fail
         s = man.simplify(tol * pitch)
         if s.num_tri() <= max_faces * 1.05:
             out = s.to_mesh()  # not _tidy: manifold3d may keep distinct vertices at one point
@@ -131,18 +131,19 @@ def _manifold_simplify(vertices, faces, max_faces: int, pitch: float):
     return None
 
 
-def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int, pitch: float):
+def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int, pitch: float,
+             tolerances=(0.25, 0.5, 1.0)):
     """At most ~max_faces faces, still a valid solid; (n, 3), (m, 3) -> (n', 3), (m', 3).
 
     Quadric decimation (fast_simplification) does not promise to keep a mesh closed, so
     its result is re-validated; then manifold3d's topology-safe `simplify` is tried with a
-    growing tolerance (pitch: the grid cell size, the scale of detail worth keeping).
-    None when all fail.
+    growing tolerance (`tolerances`, in units of pitch: the grid cell size, the scale of
+    detail worth keeping). None when all fail.
     """
     dv, df = _quadric(vertices, faces, max_faces)
     if len(df) <= max_faces * 1.05 and not check_volume(dv, df):
         return dv, df
-    out = _manifold_simplify(vertices, faces, max_faces, pitch)
+    out = _manifold_simplify(vertices, faces, max_faces, pitch, tolerances)
     return out if out is not None and not check_volume(*out) else None
 
 

@@ -8,13 +8,15 @@ Reads `meshes` (and, for meshes made of convex parts, the source file); writes o
    the gaps), those parts, mapped to the object frame, are an exact decomposition. CoACD
    would re-derive an approximation of it from the surface, at 1-30 s an object.
 2. *Convex.* A mesh that fills `convex_fill` of its convex hull is that one hull.
-3. *CoACD* on the rest, in a child process with a time limit (`deformgrasp.geometry.convex`),
-   so a crash or a hang costs this object an errors row and nothing else. The mesh is
-   first decimated to about `input_faces` (CoACD's time grows with it) by a decimation
-   that keeps it a closed manifold: CoACD's own manifold preprocess then stays off (it
-   took 3-5x the time of the decomposition on the slow objects, and CoACD crashes
+3. *CoACD* on the rest, in a child process with a time limit (`deformgrasp.geometry.convex`).
+   The mesh is first decimated to about `input_faces` (CoACD's time grows with it) by a
+   decimation that keeps it a closed manifold: CoACD's own manifold preprocess then stays
+   off (it took 3-5x the time of the decomposition on the slow objects, and CoACD crashes
    without it on a mesh that is not manifold). Its seed is derived from the object's seed.
-In 1 and 3 the parts are then merged greedily, the pair whose merged hull adds the least
+4. *Voxel boxes* (`deformgrasp.geometry.voxel_boxes`) where no decimation keeps the mesh
+   closed, or CoACD crashes or overruns `timeout_s` (a warning says so): they always
+   finish and cover the surface, but overshoot it by up to a voxel (looser than CoACD).
+The parts are then merged greedily, the pair whose merged hull adds the least
 empty volume first, down to `max_convex_hull` (CoACD's own merge took a third of its time
 and left hulls up to 4x the mesh volume on the random_urdfs). Coverage is measured against
 the full watertight mesh.
@@ -29,12 +31,14 @@ from ..geometry.convex import CoacdFailed, coverage, decompose, limit_vertices, 
 from ..geometry.mesh import mesh_from_row, source_to_object
 from ..geometry.sampling import sample_surface
 from ..geometry.solid import MeshInputError, check_volume, clean_mesh
+from ..geometry.voxel_boxes import voxel_boxes
 from ..geometry.watertight import decimate
 from .base import BadInput, ObjectInput, Params, Stage
 from .ingest import load_mesh
 
 # Sources larger than this are not read again for their parts (assemblies of convex blocks are small).
 MAX_PART_SOURCE_FACES = 200_000
+MAX_BOXES = 400  # voxel boxes above this: the fallback retries on a coarser grid
 
 
 class CollisionParams(Params):
@@ -48,7 +52,7 @@ class CollisionParams(Params):
     mcts_iterations: int = Field(30, ge=1, description="CoACD MCTS iterations")
     mcts_max_depth: int = Field(2, ge=1, description="CoACD MCTS depth")
     max_ch_vertex: int = Field(256, ge=4, description="max vertices per hull")
-    timeout_s: float = Field(120, gt=0, description="wall-clock limit of one CoACD run; over it is an errors row")
+    timeout_s: float = Field(120, gt=0, description="wall-clock limit of one CoACD run; over it, voxel boxes are used")
     threads: int = Field(1, ge=1, description="OpenMP threads of the CoACD child (the pipeline parallelises objects)")
     coverage_points: int = Field(4096, ge=1, description="surface samples used to measure coverage")
     coverage_tol_m: float = Field(0.001, ge=0, description="a sample within this distance of a hull counts as covered")
@@ -56,6 +60,7 @@ class CollisionParams(Params):
     convex_fill: float = Field(0.98, gt=0, le=1, description="a mesh filling this share of its convex hull is one hull")
     merge_free_volume: float = Field(0.001, ge=0, description="below the cap, still merge two parts when that adds "
                                      "less empty volume than this share of the parts' volume")
+    box_resolution: int = Field(24, ge=4, description="voxels along the longest side for the voxel-box fallback")
 
 
 def collision(obj: ObjectInput, params: CollisionParams) -> list[dict]:
@@ -108,37 +113,44 @@ def _source_parts(obj: ObjectInput, row: dict):
 
 
 def _coacd_parts(obj: ObjectInput, mesh, params: CollisionParams) -> list[np.ndarray]:
-    """CoACD's parts (before its merge) of the mesh decimated for it, as point sets."""
-    v_in, f_in, closed = _decimated(mesh, params.input_faces)
-    options = dict(threshold=params.threshold, max_convex_hull=params.max_convex_hull,
-                   preprocess_mode="off" if closed else "auto",
+    """CoACD's parts (before its merge) of the mesh decimated for it, as point sets; voxel
+    boxes where no decimation keeps the mesh closed or CoACD fails (crash, time limit)."""
+    small = _decimated(mesh, params.input_faces)
+    if small is None:
+        # CoACD would remesh it first (its manifold preprocess): 3-5x the time, and past the
+        # time limit on the soup fixture. Not worth a run that may not finish.
+        return _boxes(mesh, params)
+    options = dict(threshold=params.threshold, max_convex_hull=params.max_convex_hull, preprocess_mode="off",
                    resolution=params.resolution, mcts_nodes=params.mcts_nodes,
                    mcts_iterations=params.mcts_iterations, mcts_max_depth=params.mcts_max_depth,
                    max_ch_vertex=params.max_ch_vertex, merge=False, seed=int(obj.seed % 2**31))
     try:
-        hulls = decompose(v_in, f_in, options, params.timeout_s, threads=params.threads, workdir=obj.scratch)
+        hulls = decompose(*small, options, params.timeout_s, threads=params.threads, workdir=obj.scratch)
     except CoacdFailed as e:
-        raise BadInput(str(e)) from None
+        # Load-dependent only near the limit (the row is otherwise the same on every run).
+        obj.warn(f"{e}; hulls from voxel boxes instead")
+        return _boxes(mesh, params)
     return [v for v, _ in hulls]
 
 
+def _boxes(mesh, params: CollisionParams) -> list[np.ndarray]:
+    parts = voxel_boxes(mesh, params.box_resolution)
+    if len(parts) > MAX_BOXES:  # the merge is quadratic in boxes at worst: a coarser grid
+        parts = voxel_boxes(mesh, params.box_resolution * 2 // 3)
+    return parts
+
+
 def _decimated(mesh, target: int):
-    """(vertices, faces, closed manifold) with about `target` faces, closed whenever a decimation keeps it so.
+    """(vertices, faces) of a closed manifold with about `target` faces, or None if no decimation keeps it closed.
 
     Quadric decimation first, kept when still a valid solid; else manifold3d's topology-safe
-    simplify with a growing tolerance in cells of the watertight grid (`decimate`); else the
-    quadric result, not closed (CoACD's preprocess then remeshes it).
+    simplify with a growing tolerance, up to 4 cells of the watertight grid (hulls are
+    coarser than that anyway; the bundled lego brick needs 2).
     """
-    import fast_simplification
-
     if len(mesh.faces) <= target:
-        return mesh.vertices, mesh.faces, not check_volume(mesh.vertices, mesh.faces)
-    out = decimate(mesh.vertices, mesh.faces, target, float(mesh.extents.max()) / 128)
-    if out is not None:
-        return out[0], out[1], True
-    v, f = fast_simplification.simplify(mesh.vertices.astype(np.float32), mesh.faces.astype(np.int32),
-                                        target_reduction=1.0 - target / len(mesh.faces))
-    return np.asarray(v, np.float64), np.asarray(f, np.int64), False
+        return (mesh.vertices, mesh.faces) if not check_volume(mesh.vertices, mesh.faces) else None
+    return decimate(mesh.vertices, mesh.faces, target, float(mesh.extents.max()) / 128,
+                    tolerances=(0.25, 0.5, 1.0, 2.0, 4.0))
 
 
 def _hull_volume(v: np.ndarray, f: np.ndarray) -> float:

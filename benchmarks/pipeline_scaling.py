@@ -1,0 +1,188 @@
+"""The two scaling tables of bench_pipeline.py: cost against input face count, and 1 against 2 workers.
+
+Not a benchmark on its own (run `bench_pipeline.py --faces ...` or `--workers`).
+
+Face count: a thin-walled open cup with a handle (single-sided wall and bottom, a tube
+for the handle: what ShapeNet mugs look like), tessellated to each face count, runs
+through the per-object stage chain in one process; core-seconds per stage, and what
+51,000 such models would cost.
+
+Workers: the pipeline (`deformgrasp.pipeline.runner.run`) on the benchmark sample with 1
+and 2 local workers, every chunk timed in its worker (start, end, process) through a
+wrapper the benchmark puts around the runner's `run_chunk`; per stage it prints wall
+time, the workers' busy share, and where the rest went: the parent's set-up before the
+first chunk starts, gaps between a worker's chunks, and the tail where one worker idles
+while the other finishes the stage's last chunk.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SHAPENET_MODELS = 51_000
+
+
+def open_cup(faces: int, radius: float = 0.04, height: float = 0.09, tube: float = 0.006):
+    """(vertices, faces) of an open cup with a handle with about `faces` triangles (90% wall, 10% handle)."""
+    wall_faces = 0.9 * faces
+    rings = max(2, int(round(np.sqrt(wall_faces / (2 * 2 * np.pi * radius / height)))))
+    segments = max(8, int(round(wall_faces / (2 * rings + 1))))
+    th = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    ring = np.stack([radius * np.cos(th), radius * np.sin(th)], 1)
+    z = np.linspace(0, height, rings + 1)
+    wall = np.concatenate([np.c_[ring, np.full(segments, h)] for h in z] + [[[0.0, 0.0, 0.0]]])
+    i, j = np.meshgrid(np.arange(rings), np.arange(segments), indexing="ij")
+    a, b = (i * segments + j).ravel(), (i * segments + (j + 1) % segments).ravel()
+    tri = [np.c_[a, b, b + segments], np.c_[a, b + segments, a + segments],
+           np.c_[np.full(segments, len(wall) - 1), (np.arange(segments) + 1) % segments, np.arange(segments)]]
+    around = max(6, int(round(np.sqrt(0.1 * faces / 8))))
+    along = max(4, int(round(0.1 * faces / (2 * around))))
+    u = np.linspace(-np.pi / 2, np.pi / 2, along)
+    path = np.c_[radius + 0.022 * np.cos(u), np.zeros_like(u), height / 2 + 0.027 * np.sin(u)]
+    tangent = np.gradient(path, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.cross(tangent, [0.0, 1.0, 0.0])
+    binormal = np.cross(tangent, normal)
+    ph = np.linspace(0, 2 * np.pi, around, endpoint=False)
+    tube_v = (path[:, None] + tube * (np.cos(ph)[None, :, None] * normal[:, None]
+                                      + np.sin(ph)[None, :, None] * binormal[:, None])).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(along - 1), np.arange(around), indexing="ij")
+    a, b = (i * around + j).ravel(), (i * around + (j + 1) % around).ravel()
+    tri += [len(wall) + np.c_[a, b, b + around], len(wall) + np.c_[a, b + around, a + around]]
+    return np.concatenate([wall, tube_v]), np.concatenate(tri)
+
+
+def face_scaling(counts, a) -> None:
+    import trimesh
+    from bench_pipeline import REPO, Checkout
+
+    from deformgrasp.stages import REGISTRY
+
+    names = [s.name for s in REGISTRY] if not a.stages else a.stages.split(",")
+    root = Path(tempfile.mkdtemp(prefix="dg-bench-faces-"))
+    side = Checkout("this", REPO, names)
+    rows = []
+    try:
+        for n in [200] + list(counts):  # the first one only warms up (imports, the CoACD child)
+            v, f = open_cup(n)
+            name = f"cup-{len(f)}.ply"  # binary PLY: a 1M-face OBJ takes longer to parse than some stages
+            trimesh.Trimesh(v, f, process=False).export(root / name)
+            obj = dict(object_id=f"cup-{len(f)}", category="mug", synset="", source="dir", source_path=name,
+                       source_scale=1.0, split="train")
+            res = side.run(obj, source_root=root)
+            if n != 200 or rows:
+                rows.append((len(f), res))
+            print(f"  {len(f)} faces done", flush=True)
+    finally:
+        side.close()
+        shutil.rmtree(root, ignore_errors=True)
+    stages = [s for s in names if any(s in r for _, r in rows)]
+    print("\ncore-seconds per object against input face count (thin-walled open cup with a handle)")
+    print(f"{'faces':>8s} " + " ".join(f"{s[:10]:>10s}" for s in stages) + f" {'total':>8s} {'51k models':>11s}")
+    for n, res in rows:
+        cells = [res[s]["cpu"] if s in res and res[s]["cpu"] is not None else float("nan") for s in stages]
+        errors = "; ".join(f"{s}: {res[s]['error']}" for s in stages if s in res and res[s]["error"])
+        total = float(np.nansum(cells))
+        print(f"{n:8d} " + " ".join(f"{c:10.2f}" for c in cells)
+              + f" {total:8.2f} {total * SHAPENET_MODELS / 3600:9.0f} h" + (f"  errors: {errors}" if errors else ""))
+    print(f"(51k models: core-hours if all {SHAPENET_MODELS} ShapeNetCore models had that many faces)")
+
+
+# ------------------------------------------------------------------------ workers
+
+def timed_run_chunk(task):
+    """The runner's run_chunk, its start and end recorded (wall clock, pid) in $DG_BENCH_TIMELINE."""
+    from deformgrasp.pipeline import worker
+
+    t0 = time.time()
+    res = worker.run_chunk(task)
+    t1 = time.time()
+    with open(os.environ["DG_BENCH_TIMELINE"], "a") as fh:
+        fh.write(json.dumps(dict(stage=task.stage, pid=os.getpid(), start=t0, end=t1, n=len(task.ids))) + "\n")
+    return res
+
+
+def _stage_times(timeline: list, marks: dict, workers: int) -> dict:
+    """Per stage: wall, busy share, set-up before the first chunk, gaps inside workers, idle tail."""
+    out = {}
+    for stage, (s0, s1) in marks.items():
+        ev = sorted((e for e in timeline if e["stage"] == stage), key=lambda e: e["start"])
+        if not ev:
+            continue
+        wall = s1 - s0
+        busy = sum(e["end"] - e["start"] for e in ev)
+        by_pid = {}
+        for e in ev:
+            by_pid.setdefault(e["pid"], []).append(e)
+        gaps = sum(b["start"] - a["end"] for es in by_pid.values() for a, b in zip(es, es[1:]))
+        ends = sorted(es[-1]["end"] for es in by_pid.values())
+        tail = (ends[-1] - ends[0]) if len(ends) > 1 else 0.0
+        out[stage] = dict(wall=wall, busy=busy, share=busy / (workers * wall), setup=ev[0]["start"] - s0,
+                          gaps=gaps, tail=tail, after=s1 - ends[-1], chunks=len(ev), procs=len(by_pid))
+    return out
+
+
+def worker_scaling(a) -> None:
+    from deformgrasp.pipeline import runner
+    from deformgrasp.recipe import load_recipe
+
+    recipe = load_recipe()
+    stages = a.stages.split(",") if a.stages else None
+    sel = runner.Selection(limit=a.sample)
+    base = Path(tempfile.mkdtemp(prefix="dg-bench-workers-"))
+    orig_chunk, orig_stage = runner.run_chunk, runner.run_stage
+    results = {}
+    try:
+        runner.run_chunk = timed_run_chunk  # measurement only: the runner itself is unchanged
+        for workers in (1, 2):
+            out = base / f"w{workers}"
+            os.environ["DG_BENCH_TIMELINE"] = str(base / f"timeline-{workers}.jsonl")
+            runner.run(out, recipe, stages=["ingest"], sel=sel)
+            Path(os.environ["DG_BENCH_TIMELINE"]).unlink(missing_ok=True)
+            marks = {}
+
+            def stage_marked(*args, marks=marks, **kw):
+                t0 = time.time()
+                s = orig_stage(*args, **kw)
+                marks[args[3]] = (t0, time.time())
+                return s
+
+            runner.run_stage = stage_marked
+            t0 = time.perf_counter()
+            runner.run(out, recipe, stages=stages, sel=sel, workers=workers)
+            wall = time.perf_counter() - t0
+            runner.run_stage = orig_stage
+            timeline = [json.loads(x) for x in Path(os.environ["DG_BENCH_TIMELINE"]).read_text().splitlines()]
+            staged = sum(m[1] - m[0] for m in marks.values())
+            results[workers] = (wall, _stage_times(timeline, marks, workers), wall - staged)
+    finally:
+        runner.run_chunk, runner.run_stage = orig_chunk, orig_stage
+        shutil.rmtree(base, ignore_errors=True)
+    _print_workers(results, a.sample)
+
+
+def _print_workers(results: dict, n: int) -> None:
+    (w1, s1, f1), (w2, s2, f2) = results[1], results[2]
+    print(f"\n{n} objects: 1 worker {w1:.1f} s, 2 workers {w2:.1f} s: {w1 / w2:.2f}x (target 1.8x)")
+    print(f"outside the stages (plan, finalize: merge of chunk files): 1 worker {f1:.1f} s, 2 workers {f2:.1f} s")
+    print(f"{'stage':12s} {'w1 wall':>8s} {'w2 wall':>8s} {'speedup':>8s} {'w2 busy':>8s} {'busy w2/w1':>10s} "
+          f"{'set-up':>7s} {'gaps':>6s} {'tail':>6s} {'after':>6s} {'chunks':>6s}")
+    for stage in s2:
+        a, b = s1.get(stage), s2[stage]
+        if not a:
+            continue
+        print(f"{stage:12s} {a['wall']:8.2f} {b['wall']:8.2f} {a['wall'] / b['wall']:8.2f} {b['share']:8.0%} "
+              f"{b['busy'] / a['busy']:10.2f} {b['setup']:7.2f} {b['gaps']:6.2f} {b['tail']:6.2f} {b['after']:6.2f} "
+              f"{b['chunks']:6d}")
+    lost = {k: sum(s2[s][k] for s in s2) for k in ("setup", "gaps", "tail", "after")}
+    busy_ratio = sum(s2[s]["busy"] for s in s2) / max(sum(s1[s]["busy"] for s in s2 if s in s1), 1e-9)
+    print(f"2 workers lose: set-up {lost['setup']:.1f} s, gaps {lost['gaps']:.1f} s (summed over workers), "
+          f"tails {lost['tail']:.1f} s, after the last chunk {lost['after']:.1f} s; "
+          f"the chunks themselves take {busy_ratio:.2f}x their 1-worker time (two processes share the caches "
+          f"and memory bandwidth, and on a shared machine each other's cores)")
