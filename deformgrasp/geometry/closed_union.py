@@ -106,7 +106,7 @@ def hair_gap_union(vertices: np.ndarray, faces: np.ndarray):
     search = MIN_SHELL_GAP * diag
     if any(solid[i].min_gap(solid[j], search) < search for i, j in _near_pairs(solid, search)):
         return None
-    uv, uf = _unpinched(*_welded(u.to_mesh64()), MIN_FEATURE * diag)
+    uv, uf = _unpinched(*welded(u.to_mesh64()), MIN_FEATURE * diag)
     if _smallest_feature(uv, uf) < MIN_FEATURE * diag or check_volume(uv, uf):
         return None
     return uv, uf, "hair_gap_union"
@@ -205,7 +205,7 @@ def _near_pairs(parts, tol: float) -> list[tuple[int, int]]:
     return list(zip(i.tolist(), j.tolist()))
 
 
-def _welded(out):
+def welded(out):
     """(vertices (n, 3) float64, faces (m, 3) int64) of a manifold3d Mesh64, its split vertices welded.
 
     manifold3d hands out a vertex once per original input at seams between inputs and lists

@@ -13,9 +13,11 @@ the next object gets a fresh child; the parent carries on. CoACD keeps no state 
 runs (checked: an object decomposes to the same hulls before and after another one), so
 reusing the child changes no result.
 
-Hulls come back re-hulled with qhull (trimesh.convex.convex_hull) so each is a closed,
+Hulls come back re-hulled (`rehull`: manifold3d's hull, at unit size) so each is a closed,
 outward-wound convex mesh whatever CoACD's triangulation, and are returned as
-(vertices (v, 3) float64, faces (f, 3) int64) pairs.
+(vertices (v, 3) float64, faces (f, 3) int64) pairs. Also here: `merge_parts`, the greedy
+merge of convex parts down to a hull cap that replaces CoACD's own merge, `limit_vertices`
+(CoACD's max_ch_vertex for hulls made elsewhere), and `coverage`.
 """
 from __future__ import annotations
 
@@ -28,6 +30,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from .closed_union import welded
 
 # Set (to anything) in the child's environment to make it abort() before running CoACD:
 # lets tests exercise real process death without a mesh that crashes CoACD.
@@ -144,21 +148,22 @@ def _kill(proc: subprocess.Popen) -> None:
 
 def rehull(points: np.ndarray):
     """Closed outward convex hull (vertices, faces) of points, or None if flat or degenerate."""
+    import manifold3d
     import trimesh
 
     points = _distinct(np.asarray(points, dtype=np.float64))
     if len(points) < 4:
         return None
-    # Hulled at unit size: trimesh drops faces under an absolute area (1e-12), which at
-    # centimetre scale cuts holes in hulls with closely spaced corners.
+    # manifold3d's hull (at unit size) is always a closed manifold: trimesh's (qhull, then a
+    # zero-area filter) left a hole wherever three corners of merged parts were nearly collinear.
     centre, size = points.mean(axis=0), float(np.ptp(points, axis=0).max())
-    try:
-        h = trimesh.convex.convex_hull((points - centre) / size)
-    except Exception:  # qhull refuses coplanar input
+    h = manifold3d.Manifold.hull_points((points - centre) / size)
+    if h.is_empty() or not h.volume() > 0:
         return None
-    if not (h.volume > 0 and h.is_volume):
+    v, f = welded(h.to_mesh64())
+    if not trimesh.Trimesh(v, f, process=False).is_volume:
         return None
-    return np.asarray(h.vertices, dtype=np.float64) * size + centre, np.asarray(h.faces, dtype=np.int64)
+    return v * size + centre, f
 
 
 def _distinct(points: np.ndarray, rel: float = 1e-6) -> np.ndarray:

@@ -78,6 +78,8 @@ def collision(obj: ObjectInput, params: CollisionParams) -> list[dict]:
         parts = _coacd_parts(obj, mesh, params)
     merged = merge_parts(parts, params.max_convex_hull, params.merge_free_volume, near)
     hulls = [h for h in (rehull(limit_vertices(p, params.max_ch_vertex)) for p in merged) if h is not None]
+    if len(hulls) < len(merged):
+        obj.warn(f"{len(merged) - len(hulls)} of {len(merged)} convex parts were flat and are left out")
     if not hulls:
         raise BadInput("the convex decomposition has no hull with volume")
     vo = np.concatenate([[0], np.cumsum([len(v) for v, _ in hulls])])
