@@ -257,3 +257,12 @@ def test_thin_walled_open_cup_decomposes_within_its_time_limit(tmp_path, caplog)
     assert "voxel boxes" not in caplog.text  # CoACD finished, well inside the limit
     assert 1 < out["num_hulls"] <= 16 and out["coverage"] >= 0.99
     assert _volume_ratio(out) < 5.0  # v1: 16 hulls at 6.3x the mesh volume, coverage 0.94, 49 s
+
+
+def test_parts_path_rows_are_the_same_on_every_run():
+    a_mesh, a = _chain(*_bundled("bundled-random-321"))
+    b_mesh, b = _chain(*_bundled("bundled-random-321"))
+    for k in ("vertices", "faces"):
+        assert np.array_equal(a_mesh[k], b_mesh[k]), k
+    for k in ("vertices", "faces", "hull_vertex_offsets", "coverage", "volume"):
+        assert np.array_equal(a[k], b[k]), k
