@@ -239,9 +239,10 @@ def compare(a) -> None:
     names = [s.name for s in (_stage_chain(a.stages.split(",")) if a.stages else REGISTRY)]
     sample = bundled_sample(a.sample, a.seed)
     ids = [o["object_id"] for o in sample]
-    sides = [Checkout("this", REPO, names)]
+    sides, made = [Checkout("this", REPO, names)], None
     if a.against:
         path = Path(a.against) if Path(a.against).is_dir() else _worktree(a.against)
+        made = None if Path(a.against).is_dir() else path
         sides.append(Checkout("other", path, names))
     results = {c.label: [] for c in sides}
     warm = [o for o in bundled_sample(10**6, 0) if o["object_id"] == "bundled-cube"]
@@ -256,6 +257,8 @@ def compare(a) -> None:
     finally:
         for c in sides:
             c.close()
+        if made is not None:  # the temporary worktree of --against REF
+            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(made)], capture_output=True)
     print(f"sample: {len(ids)} bundled objects, seed {a.seed}: {' '.join(i.replace('bundled-', '') for i in ids)}")
     for c in sides:
         print_times(f"{c.label}: {c.path}", results[c.label], ids, names)
