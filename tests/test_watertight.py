@@ -261,3 +261,15 @@ def test_random_urdfs_take_the_hair_gap_union_and_rows_stay_volumes(oid):
     # just under it (stacked parts' touching faces) count as visible, so `visible` is looser
     assert r["fidelity_reverse"] < 5e-4 and r["fidelity_visible"] <= 0.005
     _survives_float32_row(r["vertices"], r["faces"])
+
+
+def test_fidelity_figures_are_the_same_on_every_call():
+    # random_urdfs 613 is a closed union whose source faces are partly hidden inside it; trimesh's
+    # `contains` (used to decide which) retries along unseeded random rays, and fidelity_visible
+    # went 2.6e-5 / 7.5e-5 between two calls on the same mesh
+    row, root = _bundled("bundled-random-613")
+    src = load_mesh(root / row["source_path"])
+    v, f, _ = make_watertight(src.vertices, src.faces)
+    first = surface_fidelity(src.vertices, src.faces, v, f)
+    for _ in range(3):
+        assert surface_fidelity(src.vertices, src.faces, v, f) == first

@@ -39,6 +39,7 @@ from __future__ import annotations
 import numpy as np
 
 from .closed_union import as_closed, hair_gap_union
+from .inside import contains
 from .solid import MeshInputError, check_volume, clean_mesh, manifold_or_none
 from .surface_distance import SurfaceDistance, VoxelTriangles, closest_points, node_grid, surface_distance
 
@@ -304,8 +305,8 @@ def surface_fidelity(ref_vertices: np.ndarray, ref_faces: np.ndarray, vertices: 
             out["max_forward"] = float(d.max() / diag)
             deep = d > hidden_margin * diag
             hidden = np.zeros(len(pts), bool)
-            if deep.any():
-                hidden[deep] = res.contains(pts[deep])
+            if deep.any():  # fixed ray directions: trimesh's contains retries along unseeded random ones
+                hidden[deep] = contains(res, pts[deep])
             out["hidden_fraction"] = float(hidden.mean())
             out["visible"] = float(d[~hidden].mean() / diag) if (~hidden).any() else 0.0
     return out
