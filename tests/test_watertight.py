@@ -271,5 +271,5 @@ def test_fidelity_figures_are_the_same_on_every_call():
     src = load_mesh(root / row["source_path"])
     v, f, _ = make_watertight(src.vertices, src.faces)
     first = surface_fidelity(src.vertices, src.faces, v, f)
-    for _ in range(3):
+    for _ in range(12):  # the old code gave two values in 8 calls
         assert surface_fidelity(src.vertices, src.faces, v, f) == first
