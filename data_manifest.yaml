@@ -18,7 +18,7 @@ run:  # how work is cut and merged
 stages:
   ingest:  # list the source's objects, hash and load each file, assign splits
     max_file_mb: 512.0  # larger source files are refused with an errors row
-  watertight:  # close every source mesh into a manifold solid (flood fill at 128^3), size it in metres, centre it
+  watertight:  # close every source mesh into a manifold solid (kept, unioned, or flood fill at 128^3), size it in metres, centre it
     resolution: 128  # flood-fill grid cells along the longest bbox side
     max_faces: 20000  # output face budget; larger results are decimated
     max_input_faces: 1000000  # source meshes with more faces are refused
@@ -95,7 +95,7 @@ stages:
   grasp_parts:  # the part each grasp holds, and whether it is the category's preferred part
     prefer: {mug: handle}  # category -> the part its grasps should hold, e.g. {mug: handle}
     keep_only_preferred: false  # drop grasps not on the preferred part instead of marking them
-  collision:  # CoACD convex decomposition (child process, time-limited) for physics and URDF
+  collision:  # convex decomposition for physics and URDF: the source's convex parts when the mesh is their union, else CoACD (child process, time-limited); merged greedily to the hull cap
     input_faces: 2000  # decimate the watertight mesh to this many faces for CoACD
     threshold: 0.08  # CoACD concavity threshold (smaller: more, tighter hulls)
     max_convex_hull: 16  # cap on hull count after merging; -1: no cap
@@ -104,10 +104,14 @@ stages:
     mcts_iterations: 30  # CoACD MCTS iterations
     mcts_max_depth: 2  # CoACD MCTS depth
     max_ch_vertex: 256  # max vertices per hull
-    timeout_s: 120.0  # wall-clock limit of one CoACD run; over it is an errors row
+    timeout_s: 120.0  # wall-clock limit of one CoACD run; over it, voxel boxes are used
     threads: 1  # OpenMP threads of the CoACD child (the pipeline parallelises objects)
     coverage_points: 4096  # surface samples used to measure coverage
     coverage_tol_m: 0.001  # a sample within this distance of a hull counts as covered
+    source_parts: true  # use the source's convex parts when the mesh is their union
+    convex_fill: 0.98  # a mesh filling this share of its convex hull is one hull
+    merge_free_volume: 0.001  # below the cap, still merge two parts when that adds less empty volume than this share of the parts' volume
+    box_resolution: 24  # voxels along the longest side for the voxel-box fallback
   grasp_sim:  # physics trials of grasps in pybullet (gravity off, close, GraspGen's tugs)
     gripper: parallel_jaw  # parallel_jaw: the grasps stage's gripper (its sizes below); panda: the Franka hand of pybullet_data (0.08 m opening)
     top_k: 10  # try the object's top_k grasps by rfc

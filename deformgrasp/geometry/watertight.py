@@ -8,6 +8,9 @@ Method (unsigned distance + flood fill, in the spirit of ManifoldPlus):
    already is a volume (`check_volume` finds nothing; winding is repaired first when the
    mesh is closed) it is kept as is: method ``already_closed`` (``closed_union`` when
    several closed bodies overlap and are unioned by manifold3d to remove the overlap).
+   Closed convex bodies that touch or sit a hair apart (stacked boxes with micrometre
+   gaps) are grown by 0.02% of the diagonal and unioned: ``hair_gap_union`` (all three in
+   `closed_union`; ~10-50 ms where the flood fill takes ~0.4 s, and 5x closer to the source).
 2. Otherwise build a grid of pitch h = longest side / `resolution`, compute the exact
    unsigned distance d to the input surface on the grid nodes near it, and flood the
    nodes with d > r (r = `barrier` * h) from the padded border: that is "outside".
@@ -33,9 +36,10 @@ are O(grid), decimation O(marching-cubes faces).
 """
 from __future__ import annotations
 
-import manifold3d
 import numpy as np
 
+from .closed_union import as_closed, hair_gap_union
+from .inside import contains
 from .solid import MeshInputError, check_volume, clean_mesh, manifold_or_none
 from .surface_distance import (
     SurfaceDistance,
@@ -121,12 +125,12 @@ def _quadric(vertices, faces, max_faces: int):
     return np.asarray(dv, np.float64), np.asarray(df, np.int64)
 
 
-def _manifold_simplify(vertices, faces, max_faces: int, pitch: float):
+def _manifold_simplify(vertices, faces, max_faces: int, pitch: float, tolerances=(0.25, 0.5, 1.0)):
     """manifold3d's topology-safe simplify with a growing tolerance (cells); unchecked, or None."""
     man = manifold_or_none(vertices, faces)
     if man is None:
         return None
-    for tol in (0.25, 0.5, 1.0):  # in cells: manifold3d keeps topology, so only the count can fail
+    for tol in tolerances:  # in cells: manifold3d keeps topology, so only the count can fail
         s = man.simplify(tol * pitch)
         if s.num_tri() <= max_faces * 1.05:
             out = s.to_mesh()  # not _tidy: manifold3d may keep distinct vertices at one point
@@ -134,18 +138,19 @@ def _manifold_simplify(vertices, faces, max_faces: int, pitch: float):
     return None
 
 
-def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int, pitch: float):
+def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int, pitch: float,
+             tolerances=(0.25, 0.5, 1.0)):
     """At most ~max_faces faces, still a valid solid; (n, 3), (m, 3) -> (n', 3), (m', 3).
 
     Quadric decimation (fast_simplification) does not promise to keep a mesh closed, so
     its result is re-validated; then manifold3d's topology-safe `simplify` is tried with a
-    growing tolerance (pitch: the grid cell size, the scale of detail worth keeping).
-    None when all fail.
+    growing tolerance (`tolerances`, in units of pitch: the grid cell size, the scale of
+    detail worth keeping). None when all fail.
     """
     dv, df = _quadric(vertices, faces, max_faces)
     if len(df) <= max_faces * 1.05 and not check_volume(dv, df):
         return dv, df
-    out = _manifold_simplify(vertices, faces, max_faces, pitch)
+    out = _manifold_simplify(vertices, faces, max_faces, pitch, tolerances)
     return out if out is not None and not check_volume(*out) else None
 
 
@@ -236,7 +241,9 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 1
     info = dict(num_input_faces=n_in, num_components=int(trimesh.graph.connected_components(
         mesh.face_adjacency, nodes=np.arange(len(f)), min_len=1).__len__()), moved_back_partly=0)
 
-    closed = _as_closed(mesh)
+    closed = as_closed(mesh)
+    if closed is None:
+        closed = hair_gap_union(v, f)
     if closed is not None:
         cv, cf, method = closed
         if len(cf) <= max_faces:
@@ -269,47 +276,6 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 1
 def _volume(v, f) -> float:
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
-
-
-def _as_closed(mesh):
-    """(vertices, faces, method) when the cleaned input already is a solid, else None."""
-    import trimesh
-
-    if not mesh.is_watertight:
-        return None
-    m = mesh.copy()
-    if not m.is_volume:
-        trimesh.repair.fix_normals(m, multibody=True)  # per body: consistent, outward
-    v, f = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
-    if check_volume(v, f):
-        return None
-    man = manifold3d.Manifold(manifold3d.Mesh(vert_properties=v.astype(np.float32), tri_verts=f.astype(np.uint32)))
-    parts = man.decompose()
-    tol = 1e-3 * float(np.linalg.norm(np.ptp(v, axis=0)))
-    if len(parts) > 1 and all(p.volume() > 0 for p in parts) and _bboxes_overlap(parts, tol):
-        # Overlapping closed bodies are a self-intersecting solid; their union is not.
-        u = manifold3d.Manifold.batch_boolean(parts, manifold3d.OpType.Add)
-        if len(u.decompose()) > 1 and _bboxes_overlap(u.decompose(), tol):
-            # Bodies a hair apart (stacked parts with micrometre gaps) survive a union as
-            # separate shells, and a ray through the gap sees two faces at one place, which
-            # breaks every parity-based inside test downstream: close them by flood fill.
-            return None
-        out = u.to_mesh()
-        uv = np.asarray(out.vert_properties, np.float64)[:, :3]
-        uf = np.asarray(out.tri_verts, np.int64)
-        if not check_volume(uv, uf):
-            return uv, uf, "closed_union"
-        return None
-    return v, f, "already_closed"
-
-
-def _bboxes_overlap(parts, tol: float = 0.0) -> bool:
-    """Whether any two bodies' bounding boxes overlap or come within `tol` of each other."""
-    b = np.array([p.bounding_box() for p in parts], dtype=np.float64)  # (k, 6): min xyz, max xyz
-    lo, hi = b[:, :3] - tol, b[:, 3:] + tol
-    ov = (lo[:, None] < hi[None]).all(-1) & (lo[None] < hi[:, None]).all(-1)
-    np.fill_diagonal(ov, False)
-    return bool(ov.any())
 
 
 # ------------------------------------------------------------------------ fidelity
@@ -345,8 +311,8 @@ def surface_fidelity(ref_vertices: np.ndarray, ref_faces: np.ndarray, vertices: 
             out["max_forward"] = float(d.max() / diag)
             deep = d > hidden_margin * diag
             hidden = np.zeros(len(pts), bool)
-            if deep.any():
-                hidden[deep] = res.contains(pts[deep])
+            if deep.any():  # fixed ray directions: trimesh's contains retries along unseeded random ones
+                hidden[deep] = contains(res, pts[deep])
             out["hidden_fraction"] = float(hidden.mean())
             out["visible"] = float(d[~hidden].mean() / diag) if (~hidden).any() else 0.0
     return out
