@@ -215,7 +215,7 @@ def _finish(ov: np.ndarray, of: np.ndarray, dist, pitch: float, max_faces: int, 
 
 def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 128, max_faces: int = 20000,
                     barrier: float = 0.55, half_thickness: float = 0.25, sample_spacing: float = 0.7,
-                    max_input_faces: int | None = 2_000_000, min_resolution: int = 32):
+                    max_input_faces: int | None = 2_000_000, min_resolution: int = 32, keep_closed: bool = True):
     """A closed, consistently wound, positive-volume version of any triangle mesh.
 
     vertices : (n, 3) float, any units; faces : (m, 3) int.
@@ -224,10 +224,33 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 1
     barrier : flood-fill barrier radius in cells; gaps narrower than 2 * barrier cells close.
     half_thickness : cells kept between the result and the input; a sheet ends up twice as thick.
     sample_spacing : surface sample spacing in cells for the distance queries on dense meshes.
+    keep_closed : False skips the paths that keep an already closed input (kept, unioned), for a
+        caller whose closed result failed its own checks: the flood fill runs.
     Returns vertices (n', 3) float64, faces (m', 3) int64 in the input's units and frame,
     and info: dict(method, resolution, num_input_faces, num_components, moved_back_partly).
     Raises MeshInputError when the input cannot be used; RuntimeError if nothing valid came out.
+
+    The work is done on the input scaled to a unit bounding-box diagonal and the result scaled
+    back, so every tolerance inside (vertex merging among them: trimesh's is absolute, 1e-8) is
+    relative to the object's size: a mesh 1e-9 m across closes like one 1 m across.
     """
+    v = np.asarray(vertices, dtype=np.float64)
+    if v.ndim == 2 and v.shape[1] == 3 and len(v) and np.isfinite(v).all():
+        centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
+        diag = float(np.linalg.norm(np.ptp(v, axis=0)))
+        if diag > 0:
+            uv, uf, info = _make_watertight_unit((v - centre) / diag, faces, resolution, max_faces, barrier,
+                                                 half_thickness, sample_spacing, max_input_faces, min_resolution,
+                                                 keep_closed)
+            return uv * diag + centre, uf, info
+    # what cannot be scaled (empty, NaN, all one point) is refused by clean_mesh with its reason
+    return _make_watertight_unit(v, faces, resolution, max_faces, barrier, half_thickness, sample_spacing,
+                                 max_input_faces, min_resolution, keep_closed)
+
+
+def _make_watertight_unit(vertices, faces, resolution, max_faces, barrier, half_thickness, sample_spacing,
+                          max_input_faces, min_resolution, keep_closed):
+    """make_watertight on an input already scaled to a unit diagonal."""
     import trimesh
 
     n_in = int(len(faces))
@@ -241,8 +264,8 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 1
     info = dict(num_input_faces=n_in, num_components=int(trimesh.graph.connected_components(
         mesh.face_adjacency, nodes=np.arange(len(f)), min_len=1).__len__()), moved_back_partly=0)
 
-    closed = as_closed(mesh)
-    if closed is None:
+    closed = as_closed(mesh) if keep_closed else None
+    if closed is None and keep_closed:
         closed = hair_gap_union(v, f)
     if closed is not None:
         cv, cf, method = closed

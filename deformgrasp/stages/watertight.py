@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from ..geometry.load_safe import load_problems, weld_and_split
 from ..geometry.watertight import MeshInputError, make_watertight, surface_fidelity
 from ..meshio.geometry import load_mesh
 from .base import BadInput, ObjectInput, Params, Stage
@@ -50,6 +51,47 @@ def metric_scale(extents: np.ndarray, category: str, source: str, source_scale: 
     return float(params.default_min_side) / float(max(np.min(extents), 1e-12 * np.max(extents)))
 
 
+# A meshes row's vertices are at least this far apart and each face at least this high (metres), so
+# that loading it the ordinary way, trimesh.Trimesh(vertices, faces), which merges vertices rounding
+# to one 1e-8 m grid point, keeps it closed: 10x that merge distance, far below any feature kept
+# (a 128^3 flood-fill cell of the smallest object, 4 cm, is 0.3 mm).
+LOAD_TOL_M = 1e-7
+
+
+def _as_stored(v: np.ndarray, f: np.ndarray, scale: float):
+    """(float32 metres as the row stores them, offset, load problems) of a result in source units."""
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    offset = -0.5 * (lo + hi) * scale
+    verts = (v * scale + offset).astype(np.float32)
+    return verts, offset, load_problems(verts, f, LOAD_TOL_M)
+
+
+def closed_for_every_loader(src, obj: ObjectInput, params: WatertightParams):
+    """(v, f, info, scale, verts32, offset): a solid whose stored row stays closed however it is loaded.
+
+    The stage's final check: after the conversion, weld what sits closer than LOAD_TOL_M and split
+    pinched vertices (`load_safe`); when that cannot make the row safe, convert again by the flood
+    fill; what still fails is a BadInput, so a violating row is never written."""
+    problems: list[str] = []
+    for keep_closed in (True, False):
+        v, f, info = make_watertight(src.vertices, src.faces, resolution=params.resolution,
+                                     max_faces=params.max_faces, barrier=params.barrier,
+                                     half_thickness=params.half_thickness, max_input_faces=params.max_input_faces,
+                                     keep_closed=keep_closed)
+        scale = metric_scale(v.max(axis=0) - v.min(axis=0), obj.object.get("category", ""),
+                             obj.object.get("source", ""), float(obj.object.get("source_scale", 1.0) or 1.0), params)
+        verts, offset, problems = _as_stored(v, f, scale)
+        if problems:
+            v, f = weld_and_split(v, f, LOAD_TOL_M / scale)
+            verts, offset, problems = _as_stored(v, f, scale)
+        if not problems:
+            return v, f, info, scale, verts, offset
+        if info["method"].startswith("flood_fill"):
+            break
+    raise BadInput(f"{obj.source_file.name}: its closed mesh would not stay closed when loaded with vertex "
+                   f"merging ({problems[0]})")
+
+
 def watertight(obj: ObjectInput, params: WatertightParams) -> list[dict]:
     import trimesh
 
@@ -60,17 +102,10 @@ def watertight(obj: ObjectInput, params: WatertightParams) -> list[dict]:
         raise BadInput(f"{path.name} is an empty file")
     src = load_mesh(path)
     try:
-        v, f, info = make_watertight(src.vertices, src.faces, resolution=params.resolution,
-                                     max_faces=params.max_faces, barrier=params.barrier,
-                                     half_thickness=params.half_thickness, max_input_faces=params.max_input_faces)
+        v, f, info, scale, verts, offset = closed_for_every_loader(src, obj, params)
     except MeshInputError as e:
         raise BadInput(f"{path.name}: {e}") from None
     fid = surface_fidelity(src.vertices, src.faces, v, f, count=params.fidelity_samples)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    scale = metric_scale(hi - lo, obj.object.get("category", ""), obj.object.get("source", ""),
-                         float(obj.object.get("source_scale", 1.0) or 1.0), params)
-    offset = -0.5 * (lo + hi) * scale
-    verts = (v * scale + offset).astype(np.float32)
     m = trimesh.Trimesh(verts.astype(np.float64), f, process=False)
     return [dict(object_id=obj.object_id, vertices=verts, faces=f.astype(np.int32), volume=float(m.volume),
                  area=float(m.area), extents=m.extents.astype(np.float32), scale=scale, offset=offset.astype(np.float64),
@@ -81,6 +116,7 @@ def watertight(obj: ObjectInput, params: WatertightParams) -> list[dict]:
 
 
 # v2: closed convex parts a hair apart (the random_urdfs) are unioned (`hair_gap_union`), not flood-filled.
-STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=2,
+# v3: every row stays closed under trimesh's default load (LOAD_TOL_M); the work is done at unit size.
+STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=3,
               doc="close every source mesh into a manifold solid (kept, unioned, or flood fill at 128^3), "
                   "size it in metres, centre it")

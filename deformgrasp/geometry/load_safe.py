@@ -1,0 +1,114 @@
+"""Meshes that stay closed however a consumer loads them: no two vertices at one place, no zero-area faces.
+
+A `meshes` row is read by code we do not control, and the ordinary way to load one,
+`trimesh.Trimesh(vertices, faces)`, merges vertices that round to the same 1e-8 grid point. A
+closed solid with two distinct vertices at one position (manifold3d keeps one per body where two
+bodies touch at a point) or a zero-area face then loses its closedness on load. Owns: the rule
+(`load_problems`), and the repair (`weld_and_split`): weld vertices closer than the tolerance,
+then give each fan of faces around a pinched vertex its own copy, moved into its fan.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .solid import check_volume
+
+
+def load_problems(vertices: np.ndarray, faces: np.ndarray, tol: float) -> list[str]:
+    """Why these arrays would not load as a closed volume the ordinary way; empty when they do.
+
+    vertices : (n, 3) as stored (float32 for a meshes row), faces : (m, 3) int; tol : the smallest
+    allowed distance between two vertices and height of a face (a length in the vertices' units).
+    """
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    out = []
+    close = cKDTree(v).query_pairs(tol, output_type="ndarray")
+    if len(close):
+        out.append(f"{len(close)} pairs of distinct vertices are closer than {tol:g}")
+    t = v[f]
+    e = np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2).max(axis=1)
+    height = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1) / np.maximum(e, 1e-300)
+    thin = int((height < tol).sum())
+    if thin:
+        out.append(f"{thin} faces are thinner than {tol:g} (zero area or nearly)")
+    merged = trimesh.Trimesh(v, f)  # what `trimesh.Trimesh(vertices, faces)` makes of the row
+    if not merged.is_volume:
+        out.append("not a volume when loaded with trimesh's default processing (vertex merging)")
+    out += [f"after vertex merging: {p}" for p in check_volume(merged.vertices, merged.faces)
+            if "manifold3d" in p]
+    return out
+
+
+def _weld(v: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices closer than tol become one (the lowest index of each cluster); collapsed faces go."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(v).query_pairs(tol, output_type="ndarray")
+    if len(pairs):
+        g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(v), len(v)))
+        _, label = connected_components(g, directed=False)
+        first = np.full(label.max() + 1, len(v))
+        np.minimum.at(first, label, np.arange(len(v)))
+        f = first[label][f]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    used = np.unique(f)
+    index = np.full(len(v), -1, np.int64)
+    index[used] = np.arange(len(used))
+    return v[used], index[f]
+
+
+def _fans(f: np.ndarray, vertex: int, faces_of: np.ndarray) -> list[np.ndarray]:
+    """The faces around `vertex` grouped into fans: faces that share an edge through it."""
+    ring = {int(i): set(int(x) for x in f[i] if x != vertex) for i in faces_of}
+    fans, left = [], set(ring)
+    while left:
+        todo, fan = [left.pop()], []
+        while todo:
+            i = todo.pop()
+            fan.append(i)
+            for j in list(left):
+                if ring[i] & ring[j]:
+                    left.discard(j)
+                    todo.append(j)
+        fans.append(np.array(sorted(fan)))
+    return fans
+
+
+def weld_and_split(vertices: np.ndarray, faces: np.ndarray, tol: float):
+    """(vertices (n', 3) float64, faces (m', 3) int64) with no two vertices within tol and every
+    pinched vertex split: after welding, a vertex whose faces form k > 1 fans (two bodies touching
+    at a point) gets k copies, each moved by 2 tol (at most a tenth of its shortest edge) towards
+    its own fan's neighbours. Not a repair for edges shared by more than two faces (bodies touching
+    along an edge): the caller checks the result and falls back to a flood fill."""
+    v, f = _weld(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), tol)
+    order = np.argsort(f.ravel(), kind="stable")
+    vert_sorted = f.ravel()[order]
+    starts = np.searchsorted(vert_sorted, np.arange(len(v) + 1))
+    new_v, f = [v], f.copy()
+    for vertex in range(len(v)):
+        faces_of = np.unique(order[starts[vertex]:starts[vertex + 1]] // 3)
+        fans = _fans(f, vertex, faces_of) if len(faces_of) > 2 else []
+        if len(fans) < 2:
+            continue
+        for k, fan in enumerate(fans):
+            ring = np.unique(f[fan][f[fan] != vertex])
+            pts = np.concatenate(new_v)
+            toward = pts[ring].mean(axis=0) - v[vertex]
+            step = min(2 * tol, 0.1 * float(np.linalg.norm(pts[ring] - v[vertex], axis=1).min()))
+            moved = v[vertex] + step * toward / max(float(np.linalg.norm(toward)), 1e-300)
+            if k == 0:
+                new_v[0] = new_v[0].copy()
+                new_v[0][vertex] = moved
+                continue
+            idx = sum(len(a) for a in new_v)
+            new_v.append(moved[None])
+            rows = f[fan]
+            rows[rows == vertex] = idx
+            f[fan] = rows
+    return np.concatenate(new_v), f

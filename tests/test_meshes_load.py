@@ -1,0 +1,103 @@
+"""Every `meshes` row stays a closed volume however a consumer loads it: with trimesh's default
+processing (which merges vertices), without it, and in manifold3d after merging."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from deformgrasp.geometry.solid import check_volume
+from deformgrasp.stages import run_one
+from deformgrasp.stages.watertight import LOAD_TOL_M, STAGE
+
+
+def assert_loads_closed(row: dict, name: str) -> None:
+    v = np.asarray(row["vertices"], np.float32)
+    f = np.asarray(row["faces"], np.int64)
+    assert len(np.unique(v, axis=0)) == len(v), f"{name}: distinct vertices at one position"
+    t = v.astype(np.float64)[f]
+    area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    assert area.min() > 0.5 * LOAD_TOL_M**2, f"{name}: a face of area {area.min():.3g} m^2"
+    assert trimesh.Trimesh(v, f, process=False).is_volume, f"{name}: not a volume as stored"
+    merged = trimesh.Trimesh(v, f)  # the ordinary load: merges vertices
+    assert len(merged.vertices) == len(v), f"{name}: trimesh merged {len(v) - len(merged.vertices)} vertices"
+    assert merged.is_volume, f"{name}: not a volume under trimesh's default load"
+    assert not check_volume(merged.vertices, merged.faces), f"{name}: {check_volume(merged.vertices, merged.faces)}"
+
+
+def watertight_row(tmp_path, mesh: trimesh.Trimesh, name: str, category: str = "thing") -> dict:
+    mesh.export(tmp_path / f"{name}.obj")
+    (row,) = run_one(STAGE, dict(object_id=name, category=category, source="dir", source_path=f"{name}.obj",
+                                 source_scale=1.0), source_root=tmp_path)
+    return row
+
+
+def _boxes(centres, size) -> trimesh.Trimesh:
+    return trimesh.util.concatenate([trimesh.creation.box(extents=size, transform=trimesh.transformations.
+                                                          translation_matrix(c)) for c in centres])
+
+
+STRESS = {
+    # thousands of closed boxes, each touching its neighbours face to face (a voxel-like soup)
+    "touching_boxes": lambda: _boxes([(i, j, k) for i in range(12) for j in range(12) for k in range(14)], (1, 1, 1)),
+    # two cubes that share one corner, and two that share one edge
+    "corner_touch": lambda: _boxes([(0, 0, 0), (1, 1, 1)], (1, 1, 1)),
+    "edge_touch": lambda: _boxes([(0, 0, 0), (1, 1, 0)], (1, 1, 1)),
+    # a sphere with a hole, and a single thin sheet
+    "holed_sphere": lambda: trimesh.Trimesh(*(lambda s: (s.vertices, s.faces[s.triangles_center[:, 2] < 0.8]))(
+        trimesh.creation.icosphere(3)), process=False),
+    "sheet": lambda: trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]]),
+    "stacked_gap": lambda: _boxes([(0, 0, 0), (0, 0, 1.0000004)], (1, 1, 1)),  # a hair apart, not touching
+}
+
+
+@pytest.mark.parametrize("name", sorted(STRESS))
+def test_stress_shapes_stay_closed_when_loaded(tmp_path, name):
+    assert_loads_closed(watertight_row(tmp_path, STRESS[name](), name), name)
+
+
+def test_every_usable_fixture_stays_closed_when_loaded(tmp_path, fixtures_dir):
+    from deformgrasp.core.errors import BadInput
+
+    done = 0
+    for path in sorted(fixtures_dir.iterdir()):
+        if path.suffix.lower() not in (".obj", ".stl", ".ply", ".glb"):
+            continue
+        try:
+            (row,) = run_one(STAGE, dict(object_id=path.stem, category="fixture", source="dir",
+                                         source_path=path.name, source_scale=1.0), source_root=fixtures_dir)
+        except BadInput:  # empty.obj and the like: an errors row, not a mesh
+            continue
+        assert_loads_closed(row, path.name)
+        done += 1
+    assert done >= 10
+
+
+def test_parametric_families_stay_closed_when_loaded(tmp_path):
+    from deformgrasp.sources import parametric as P
+
+    for family in P.FAMILIES:
+        for i in range(3):
+            v, f, _ = P.make_shape(family, i)
+            name = f"{family}-{i}"
+            row = watertight_row(tmp_path, trimesh.Trimesh(v, f, process=False), name, family)
+            assert_loads_closed(row, name)
+
+
+@pytest.mark.slow
+def test_two_hundred_bundled_objects_are_volumes_under_the_default_load(tmp_path):
+    """The main job's input: one of five shards of the bundled objects (about 200, fixed by a hash of
+    each id), through ingest and watertight as the pipeline runs them."""
+    import pyarrow.parquet as pq
+
+    from deformgrasp.app.recipe import load_recipe
+    from deformgrasp.app.wiring import run_recipe
+    from deformgrasp.pipeline.job import Selection
+
+    out = tmp_path / "ds"
+    run_recipe(out, load_recipe(), stages=["ingest", "watertight"], sel=Selection(shard_index=0, num_shards=5),
+               workers=2)
+    rows = pq.read_table(out / "meshes", columns=["object_id", "vertices", "faces"]).to_pylist()
+    assert len(rows) >= 180
+    for r in rows:
+        assert_loads_closed(r, r["object_id"])
