@@ -6,7 +6,10 @@ rendered headless by pybullet (deformgrasp.render: one DIRECT client per worker 
 
 Views (defaults = 3D-R2N2): 24 views at 137x137, azimuth U[0, 360), elevation U[25, 30) deg,
 distance = U[0.65, 0.95) x 1.75 x (bbox diagonal of the meshes row), FOV 2 atan(16/35) = 49.13 deg
-(35 mm lens, 32 mm sensor) over the longer image side. The camera looks at the bbox centre of the
+(35 mm lens, 32 mm sensor) over the longer image side. That relative distance suits unit-normalised
+data, but on objects in metres it tells whoever sees the camera the object's size (to about
++-19%); `camera_distance: metric` draws the distance from `distance_m` metres instead, the same
+for every object (the grasp-transfer recipes use it). The camera looks at the bbox centre of the
 `meshes` row (the object-frame origin). Up axis: z, or y for ShapeNet sources (up_axis=auto).
 Drawn from obj.rng only, so a seed gives identical bytes for a renderer.
 
@@ -47,6 +50,12 @@ class RenderParams(Params):
                                                 "of max_distance_diagonals x bbox diagonal")
     max_distance_diagonals: float = Field(1.75, gt=0, description="maximum camera distance in bbox diagonals "
                                           "(3D-R2N2: 1.75 for unit-diagonal ShapeNet objects)")
+    camera_distance: Literal["relative", "metric"] = Field("relative", description="relative: distance_ratio x "
+                                                           "max_distance_diagonals x bbox diagonal (3D-R2N2; it "
+                                                           "carries the object's size); metric: U[distance_m) metres, "
+                                                           "independent of the object")
+    distance_m: tuple[float, float] = Field((0.55, 0.75), description="metric mode: camera distance range [lo, hi), "
+                                            "metres")
     fov_deg: float = Field(R2N2_FOV_DEG, gt=1, lt=179, description="field of view over the longer image side, "
                            "degrees (3D-R2N2: 35 mm lens, 32 mm sensor)")
     grid_rings: int = Field(1, ge=1, description="grid mode: number of elevation rings (num_views divisible by it)")
@@ -73,14 +82,14 @@ class RenderParams(Params):
 
     @model_validator(mode="after")
     def _ranges(self):
-        for name in ("azimuth_deg", "elevation_deg", "distance_ratio"):
+        for name in ("azimuth_deg", "elevation_deg", "distance_ratio", "distance_m"):
             lo, hi = getattr(self, name)
             if hi < lo:
                 raise ValueError(f"{name}: upper bound {hi} is below lower bound {lo}")
         if not (-90 < self.elevation_deg[0] and self.elevation_deg[1] < 90):
             raise ValueError("elevation_deg must lie inside (-90, 90): at the poles the camera roll is undefined")
-        if self.distance_ratio[0] <= 0:
-            raise ValueError("distance_ratio must be positive")
+        if self.distance_ratio[0] <= 0 or self.distance_m[0] <= 0:
+            raise ValueError("distance_ratio and distance_m must be positive")
         if self.view_mode == "grid" and self.num_views % self.grid_rings:
             raise ValueError(f"num_views={self.num_views} is not divisible by grid_rings={self.grid_rings}")
         if not np.any(self.light_direction):
@@ -132,13 +141,19 @@ def _prepare(obj: ObjectInput, params: RenderParams, warn):
     radius = 1.01 * float(np.linalg.norm(np.maximum(centre - all_lo, all_hi - centre)))
 
     axis, up = _up(obj, params)
+    metric = params.camera_distance == "metric"  # the drawn "ratio" is then the distance in metres itself
     views = camera.sample_views(obj.rng, params.num_views, params.view_mode, params.azimuth_deg,
-                                params.elevation_deg, params.distance_ratio, params.grid_rings)
+                                params.elevation_deg, params.distance_m if metric else params.distance_ratio,
+                                params.grid_rings)
     K = camera.intrinsics_from_fov(params.width, params.height, params.fov_deg)
     lighting = Lighting((0.0, 0.0, 1.0), params.light_color, 1.0, params.ambient, params.diffuse,
                         params.specular, params.shadow)
-    cams = plan_views(views, centre, diag, radius, axis, up, params.max_distance_diagonals,
-                      params.light_direction, params.light_frame, lighting)
+    cams = plan_views(views, centre, 1.0 if metric else diag, radius, axis, up,
+                      1.0 if metric else params.max_distance_diagonals, params.light_direction, params.light_frame,
+                      lighting)
+    if metric and radius > min(c.distance for c in cams) * np.tan(np.radians(params.fov_deg) / 2):
+        warn(f"the object's bounding sphere (radius {radius:.3f} m) exceeds the view at the nearest camera "
+             f"distance {min(c.distance for c in cams):.3f} m: it may be cut off at the image border")
     return parts, cams, K
 
 
