@@ -65,7 +65,8 @@ def test_triplet_loss_falls_and_views_of_a_shape_retrieve_it(toy):
 
 
 def test_deformnet_training_lowers_the_chamfer_loss_on_its_pairs(toy):
-    from deformgrasp.train.deformnet import DeformNet, PairBatcher, loss_fn, nearest_shapes
+    from deformgrasp.train.deform_training import PairBatcher, nearest_shapes
+    from deformgrasp.train.deformnet import DeformNet, loss_fn
 
     cfg = load_config(dict(train_points=256))
     ids = sorted(i for i in toy if toy[i].split == "train")
@@ -91,7 +92,7 @@ def test_short_training_lowers_chamfer_on_held_out_shapes(toy):
     # Held-out targets (the toy's test split, never trained on) are paired with the same-family
     # training template FARTHEST from them, so there is something to deform; training pairs each
     # training shape with its near shapes and its family's other shapes (what retrieval may return).
-    from deformgrasp.train.deformnet import shape_distances, train_deformnet
+    from deformgrasp.train.deform_training import shape_distances, train_deformnet
 
     cfg = load_config(dict(deform_epochs=30, batch_size=8, train_points=256, lr=2e-3, train_template_k=2))
     ids = sorted(toy)
@@ -106,3 +107,37 @@ def test_short_training_lowers_chamfer_on_held_out_shapes(toy):
     assert hist[0]["epoch"] == 0 and hist[-1]["epoch"] == 30
     best = min(h["held_out_chamfer"] for h in hist[1:])
     assert best < 0.85 * hist[0]["held_out_chamfer"], [round(h["held_out_chamfer"], 5) for h in hist]
+
+
+@pytest.mark.parametrize("head", ["free", "scale"])
+def test_each_head_starts_at_the_identity_and_learns(toy, head):
+    """The free field (the paper) and the scale-only head start undeformed and lower the Chamfer loss; the
+    scale head's offsets are exactly a per-axis scaling of the lattice (an affine FFD)."""
+    from deformgrasp.train.deform_training import PairBatcher, nearest_shapes
+    from deformgrasp.train.deformnet import DeformNet, loss_fn, predict_offsets
+
+    cfg = load_config(dict(train_points=256, head=head))
+    ids = sorted(i for i in toy if toy[i].split == "train")
+    batch = PairBatcher(toy, cfg, nearest_shapes(toy, ids, 2)).batch(ids[:8], np.random.default_rng(0), 256)
+    torch.manual_seed(0)
+    model = DeformNet(head=head)
+    with torch.no_grad():
+        assert float(predict_offsets(model, *batch[:4])[0].abs().max()) == 0.0
+        before = float(loss_fn(model, *batch, cfg.lam)[1])
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    for _ in range(40):
+        loss, _ = loss_fn(model, *batch, cfg.lam)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        assert float(loss_fn(model, *batch, cfg.lam)[1]) < 0.9 * before
+        off, local = predict_offsets(model, *batch[:4])
+    if head == "scale":
+        assert float(local.abs().max()) == 0.0
+        unit = model.unit[None] * (batch[3][:, 1] - batch[3][:, 0])[:, None, None, None, :]
+        ratio = off / unit  # one factor per axis and sample: the same at every control point
+        assert torch.allclose(ratio, ratio[:, :1, :1, :1, :].expand_as(ratio), atol=1e-5)
+    else:
+        assert torch.equal(off, local)  # the free field is all local: the L1 term covers every offset

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -103,7 +104,8 @@ def test_evaluate_with_silhouette_refinement_and_normal_axes(tmp_path):
     with pytest.raises(ValueError, match="cannot be set"):
         evaluate(ck, ds, tmp_path / "bad", log_fn=lambda s: None, overrides={"lam": 1.0})
     s = evaluate(ck, ds, tmp_path / "eval", log_fn=lambda s: None,
-                 overrides={"silhouette_refine": True, "transfer_axis": "normal"})
-    assert s["silhouette_seconds"] > 0 and s["overrides"]["silhouette_refine"] is True
-    assert 0 <= s["deformed_top50"] <= s["deformed_top5"] <= s["deformed_best"] <= 1
-    assert "silhouette refinement (on)" in (tmp_path / "eval" / "results.md").read_text()
+                 overrides={"silhouette_refine": True, "transfer_axis": "normal", "variants": ["deformed", "rigid"]})
+    assert s["overrides"]["silhouette_refine"] is True
+    assert 0 <= s["deformed_oracle_top50"] <= s["deformed_oracle_top5"] <= s["deformed_oracle_best"] <= 1
+    rows = pq.read_table(tmp_path / "eval" / "results.parquet").to_pylist()
+    assert all(r["deformed_seconds_fit"] > 0 for r in rows) and all(r["rigid_seconds_fit"] == 0 for r in rows)

@@ -27,11 +27,15 @@ def test_train_transfer_evaluate_end_to_end(tmp_path):
 
     ds = build_toy_dataset(tmp_path / "ds", per_family=5, views=3, n_points=1024, n_grasps=20, families=["mug", "hammer"])
     ck = train(ds, tmp_path / "run", dict(retrieval_epochs=2, deform_epochs=2, batch_size=4, train_points=256,
-                                          eval_points=512, max_template_grasps=20), log_fn=lambda s: None)
+                                          eval_points=512, max_template_grasps=20, templates_per_family=3),
+               log_fn=lambda s: None)
     import torch
 
     meta = torch.load(ck, weights_only=False)
     assert meta["config"]["lattice"] == [4, 4, 4] and len(meta["dataset_manifest_sha256"]) == 64
+    # the library: 3 of each family's 4 train-split shapes; DeformNet and retrieval trained on all 8
+    assert meta["library_counts"] == {"hammer": 3, "mug": 3} and len(meta["train_ids"]) == 8
+    assert set(meta["template_ids"]) < set(meta["train_ids"])
     g = transfer(ck, ds, "parametric-mug-0005")
     assert g.num_rows == 20 and {"contact_a", "contact_b", "rfc", "template_id", "part"} <= set(g.column_names)
     rfc = np.asarray(g.column("rfc").to_pylist())
@@ -45,16 +49,15 @@ def test_train_transfer_evaluate_end_to_end(tmp_path):
     gi = transfer(ck, ds, tmp_path / "query.png")
     assert gi.num_rows == 20 and all(r is None or np.isnan(r) for r in gi.column("rfc").to_pylist())
     assert np.isfinite(np.asarray(gi.column("center").to_pylist())).all()
-    s = evaluate(ck, ds, tmp_path / "eval", log_fn=lambda s: None)
+    s = evaluate(ck, ds, tmp_path / "eval", log_fn=lambda s: None, overrides={"variants": ["deformed", "rigid"]})
     assert s["objects"] == 2
     for src in ("generated", "deformed", "rigid"):
-        assert 0 <= s[f"{src}_top50"] <= s[f"{src}_top5"] <= s[f"{src}_best"] <= 1
-    assert 0 <= s["deformed_semantic_retention"] <= 1 and s["deformed_semantic_counted"] > 0
+        assert 0 <= s[f"{src}_oracle_top50"] <= s[f"{src}_oracle_top5"] <= s[f"{src}_oracle_best"] <= 1
+    assert 0 <= s["measures"]["semantic_retention/deformed"] <= 1 and s["measures"]["semantic_counted/deformed"] > 0
     md = (tmp_path / "eval" / "results.md").read_text()
-    assert "| generated on the true shape |" in md and "semantic retention" in md
+    assert "| generated on the true shape |" in md and "semantic_retention" in md
     assert pq.read_table(tmp_path / "eval" / "results.parquet").num_rows == 2
     assert (tmp_path / "eval" / "rfc_hist.png").stat().st_size > 1000
-    assert (tmp_path / "eval" / "transfer_example.png").stat().st_size > 1000
 
 
 def test_package_entry_points_stay_functions_after_their_modules_load():

@@ -1,4 +1,4 @@
-"""The grasp-transfer commands: `train`, `transfer`, `evaluate` (they need the train extra: torch).
+"""The grasp-transfer commands: `train`, `transfer`, `evaluate`, `aggregate` (they need the train extra: torch).
 
 `deformgrasp.train` imports torch only when one of these runs, so the other commands work
 without it, and a missing torch is one line saying what to install.
@@ -23,14 +23,35 @@ def _call(fn_name: str, *args, **kw):
         fail(str(e))
 
 
+def _settings(set_: Optional[List[str]]) -> dict:
+    """--set KEY=VALUE items as a dict (values read as YAML)."""
+    out = {}
+    for kv in set_ or []:
+        if "=" not in kv:
+            fail(f"--set wants KEY=VALUE, got {kv!r}")
+        k, v = kv.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
 @app.command()
 def train(dataset: Path = typer.Argument(Path("dataset"), help="a deformgrasp output folder"),
           out: Path = typer.Argument(Path("runs/transfer"), help="folder for the checkpoint"),
           config: Optional[Path] = typer.Option(None, "--config", help="training config YAML (defaults in "
-                                                "deformgrasp/train/config.py)")):
+                                                "deformgrasp/train/config.py)"),
+          set_: Optional[List[str]] = typer.Option(None, "--set", help="KEY=VALUE (YAML value) replacing a training "
+                                                   "setting, e.g. --set templates_per_family=4 --set seed=1; repeatable"),
+          retrieval: Optional[Path] = typer.Option(None, "--retrieval", help="take the retrieval embedding of this "
+                                                   "checkpoint instead of training one (same dataset; it does not "
+                                                   "depend on the library size or DeformNet's head)")):
     """Train template retrieval and DeformNet on a dataset's renders, voxels and points (needs the train extra:
     pip install deformgrasp\\[train])."""
-    ckpt = _call("train", dataset, out, str(config) if config else None)
+    cfg = yaml.safe_load(config.read_text()) if config else {}
+    cfg = {**((cfg or {}).get("train", cfg) or {}), **_settings(set_)}
+    try:
+        ckpt = _call("train", dataset, out, cfg or None, retrieval=retrieval)
+    except ValueError as e:
+        fail(str(e))
     out_console.print(f"checkpoint: {ckpt}")
 
 
@@ -55,16 +76,24 @@ def evaluate(checkpoint: Path = typer.Argument(..., help="checkpoint written by 
              set_: Optional[List[str]] = typer.Option(None, "--set", help="KEY=VALUE (YAML value) replacing a "
                                                       "test-time setting of the checkpoint's config, e.g. "
                                                       "--set silhouette_refine=false; repeatable")):
-    """Table 1 of the paper on the test split: generated vs deformed vs rigid-only grasps, and semantic retention."""
-    overrides = {}
-    for kv in set_ or []:
-        if "=" not in kv:
-            fail(f"--set wants KEY=VALUE, got {kv!r}")
-        k, v = kv.split("=", 1)
-        overrides[k.strip()] = yaml.safe_load(v)
+    """Table 1 of the paper on the test split: generated grasps and every transfer variant, paired differences,
+    per family; writes results.md, results.parquet, tables/*.parquet, rfc_hist.png and panels/*.png."""
+    overrides = _settings(set_)
     try:
         res = _call("evaluate", checkpoint, dataset, out, overrides=overrides or None)
     except ValueError as e:
         fail(str(e))
     md = Path(out) / "results.md"
     out_console.print(md.read_text() if md.is_file() else res, highlight=False)
+
+
+@app.command()
+def aggregate(evals: List[Path] = typer.Argument(..., help="evaluate output folders (seeds, library sizes, heads)"),
+              out: Path = typer.Option(Path("runs/aggregate"), "--out", help="folder for aggregate.md and Parquet")):
+    """Combine evaluations over training seeds: mean, spread across seeds and standard errors of every paired
+    comparison, per library size and head (the data-efficiency curve)."""
+    try:
+        _call("aggregate", evals, out)
+    except ValueError as e:
+        fail(str(e))
+    out_console.print((Path(out) / "aggregate.md").read_text(), highlight=False)

@@ -2,7 +2,8 @@
 
 Needs the optional extra: pip install 'deformgrasp[train]' (torch). The dataset pipeline never
 imports this package; it reads only the dataset's Parquet tables. Entry points for the CLI
-are the plain functions `train`, `transfer` and `evaluate` in `deformgrasp.train.api`.
+are the plain functions `train`, `transfer`, `evaluate` and `aggregate` in `deformgrasp.train.api`.
+The experiment's protocol is docs/grasp-transfer.md.
 """
 from __future__ import annotations
 
@@ -39,8 +40,16 @@ def transfer(checkpoint, dataset_dir, query):
 
 
 def evaluate(checkpoint, dataset_dir, out_dir, **kw):
-    """Table 1 figures on the test split, results.md/.parquet and plots in out_dir. See train.api.evaluate."""
+    """Table 1 figures on the test split: results.md/.parquet, tables/, panels/ in out_dir. See train.api.evaluate."""
     require_torch()
     from .api import evaluate as _evaluate
 
     return _evaluate(checkpoint, dataset_dir, out_dir, **kw)
+
+
+def aggregate(eval_dirs, out_dir):
+    """Tables over several evaluations (seeds, library sizes, heads). See train.aggregate."""
+    require_torch()
+    from .api import aggregate as _aggregate
+
+    return _aggregate(eval_dirs, out_dir)

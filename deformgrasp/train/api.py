@@ -1,17 +1,19 @@
-"""The training API: the three commands as plain functions (deformgrasp.app.train_commands wires them into typer).
+"""The training API: the commands as plain functions (deformgrasp.app.train_commands wires them into typer).
 
-- train(dataset_dir, out_dir, config) -> checkpoint path: retrieval embedding + DeformNet.
+- train(dataset_dir, out_dir, config, retrieval=None) -> checkpoint path: the template library
+  (library.py), the retrieval embedding (or the one of an earlier checkpoint: it does not depend
+  on the library or DeformNet's head, so trainings that differ only in those can share it), DeformNet.
 - transfer(checkpoint, dataset_dir, query) -> pyarrow Table of transferred grasps for one
   object id of the dataset (closed and scored on its true mesh) or an image file (deformed
   grasps only: there is no true mesh to close the jaws on, so rfc is null).
-- evaluate(checkpoint, dataset_dir, out_dir, overrides=None) -> summary dict; writes results.md,
-  results.parquet, plots; overrides replace test-time settings of the checkpoint's config.
-A checkpoint holds the config, the dataset manifest's sha256 and the template ids (the
-dataset's train split); transfer and evaluate warn when the dataset's manifest differs.
+- evaluate(checkpoint, dataset_dir, out_dir, overrides=None, try_grasps=None) -> summary dict;
+  writes results.md, results.parquet, tables/*.parquet, rfc_hist.png, panels/*.png (report.py).
+- aggregate(eval_dirs, out_dir) -> the multi-seed tables (aggregate.py).
+A checkpoint holds the config, the dataset manifest's sha256, the library and training ids, the
+torch version and thread count; transfer and evaluate warn when the dataset's manifest differs.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import time
@@ -21,29 +23,24 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from ..core.hashing import object_seed
+from ..geometry.raycast import RayCaster
 from ..schemas import arrow as A
 from . import require_torch
+from .aggregate import aggregate_runs
 from .config import load_config
-from .data import (
-    DEFAULT_FOV_DEG,
-    _decode_resize,
-    absolute_view_features,
-    grasp_settings,
-    load,
-    manifest_sha256,
-    mask_from_rgb,
-    object_silhouettes,
-    silhouette_features,
-    view_camera_mask,
-)
-from .deformnet import build_model, shape_distances, train_deformnet
+from .data import camera_distance_mode, decode_rgb, grasp_settings, load, manifest_sha256
+from .deform_training import shape_distances, train_deformnet
+from .deformnet import build_model
 from .evaluation import evaluate_objects
-from .grasp_transfer import deform, deformed_axes, ffd_np, template_grasps, transfer_grasps
-from .retrieval import RetrievalNet, TemplateIndex, embed, object_views, train_embedding
+from .grasp_transfer import close_on_target, move_grasps
+from .library import library_counts, template_ids
+from .query import deform, neighbours, pick, query_of, query_of_image
+from .retrieval import RetrievalNet, TemplateIndex, object_views, train_embedding
+from .scoring import score_pool
 
 torch = require_torch()
 log = logging.getLogger("deformgrasp.train")
+RETRIEVAL_KEYS = ("image_size", "crop", "crop_pad", "max_views", "embed_dim")  # what a shared embedding must match
 
 
 def _say(msg: str) -> None:
@@ -51,50 +48,77 @@ def _say(msg: str) -> None:
     print(msg, flush=True)
 
 
-def train(dataset_dir, out_dir, config=None, log_fn=_say) -> Path:
+def _load_objects(dataset_dir, cfg):
+    return load(dataset_dir, cfg.image_size, max_views=cfg.max_views, crop=cfg.crop, crop_pad=cfg.crop_pad)
+
+
+def _retrieval(objects, train_ids, cfg, sd, log_fn, reuse, dataset_dir):
+    """(RetrievalNet, losses, where it came from): trained here, or taken from checkpoint `reuse`."""
+    if reuse is None:
+        views = min(len(objects[i].images) for i in train_ids)
+        net, losses = train_embedding(np.stack([objects[i].images[:views] for i in train_ids]), cfg, log_fn,
+                                      np.stack([object_views(objects[i])[:views] for i in train_ids]), sd)
+        return net, losses, "trained"
+    other = torch.load(reuse, map_location="cpu", weights_only=False)
+    if other["dataset_manifest_sha256"] != manifest_sha256(dataset_dir):
+        raise ValueError(f"retrieval checkpoint {reuse} was trained on another dataset")
+    diff = [k for k in RETRIEVAL_KEYS if other["config"][k] != getattr(cfg, k)]
+    if diff:
+        raise ValueError(f"retrieval checkpoint {reuse} differs in {', '.join(diff)}")
+    net = RetrievalNet(cfg.embed_dim)
+    net.load_state_dict(other["retrieval"])
+    return net.to(cfg.torch_device()).eval(), other["retrieval_losses"], f"{reuse} (seed {other['config']['seed']})"
+
+
+def train(dataset_dir, out_dir, config=None, log_fn=_say, retrieval=None) -> Path:
     cfg = load_config(config)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
+    if camera_distance_mode(dataset_dir) != "metric":
+        warnings.warn(f"{dataset_dir} was rendered with render.camera_distance=relative: the camera distance is "
+                      "proportional to each object's size, so the models are told the target's size (use "
+                      "camera_distance: metric for transfer experiments on objects in metres)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    objects = load(dataset_dir, cfg.image_size, max_views=cfg.max_views)
+    objects = _load_objects(dataset_dir, cfg)
     train_ids = sorted(i for i, o in objects.items() if o.split == "train")
     if len(train_ids) < 3:
         raise ValueError(f"need at least 3 train-split objects, found {len(train_ids)}")
-    views = min(len(objects[i].images) for i in train_ids)
+    library = template_ids(objects, cfg.templates_per_family, cfg.seed)
+    dev = cfg.torch_device()
     t0 = time.perf_counter()
     sd = shape_distances(objects, train_ids, seed=cfg.seed)
-    retr, rlosses = train_embedding(np.stack([objects[i].images[:views] for i in train_ids]), cfg, log_fn,
-                                    np.stack([object_views(objects[i])[:views] for i in train_ids]), sd)
+    retr, rlosses, retr_from = _retrieval(objects, train_ids, cfg, sd, log_fn, retrieval, dataset_dir)
     t1 = time.perf_counter()
+    index = TemplateIndex.build(retr, {i: objects[i] for i in library}, dev)
     # Held-out pairs for DeformNet's model selection: validation objects (never test ones) with the
-    # template retrieval gives them.
-    index = TemplateIndex.build(retr, {i: objects[i] for i in train_ids}, cfg.torch_device())
-    held = {}
-    for i in sorted(o for o in objects if objects[o].split == "val"):
-        q = embed(retr, objects[i].images[:1], cfg.torch_device(), object_views(objects[i])[:1])[0]
-        held[i] = index.pick(q, cfg.k, cfg.pick, seed_key=i)
-    # DeformNet's training templates include what retrieval returns for each training shape's views
-    # (itself excluded), the kind of imperfect template it will deform at test time.
-    retrieved = {}
-    for i in train_ids:
-        nv = min(4, len(objects[i].images))
-        qs = embed(retr, objects[i].images[:nv], cfg.torch_device(), object_views(objects[i])[:nv])
-        retrieved[i] = sorted({t for q in qs for t in index.query(q, cfg.k, exclude=i)[0]})
-    deform, history = train_deformnet(objects, cfg, log_fn, held_out=held or None, retrieved=retrieved)
+    # template retrieval gives them from the library.
+    held = {i: pick(neighbours(retr, index, query_of(objects[i], 0), cfg.k_retrieved(), dev), cfg.pick, i)
+            for i in sorted(o for o in objects if objects[o].split == "val")}
+    # DeformNet's training templates include what retrieval returns from the library for a training
+    # shape's views (itself excluded): the kind of imperfect template it will deform at test time.
+    retrieved = {i: sorted({t for v in range(min(4, len(objects[i].images)))
+                            for t in neighbours(retr, index, query_of(objects[i], v), cfg.k_retrieved(), dev, exclude=i)})
+                 for i in train_ids}
+    net, history = train_deformnet(objects, cfg, log_fn, held_out=held or None, retrieved=retrieved, library=library,
+                                   distances=(sd, train_ids))
     t2 = time.perf_counter()
-    ratios = [objects[i].cameras[:, 0].mean() / float(np.ptp(objects[i].points, 0).max()) for i in train_ids]
     ckpt = dict(config=cfg.to_dict(), dataset_manifest_sha256=manifest_sha256(dataset_dir), dataset_dir=str(dataset_dir),
-                template_ids=train_ids, retrieval=retr.state_dict(), deformnet=deform.state_dict(),
-                retrieval_losses=rlosses, deform_history=history, camera_distance_ratio=float(np.median(ratios)),
+                template_ids=library, train_ids=train_ids, library_counts=library_counts(objects, library),
+                retrieval=retr.state_dict(), deformnet=net.state_dict(), retrieval_from=retr_from,
+                retrieval_losses=rlosses, deform_history=history, camera_distance=camera_distance_mode(dataset_dir),
                 camera_distance_median=float(np.median(np.concatenate([objects[i].cameras[:, 0] for i in train_ids]))),
+                torch_version=torch.__version__, threads=torch.get_num_threads(),
                 seconds=dict(retrieval=t1 - t0, deformnet=t2 - t1),
-                seconds_per_epoch=dict(retrieval=(t1 - t0) / max(cfg.retrieval_epochs, 1),
+                seconds_per_epoch=dict(retrieval=(t1 - t0) / max(cfg.retrieval_epochs, 1) if retrieval is None else 0.0,
                                        deformnet=(t2 - t1) / max(cfg.deform_epochs, 1)))
     path = out / "checkpoint.pt"
     torch.save(ckpt, path)
-    (out / "train_log.json").write_text(json.dumps(dict(retrieval_losses=rlosses, deform_history=history,
-                                                        seconds=ckpt["seconds"], config=ckpt["config"]), indent=1))
-    log_fn(f"checkpoint written: {path}")
+    (out / "train_log.json").write_text(json.dumps({k: ckpt[k] for k in (
+        "retrieval_losses", "deform_history", "seconds", "seconds_per_epoch", "config", "library_counts",
+        "retrieval_from", "threads", "torch_version")}, indent=1))
+    log_fn(f"checkpoint written: {path} (library {ckpt['library_counts']})")
     return path
 
 
@@ -114,7 +138,7 @@ def load_checkpoint(checkpoint, dataset_dir=None):
 
 
 def _templates(dataset_dir, cfg, ckpt):
-    objs = load(dataset_dir, cfg.image_size, max_views=cfg.max_views)
+    objs = _load_objects(dataset_dir, cfg)
     missing = [i for i in ckpt["template_ids"] if i not in objs]
     if missing:
         raise ValueError(f"{len(missing)} template objects of the checkpoint are not in {dataset_dir} (e.g. {missing[0]})")
@@ -127,72 +151,69 @@ def transfer(checkpoint, dataset_dir, query):
     models, cfg, ckpt = load_checkpoint(checkpoint, dataset_dir)
     objs, templates = _templates(dataset_dir, cfg, ckpt)
     dev = cfg.torch_device()
-    index = TemplateIndex.build(models["retrieval"], templates, dev)
     target = objs.get(str(query))
     if target is None:
         p = Path(query)
         if not p.is_file():
             raise ValueError(f"{query!r} is neither an object id of {dataset_dir} nor an image file")
-        image, qid = _decode_resize(p.read_bytes(), cfg.image_size), p.stem
+        # a bare image has no camera: the training views' median distance, 30 degrees up
+        q = query_of_image(decode_rgb(p.read_bytes()), p.stem, ckpt.get("camera_distance_median", 0.65), cfg.image_size, cfg.crop_pad)
     else:
-        v = min(cfg.eval_view, len(target.images) - 1)
-        image, qid = target.images[v], target.object_id
+        q = query_of(target, cfg.eval_view)
+    index = TemplateIndex.build(models["retrieval"], templates, dev)
+    S = templates[pick(neighbours(models["retrieval"], index, q, cfg.k_retrieved(), dev, exclude=q.object_id), cfg.pick, q.object_id)]
+    d = deform(models["deformnet"], S, q, cfg)
+    mv = move_grasps(S, cfg.max_template_grasps, d.offsets, d.box, cfg.transfer_axis)
+    n = len(mv["center"])
     if target is not None:
-        camera, sil = target.cameras[v], object_silhouettes(target)[v]
-    else:  # a bare image has no camera: the training views' typical distance, 30 degrees up; silhouette from the RGB
-        camera = np.array([ckpt.get("camera_distance_median", 0.5), 0.0, np.radians(30.0)], np.float32)
-        m = mask_from_rgb(image)
-        sil = silhouette_features(m, 0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), camera[0])
-    q = embed(models["retrieval"], image[None], dev, absolute_view_features(camera, sil)[None])[0]
-    sid = index.pick(q, cfg.k, cfg.pick, seed_key=qid, exclude=qid)
-    S = templates[sid]
-
-    offsets, box = deform(models["deformnet"], S, image, camera, cfg, sil,
-                          view_camera_mask(target, v) if target is not None else None)
-    rng = np.random.default_rng(object_seed(cfg.seed, "transfer", qid))
-    if target is not None:
+        caster = RayCaster(target.vertices, target.faces)
         parts = (target.face_part, target.part_names) if target.face_part is not None else None
-        tr = transfer_grasps(S, target.vertices, target.faces, offsets, box, grasp_settings(dataset_dir),
-                             cfg.max_template_grasps, rng, parts, cfg.transfer_axis)
+        cl = close_on_target(caster, target.vertices, target.faces, mv, grasp_settings(dataset_dir)["max_width"], parts)
+        rfc = score_pool(caster, q.object_id, mv["center"], mv["axis"], cl["ok"], grasp_settings(dataset_dir),
+                         cfg.eval_rfc_samples, select=False)["report"]
     else:
-        idx = template_grasps(S, cfg.max_template_grasps)
-        ca = ffd_np(np.asarray(S.grasps["contact_a"])[idx], offsets, box)
-        cb = ffd_np(np.asarray(S.grasps["contact_b"])[idx], offsets, box)
-        w = np.linalg.norm(cb - ca, axis=1)
-        axis = deformed_axes(S, idx, offsets, box, cfg.transfer_axis, ca, cb)
-        nan = np.full(len(idx), np.nan)
-        tr = dict(template_grasp_id=np.asarray(S.grasps["grasp_id"])[idx], deformed_contact_a=ca, deformed_contact_b=cb,
-                  center=(ca + cb) / 2, axis=axis, deformed_width=w,
-                  template_rfc=np.asarray(S.grasps["rfc"])[idx], ok=np.zeros(len(idx), bool), contact_a=ca, contact_b=cb,
-                  width=w, rfc=nan, template_part=np.full(len(idx), "", object), part=np.full(len(idx), "", object))
-    n = len(tr["rfc"])
-    cols = dict(object_id=([qid] * n, A.string), grasp_id=(list(range(n)), A.i64), template_id=([sid] * n, A.string),
-                template_grasp_id=(list(tr["template_grasp_id"]), A.i64), center=(list(tr["center"]), A.vec3),
-                axis=(list(tr["axis"]), A.vec3), contact_a=(list(tr["contact_a"]), A.vec3),
-                contact_b=(list(tr["contact_b"]), A.vec3), width=(list(tr["width"]), A.f64),
-                closed=(list(tr["ok"]), pa.bool_()), rfc=(list(tr["rfc"]), A.f64),
-                deformed_contact_a=(list(tr["deformed_contact_a"]), A.vec3),
-                deformed_contact_b=(list(tr["deformed_contact_b"]), A.vec3), template_rfc=(list(tr["template_rfc"]), A.f64),
-                template_part=([str(x) for x in tr["template_part"]], A.string), part=([str(x) for x in tr["part"]], A.string))
+        cl = dict(ok=np.zeros(n, bool), contact_a=mv["deformed_contact_a"], contact_b=mv["deformed_contact_b"],
+                  width=mv["deformed_width"], part=np.full(n, "", object))
+        rfc = np.full(n, np.nan)
+    cols = dict(object_id=([q.object_id] * n, A.string), grasp_id=(list(range(n)), A.i64), template_id=([S.object_id] * n, A.string),
+                template_grasp_id=(list(mv["template_grasp_id"]), A.i64), center=(list(mv["center"]), A.vec3),
+                axis=(list(mv["axis"]), A.vec3), contact_a=(list(cl["contact_a"]), A.vec3),
+                contact_b=(list(cl["contact_b"]), A.vec3), width=(list(cl["width"]), A.f64),
+                closed=(list(cl["ok"]), pa.bool_()), rfc=(list(rfc), A.f64),
+                deformed_contact_a=(list(mv["deformed_contact_a"]), A.vec3),
+                deformed_contact_b=(list(mv["deformed_contact_b"]), A.vec3), template_rfc=(list(mv["template_rfc"]), A.f64),
+                template_part=([str(x) for x in mv["template_part"]], A.string), part=([str(x) for x in cl["part"]], A.string))
     return pa.table({k: A.to_arrow(v, t) for k, (v, t) in cols.items()})
 
 
-EVAL_OVERRIDES = ("k", "pick", "max_template_grasps", "eval_view", "eval_points", "transfer_axis", "silhouette_refine",
-                  "silhouette_steps", "silhouette_scale_prior", "silhouette_translate")
+EVAL_OVERRIDES = ("k", "max_template_grasps", "eval_view", "eval_points", "eval_rfc_samples", "variants", "panels",
+                  "panel_seed", "transfer_axis", "silhouette_refine", "silhouette_steps", "silhouette_scale_prior",
+                  "silhouette_translate", "threads")
 
 
-def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | None = None) -> dict:
+def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | None = None, try_grasps=None) -> dict:
     """overrides : test-time settings replacing the checkpoint's (keys of EVAL_OVERRIDES), e.g.
-    {"silhouette_refine": False} for the figures without silhouette refinement."""
+    {"variants": ["deformed", "rigid"]}. try_grasps : optional simulated grasp trials (evaluation.TryGrasps)."""
 
     models, cfg, ckpt = load_checkpoint(checkpoint, dataset_dir)
     bad = sorted(set(overrides or {}) - set(EVAL_OVERRIDES))
     if bad:
         raise ValueError(f"{bad[0]!r} cannot be set at evaluation; settable: {', '.join(EVAL_OVERRIDES)}")
     if overrides:
-        cfg = dataclasses.replace(cfg, **overrides)
+        cfg = load_config({**cfg.to_dict(), **overrides})
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    t0 = time.perf_counter()
     objs, templates = _templates(dataset_dir, cfg, ckpt)
-    summary = evaluate_objects(models, objs, templates, cfg, grasp_settings(dataset_dir), Path(out_dir), log_fn)
-    summary["overrides"] = dict(overrides or {})
+    summary = evaluate_objects(models, objs, templates, cfg, grasp_settings(dataset_dir), Path(out_dir), log_fn,
+                               try_grasps)
+    summary.update(overrides=dict(overrides or {}), checkpoint=str(checkpoint), config=cfg.to_dict(),
+                   library_counts=ckpt.get("library_counts", {}), seconds=time.perf_counter() - t0)
     (Path(out_dir) / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def aggregate(eval_dirs, out_dir) -> dict:
+    """Tables over several evaluations (seeds, library sizes, heads): see aggregate.py."""
+    return aggregate_runs([Path(d) for d in eval_dirs], Path(out_dir))
+

@@ -1,6 +1,7 @@
-"""Training settings: one dataclass, defaults in code, overridable from train_config.yaml or a dict.
+"""Training and evaluation settings: one dataclass, defaults in code, overridable from a YAML file or a dict.
 
 Units: metres for lengths; `box_pad` and `max_offset` are fractions of the lattice box.
+The experiment's protocol (what each setting means for the comparison) is docs/grasp-transfer.md.
 """
 from __future__ import annotations
 
@@ -9,51 +10,85 @@ from pathlib import Path
 
 import yaml
 
+HEADS = ("modes", "free", "scale")
+VARIANTS = ("deformed", "rigid", "rigid_scale", "deformed_random", "rigid_random")
+
 
 @dataclass(frozen=True)
 class TrainConfig:
-    seed: int = 0
+    seed: int = 0  # initial weights, batches, and which train-split shapes are the templates
     device: str = "auto"  # auto: cuda when available, else cpu
-    image_size: int = 64  # renders are resized to image_size x image_size
+    threads: int = 0  # torch.set_num_threads when > 0 (a training is reproducible for one thread count)
+    image_size: int = 64  # query views are framed to their mask and resized to image_size x image_size
+    crop: bool = True  # frame each view to its object mask (a robot's segmentation), pad crop_pad per side
+    crop_pad: float = 0.15
     max_views: int = 24  # views per object used (the first ones by view index)
+    # the template library: the grasp-annotated shapes transfer draws from. `templates_per_family` of
+    # each category's train-split shapes (drawn by `seed`; nested: the first 4 of 8, ...), 0 = all of them.
+    # Retrieval and DeformNet train on every train-split shape; test objects are never either.
+    templates_per_family: int = 16
     # retrieval (lifted structured embedding)
     embed_dim: int = 64
     margin: float = 1.0
-    retrieval_epochs: int = 30
+    retrieval_epochs: int = 20
     retrieval_lr: float = 1e-3
     retrieval_shapes_per_batch: int = 16
     retrieval_shape_weight: float = 1.0  # weight of the shape-similarity (Chamfer) term next to the lifted loss
     retrieval_views_per_shape: int = 8  # views of each shape in a batch, drawn at random each epoch
-    k: int = 5  # K nearest templates at query time
-    pick: str = "nearest"  # nearest | random (the paper's random one of K, seeded by the query id)
+    k: int = 5  # K nearest templates at query time (at most templates_per_family: see k_retrieved)
+    pick: str = "nearest"  # transfer's pick: nearest | random (the paper's random one of K, seeded by the query
+    #                        id); evaluate measures both (the variants)
     # DeformNet
+    head: str = "modes"  # modes: per-axis scale + `modes` learned lattice modes; free: a free (l, m, n, 3)
+    #                      offset field (the paper); scale: the per-axis scale alone
     lattice: tuple = (4, 4, 4)  # control points per axis (4 = cubic Bernstein, the paper's poster)
     box_pad: float = 0.15  # lattice box = bbox of template points and grasp contacts, grown by this x extent per side
     lam: float = 0.05  # weight of the L1 regulariser of the local (non-affine) offsets (paper: 0.05, on all)
     modes: int = 16  # dimension of the local deformation code (a learned basis of lattice modes)
     dropout: float = 0.1
     weight_decay: float = 1e-4
-    deform_epochs: int = 80
+    deform_epochs: int = 40
     batch_size: int = 16  # paper: 16
     lr: float = 1e-3  # Adam, cosine decay ...
     lr_final: float = 5e-5  # ... to this
     train_points: int = 1024  # paper: 1024 points in training
     eval_points: int = 4096  # paper: 16384 at test time; capped by the points table
-    train_template_k: int = 5  # DeformNet trains on random picks among the k shapes nearest to the target (Chamfer)
+    train_template_k: int = 5  # DeformNet trains on random picks among the k library templates nearest the target
     # transfer / evaluation
-    max_template_grasps: int = 100  # template grasps transferred, best by their template rfc first
+    max_template_grasps: int = 100  # the pool: template grasps transferred (best template rfc first), and as
+    #                                 many of the target's own generated grasps (best stage rfc first)
+    eval_rfc_samples: int = 100  # fresh Monte Carlo draws that score every reported figure (they choose nothing)
     eval_view: int = 0  # the render of each test object used as the query image
-    # deformed grasps' closing axis (grasp_transfer.transfer_grasps): normal = the template axis carried like a surface
+    variants: tuple = VARIANTS  # transfers evaluated on every test object (the generated grasps always are)
+    panels: int = 4  # Figure 1-style PNG panels of this many test objects, drawn at random (panel_seed)
+    panel_seed: int = 0
+    # deformed grasps' closing axis (grasp_transfer.move_grasps): normal = the template axis carried like a surface
     # normal (J^-T axis, J the FFD's Jacobian at the grasp centre); contacts = deformed contact a -> deformed b
     transfer_axis: str = "normal"
-    # test-time silhouette refinement (train/silhouette.py): per-axis scale of the deformed lattice fitted to the
-    # query view's object mask with its known camera; needs the renders' intrinsics/extrinsics. Off by default:
-    # on the parametric families it lowers the Chamfer to the truth (3.3e-5 -> 2.6e-5 m^2 on the test split)
-    # but not Table 1 (deformed - rigid -0.004 +- 0.008 top-50, see README)
+    # test-time silhouette refinement (train/silhouette.py) of DeformNet's deformation: per-axis scale of the
+    # deformed lattice fitted to the query view's object mask with its known camera. Off by default (it lowered
+    # the Chamfer but not Table 1 on version 2 of the families). The rigid_scale variant uses the same fit on
+    # the undeformed template, whatever this says.
     silhouette_refine: bool = False
     silhouette_steps: int = 20  # Levenberg-Marquardt iterations (at most)
     silhouette_scale_prior: float = 1e-2  # weight of sum(log scale)^2, pull towards DeformNet's prediction
     silhouette_translate: bool = False  # also fit a translation (both frames are bbox-centred: off by default)
+
+    def __post_init__(self):
+        if self.head not in HEADS:
+            raise ValueError(f"head must be one of {', '.join(HEADS)}, got {self.head!r}")
+        bad = [v for v in self.variants if v not in VARIANTS]
+        if bad:
+            raise ValueError(f"unknown variant {bad[0]!r}; known: {', '.join(VARIANTS)}")
+        if self.pick not in ("nearest", "random"):
+            raise ValueError(f"pick must be nearest or random, got {self.pick!r}")
+        if self.templates_per_family < 0:
+            raise ValueError("templates_per_family must be >= 0 (0: every train-split shape)")
+
+    def k_retrieved(self) -> int:
+        """The K used: k, but never more than a family's templates (with 4 per family and K = 5, one of the K
+        would always be another family's, and the paper's random pick among them would be unfairly bad)."""
+        return min(self.k, self.templates_per_family) if self.templates_per_family > 0 else self.k
 
     def torch_device(self):
         import torch
@@ -65,6 +100,7 @@ class TrainConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["lattice"] = list(self.lattice)
+        d["variants"] = list(self.variants)
         return d
 
 
@@ -85,4 +121,7 @@ def load_config(config=None) -> TrainConfig:
     if "lattice" in c:
         lat = c["lattice"]
         c["lattice"] = tuple(int(v) for v in (lat if isinstance(lat, (list, tuple)) else (lat, lat, lat)))
+    if "variants" in c:
+        v = c["variants"]
+        c["variants"] = tuple([v] if isinstance(v, str) else v)
     return TrainConfig(**c)

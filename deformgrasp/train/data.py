@@ -61,14 +61,27 @@ def manifest_sha256(dataset_dir) -> str:
     return hashlib.sha256(f.read_bytes()).hexdigest() if f.is_file() else ""
 
 
-def grasp_settings(dataset_dir) -> dict:
-    """mu, max_width, rfc_samples, sigmas (dict of Sigmas fields) of the grasps stage that made the dataset (from its manifest)."""
-
+def stage_settings(dataset_dir, stage: str) -> dict:
+    """The parameters of `stage` in the dataset's manifest (the recipe's section, then the realized one); {} if none."""
     f = Path(dataset_dir) / "data_manifest.yaml"
     m = (yaml.safe_load(f.read_text()) or {}) if f.is_file() else {}
     g = {}
     for section in (m.get("recipe", {}) or {}).get("stages", {}), m.get("stages", {}) or {}:
-        g.update((section or {}).get("grasps", {}) or {})
+        g.update((section or {}).get(stage, {}) or {})
+    return g
+
+
+def camera_distance_mode(dataset_dir) -> str:
+    """The render stage's camera_distance of the dataset: 'metric', or 'relative' (also when the manifest
+    predates the setting). Relative distances are proportional to each object's size: a model that sees
+    the camera then knows the target's size, which the grasp-transfer experiments must not."""
+    return str(stage_settings(dataset_dir, "render").get("camera_distance", "relative"))
+
+
+def grasp_settings(dataset_dir) -> dict:
+    """mu, max_width, rfc_samples, sigmas (dict of Sigmas fields) of the grasps stage that made the dataset (from its manifest)."""
+
+    g = stage_settings(dataset_dir, "grasps")
     sig = {k: float(g[f"sigma_{k}"]) for k in ("gripper_trans", "gripper_rot", "object_trans", "object_rot", "friction")
            if f"sigma_{k}" in g}
     return dict(mu=float(g.get("friction_coef", g.get("friction", 0.5))), max_width=float(g.get("max_width", 0.085)),
@@ -87,11 +100,9 @@ def _by_object(table, columns) -> dict[str, dict]:
     return out
 
 
-def _decode_resize(png: bytes, size: int) -> np.ndarray:
-    img = Image.open(io.BytesIO(png)).convert("RGB")
-    if img.size != (size, size):
-        img = img.resize((size, size), Image.BILINEAR)
-    return np.asarray(img, dtype=np.uint8)
+def decode_rgb(png: bytes) -> np.ndarray:
+    """(H, W, 3) uint8 of an image file's bytes."""
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.uint8)
 
 
 SIL_DIM = 5
@@ -129,10 +140,36 @@ def _decode_mask(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("L")) > 127
 
 
-def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None = None) -> dict[str, ObjectData]:
+def frame_to_mask(rgb: np.ndarray, mask: np.ndarray, size: int, pad: float = 0.15) -> np.ndarray:
+    """(size, size, 3) uint8: the square around the mask's bounding box, grown by `pad` x its side on each
+    side, resized (bilinear). What a robot does with a segmented object: the object fills the frame
+    whatever its distance and size (the size is kept in metres by silhouette_features and the camera).
+    Outside the image the crop is the background colour (median border colour); an empty mask gives
+    the whole image resized."""
+    rgb = np.asarray(rgb, np.uint8)
+    m = np.asarray(mask, bool)
+    if not m.any():
+        img = Image.fromarray(rgb)
+        return np.asarray(img.resize((size, size), Image.BILINEAR) if img.size != (size, size) else img)
+    v, u = np.nonzero(m)
+    side = int(np.ceil(max(u.max() - u.min() + 1, v.max() - v.min() + 1) * (1 + 2 * pad)))
+    cu, cv = (u.min() + u.max() + 1) / 2, (v.min() + v.max() + 1) / 2
+    u0, v0 = int(round(cu - side / 2)), int(round(cv - side / 2))
+    h, w = m.shape
+    border = np.concatenate([rgb[0], rgb[-1], rgb[:, 0], rgb[:, -1]])
+    canvas = np.empty((side, side, 3), np.uint8)
+    canvas[:] = np.median(border, axis=0).astype(np.uint8)
+    su, sv = slice(max(u0, 0), min(u0 + side, w)), slice(max(v0, 0), min(v0 + side, h))
+    canvas[sv.start - v0:sv.stop - v0, su.start - u0:su.stop - u0] = rgb[sv, su]
+    return np.asarray(Image.fromarray(canvas).resize((size, size), Image.BILINEAR))
+
+
+def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None = None, crop: bool = True,
+         crop_pad: float = 0.15) -> dict[str, ObjectData]:
     """Every object that has a row in each needed table, keyed by object_id (sorted).
 
     splits : optional iterable of split names to keep (train, val, test).
+    crop : frame each view to its object mask (frame_to_mask, `crop_pad`) before resizing to image_size.
     """
 
     ds = open_dataset(dataset_dir)
@@ -168,10 +205,11 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
         if not all(oid in t for t in (meshes, vox, pts, renders, grasps)):
             continue
         views = sorted(renders[oid], key=lambda r: r.get("view", 0))[:max_views]
-        imgs = np.stack([_decode_resize(r["rgb"], image_size) for r in views])
         cams = np.array([[r.get("distance", 0.0) or 0.0, np.radians(r.get("azimuth_deg", 0.0) or 0.0),
                           np.radians(r.get("elevation_deg", 0.0) or 0.0)] for r in views], np.float32)
         sm = [_view_silhouette(r) for r in views]
+        imgs = np.stack([frame_to_mask(rgb, m, image_size, crop_pad) if crop else _resize(rgb, image_size)
+                         for _, m, rgb in sm])
         sils = np.stack([x[0] for x in sm])
         hw = sm[0][1].shape
         same = all(x[1].shape == hw for x in sm)
@@ -199,18 +237,21 @@ def load(dataset_dir, image_size: int = 64, splits=None, max_views: int | None =
     return out
 
 
-def _view_silhouette(r: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(silhouette features, mask (H, W) bool) of one renders row: its mask (or the RGB against its
-    background) and camera."""
+def _resize(rgb: np.ndarray, size: int) -> np.ndarray:
+    img = Image.fromarray(np.asarray(rgb, np.uint8))
+    return np.asarray(img.resize((size, size), Image.BILINEAR) if img.size != (size, size) else img)
 
-    if r.get("mask"):
-        m = _decode_mask(r["mask"])
-    else:
-        m = mask_from_rgb(np.asarray(Image.open(io.BytesIO(r["rgb"])).convert("RGB")))
+
+def _view_silhouette(r: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(silhouette features, mask (H, W) bool, rgb (H, W, 3) uint8) of one renders row: its mask (or the
+    RGB against its background) and camera."""
+
+    rgb = np.asarray(Image.open(io.BytesIO(r["rgb"])).convert("RGB"))
+    m = _decode_mask(r["mask"]) if r.get("mask") else mask_from_rgb(rgb)
     K = r.get("intrinsics")
     f = float(np.asarray(K, np.float64).reshape(3, 3)[0, 0]) if K is not None else \
         0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2)
-    return silhouette_features(m, f, r.get("distance", 0.0) or 0.0), m
+    return silhouette_features(m, f, r.get("distance", 0.0) or 0.0), m, rgb
 
 
 def image_tensor(images: np.ndarray):

@@ -1,72 +1,31 @@
-"""Grasp transfer: move a template's grasps with its FFD deformation and close them on the target.
+"""Grasp transfer: move a template's grasps with its FFD deformation, then close them on the target.
 
-Owns: deforming each template grasp's two contacts with the same FFD as the surface
-points, re-deriving its centre (midpoint) and width, and its closing axis: by default the
-template axis carried like a surface normal, J^-T axis with J the FFD's Jacobian at the grasp
-centre (an antipodal axis lies along the contact normals, and normals map by J^-T, so a
-stretch or a local lattice mode does not tilt it off them; `axis_rule='contacts'` is the
-deformed contact a -> deformed contact b line), and then putting it on the target the way a parallel-jaw gripper would: the jaws close along
-the deformed axis through the deformed centre on the TRUE target mesh
-(`geometry.raycast.contacts_along_axis`), and the grasp is scored with the same robust force
-closure as the grasps stage (`geometry.grasp_quality.robust_force_closure`, same friction,
-opening and sample count, from the dataset manifest). A grasp whose jaws do not close on
-the target (miss, or the object is wider than the opening there) gets rfc 0.
+Owns two steps, kept apart so that the first provably sees nothing of the target:
+- `move_grasps`: each template grasp's two contacts move with the same FFD as the surface points;
+  its centre (midpoint) and width follow, and its closing axis is by default the template axis
+  carried like a surface normal, J^-T axis with J the FFD's Jacobian at the grasp centre (an
+  antipodal axis lies along the contact normals, and normals map by J^-T, so a stretch or a local
+  lattice mode does not tilt it off them; `axis_rule='contacts'` is the deformed contact a ->
+  deformed contact b line). Inputs: the template and a Deformation (query.py) only.
+- `close_on_target`: what a parallel-jaw gripper does with the moved grasp on the TRUE target
+  mesh: the jaws close along the axis through the centre (`geometry.raycast.contacts_along_axis`);
+  a grasp whose jaws do not close (miss, or the object is wider than the opening there) is not ok.
+  Scoring (robust force closure with draws that choose nothing) is scoring.py.
 
-The rigid baseline is the same procedure with zero offsets: the template's grasps kept where
-they are in the canonical object frame (both frames are bbox-centred with the source axes,
-so this is the bbox-centre alignment). Part labels of transferred grasps come from the
-target's `parts` faces nearest to the new contacts.
+The rigid baseline is a Deformation without offsets: the template's grasps kept where they are in
+the canonical object frame (both frames are bbox-centred with the source axes, so this is the
+bbox-centre alignment). Part labels come from the nearest faces of each mesh's `parts` labels.
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
-from ..geometry.grasp_quality import Sigmas, robust_force_closure
 from ..geometry.part_labels import nearest_faces
-from ..geometry.raycast import RayCaster, contacts_along_axis
+from ..geometry.raycast import contacts_along_axis
 from . import require_torch
-from .data import DEFAULT_FOV_DEG, image_tensor, mask_from_rgb, silhouette_features
-from .deformnet import predict_offsets, template_box, view_features
 from .ffd import ffd
-from .silhouette import refine
 
 torch = require_torch()
-
-
-@torch.no_grad()
-def deform(model, template, image: np.ndarray, camera: np.ndarray, cfg, silhouette: np.ndarray | None = None,
-           query: dict | None = None, info: dict | None = None):
-    """Offsets (l, m, n, 3) metres and the lattice box (2, 3) that deform `template` toward the imaged shape.
-
-    silhouette : (5,) data.silhouette_features of the view; None: measured on `image` against its
-    background with the render stage's default field of view.
-    query : optional dict(mask (H, W) bool, K (3, 3), T (4, 4)) of the query view (data.view_camera_mask);
-    with cfg.silhouette_refine, DeformNet's offsets are refined by a per-axis scale (and, with
-    cfg.silhouette_translate, a translation) fitted to the mask (silhouette.refine).
-    info : optional dict that receives the refinement's figures (silhouette.refine's info, seconds).
-    """
-
-    dev = cfg.torch_device()
-    box = template_box(template, cfg.box_pad)
-    if silhouette is None:
-        m = mask_from_rgb(image)
-        silhouette = silhouette_features(m, 0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), camera[0])
-    view = view_features(camera, silhouette, float((box[1] - box[0]).max()))[None].to(dev)
-    x = image_tensor(image[None]).to(dev)
-    vox = torch.as_tensor(template.voxels, dtype=torch.float32)[None, None].to(dev)
-    model.eval()
-    off, _ = predict_offsets(model, x, vox, view, torch.as_tensor(box)[None].to(dev))
-    off = off[0].cpu().numpy()
-    if query is not None and getattr(cfg, "silhouette_refine", False):
-        t0 = time.perf_counter()
-        off, r = refine(template.vertices, template.faces, off, box, query["mask"], query["K"], query["T"],
-                        steps=cfg.silhouette_steps, scale_prior=cfg.silhouette_scale_prior,
-                        translate=cfg.silhouette_translate)
-        if info is not None:
-            info.update(r, seconds=time.perf_counter() - t0)
-    return off, box
 
 
 def ffd_np(points: np.ndarray, offsets: np.ndarray, box: np.ndarray) -> np.ndarray:
@@ -76,7 +35,7 @@ def ffd_np(points: np.ndarray, offsets: np.ndarray, box: np.ndarray) -> np.ndarr
 
 
 def template_grasps(template, n_max: int) -> np.ndarray:
-    """Indices of the template's grasps to transfer: the n_max best by their rfc on the template."""
+    """Indices of the template's grasps to transfer (the pool): the n_max best by their rfc on the template."""
     rfc = np.asarray(template.grasps["rfc"], np.float64)
     return np.argsort(-rfc, kind="stable")[:n_max]
 
@@ -95,17 +54,6 @@ def contact_parts(vertices, faces, face_part, names, c_a, c_b, ok) -> np.ndarray
     return out
 
 
-def close_on_target(target_vertices, target_faces, centers, axes, settings: dict, rng) -> dict:
-    """Close the jaws along each line on the target mesh and score the grasps there."""
-
-    caster = RayCaster(target_vertices, target_faces)
-    ok, c_a, c_b, _, _, width = contacts_along_axis(caster, centers, axes, settings["max_width"])
-    rfc = robust_force_closure(caster, centers, axes, settings["mu"], Sigmas(**settings.get("sigmas", {})),
-                               n_samples=settings["rfc_samples"], rng=rng,
-                               max_width=settings["max_width"]) if len(centers) else np.zeros(0)
-    return dict(ok=ok, contact_a=c_a, contact_b=c_b, width=width, rfc=np.where(ok, rfc, 0.0))
-
-
 def ffd_jacobian(points: np.ndarray, offsets: np.ndarray, box: np.ndarray, eps: float = 1e-4) -> np.ndarray:
     """(n, 3, 3) Jacobian d ffd(p) / d p at each point (central differences; the FFD is a polynomial)."""
     p = np.asarray(points, np.float64)
@@ -118,7 +66,7 @@ def deformed_axes(template, idx, offsets, box, axis_rule: str, ca: np.ndarray, c
     """(g, 3) unit closing axes of template grasps idx under the deformation (offsets None: identity).
 
     ca, cb : the deformed contacts. 'contacts': ca -> cb. 'normal': J^-T (template axis), J the FFD's
-    Jacobian at the template grasp's centre (see transfer_grasps).
+    Jacobian at the template grasp's centre.
     """
     if axis_rule not in ("contacts", "normal"):
         raise ValueError(f"unknown axis_rule {axis_rule!r}")
@@ -131,35 +79,33 @@ def deformed_axes(template, idx, offsets, box, axis_rule: str, ca: np.ndarray, c
     return d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
 
 
-def transfer_grasps(template, target_vertices, target_faces, offsets, box, settings: dict, n_max: int,
-                    rng: np.random.Generator, target_parts=None, axis_rule: str = "normal") -> dict:
-    """Template grasps deformed by (offsets, box) and closed on the target mesh.
+def move_grasps(template, n_max: int, offsets, box, axis_rule: str = "normal") -> dict:
+    """The pool of template grasps (best template rfc first) moved by the deformation (offsets None: rigid).
 
-    offsets : (l, m, n, 3) metres, or None for the rigid baseline (identity).
-    target_parts : optional (face_part (F,), names) of the target mesh.
-    axis_rule : 'contacts': the closing axis runs from deformed contact a to deformed contact b;
-    'normal': the template axis is carried like a surface normal, J^-T axis with J the FFD's
-    Jacobian at the template grasp's centre (an antipodal axis lies along the contact normals, and
-    normals map by J^-T, so a stretch does not tilt it off them); centres are the deformed
-    contacts' midpoint either way.
-    Returns dict of arrays over the transferred grasps: template_grasp_id, deformed_contact_a/b (g, 3),
-    center, axis (g, 3), deformed_width (g,), ok, contact_a/b, width, rfc, template_part, part.
+    Returns dict of arrays over the pool: template_grasp_id, template_rfc, template_part, deformed_contact_a/b
+    (g, 3), center, axis (g, 3), deformed_width (g,). Reads the template only.
     """
     g = template.grasps
     idx = template_grasps(template, n_max)
-    ca, cb = np.asarray(g["contact_a"], np.float64)[idx], np.asarray(g["contact_b"], np.float64)[idx]
+    a0, b0 = np.asarray(g["contact_a"], np.float64)[idx], np.asarray(g["contact_b"], np.float64)[idx]
+    ca, cb = a0, b0
     if offsets is not None:
-        moved = ffd_np(np.concatenate([ca, cb]), offsets, box)
+        moved = ffd_np(np.concatenate([a0, b0]), offsets, box)
         ca, cb = moved[:len(idx)], moved[len(idx):]
-    w = np.linalg.norm(cb - ca, axis=1)
-    axes = deformed_axes(template, idx, offsets, box, axis_rule, ca, cb)
-    centers = (ca + cb) / 2
-    res = close_on_target(target_vertices, target_faces, centers, axes, settings, rng)
-    tpl_ok = np.ones(len(idx), bool)
-    tpl_part = contact_parts(template.vertices, template.faces, template.face_part, template.part_names,
-                             np.asarray(g["contact_a"])[idx], np.asarray(g["contact_b"])[idx], tpl_ok)
-    part = (contact_parts(target_vertices, target_faces, target_parts[0], target_parts[1], res["contact_a"],
-                          res["contact_b"], res["ok"]) if target_parts is not None else np.full(len(idx), "", object))
-    return dict(template_grasp_id=np.asarray(g["grasp_id"])[idx], deformed_contact_a=ca, deformed_contact_b=cb,
-                center=centers, axis=axes, deformed_width=w, template_rfc=np.asarray(g["rfc"], np.float64)[idx],
-                template_part=tpl_part, part=part, **res)
+    parts = contact_parts(template.vertices, template.faces, template.face_part, template.part_names, a0, b0,
+                          np.ones(len(idx), bool))
+    return dict(template_grasp_id=np.asarray(g["grasp_id"])[idx], template_rfc=np.asarray(g["rfc"], np.float64)[idx],
+                template_part=parts, deformed_contact_a=ca, deformed_contact_b=cb, center=(ca + cb) / 2,
+                axis=deformed_axes(template, idx, offsets, box, axis_rule, ca, cb),
+                deformed_width=np.linalg.norm(cb - ca, axis=1))
+
+
+def close_on_target(caster, vertices, faces, moved: dict, max_width: float, target_parts=None) -> dict:
+    """Close the jaws of each moved grasp on the target (caster: a RayCaster of vertices, faces).
+
+    Returns dict(ok (g,) bool, contact_a, contact_b (g, 3) NaN where not ok, width (g,), part (g,) object).
+    """
+    ok, c_a, c_b, _, _, width = contacts_along_axis(caster, moved["center"], moved["axis"], max_width)
+    part = (contact_parts(vertices, faces, target_parts[0], target_parts[1], c_a, c_b, ok)
+            if target_parts is not None else np.full(len(ok), "", object))
+    return dict(ok=ok, contact_a=c_a, contact_b=c_b, width=width, part=part)

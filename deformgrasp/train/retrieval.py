@@ -8,18 +8,15 @@ about WHICH other shape a new one resembles, so training adds a shape-similarity
 (`shape_similarity_loss`): the embedding's neighbour distribution is pulled toward the one the
 training shapes' Chamfer distances give, which is what recall@K measures.
 
-At query time the K nearest templates (by distance between L2-normalised embeddings; a
-template's embedding is the normalised mean over its views) are returned and the NEAREST is
-used (`pick="nearest"`, the default). The paper picks one of the K at random; that only adds
-variance at test time, and its benefit, robustness of DeformNet to imperfect templates, is
-kept by training DeformNet on random picks among near templates (see deformnet.py).
-`pick="random"` reproduces the paper, seeded by the query's id.
+At query time the K nearest templates of the library (by distance between L2-normalised
+embeddings; a template's embedding is the normalised mean over its views) are returned; which
+one is used (the nearest, or the paper's random one of the K) is query.pick, and the evaluation
+measures both.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..core.hashing import object_seed
 from . import require_torch
 from .data import VIEW_FEATURES, absolute_view_features, image_tensor, object_silhouettes
 
@@ -207,10 +204,3 @@ class TemplateIndex:
         d = np.linalg.norm(self.emb - query_emb[None], axis=1)
         order = [i for i in np.argsort(d, kind="stable") if self.ids[i] != exclude][:k]
         return [self.ids[i] for i in order], d[order]
-
-    def pick(self, query_emb: np.ndarray, k: int, how: str = "nearest", seed_key: str = "", exclude=None) -> str:
-        ids, _ = self.query(query_emb, k, exclude)
-        if how == "nearest":
-            return ids[0]
-
-        return ids[int(np.random.default_rng(object_seed(0, "retrieval", seed_key)).integers(len(ids)))]

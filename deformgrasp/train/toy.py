@@ -5,7 +5,9 @@ benchmark use while (and where) the full pipeline is too slow to run: the same t
 folders (`<out>/<table>/part-0000.parquet`) and columns, made with the same functions
 (voxelize, sample_surface, antipodal sampling, robust force closure), but with a plain
 Embree depth renderer instead of the render stage and no watertight repair (parametric
-shapes are already closed). Splits are fixed per family: every 5th object is test.
+shapes are already closed). Cameras as the render stage's metric mode: the distance is drawn in
+metres (DISTANCE_M), whatever the object's size, with the render stage's default field of view.
+Splits are fixed per family: every 5th object is test, every 7th (not 5th) val.
 No torch here.
 """
 from __future__ import annotations
@@ -27,6 +29,8 @@ from ..schemas import arrow as A
 from ..sources import parametric as P
 
 MU, MAX_WIDTH, RFC_SAMPLES = 0.5, 0.085, 16
+DISTANCE_M = (0.55, 0.75)
+FOV_DEG = 49.13434264120263  # the render stage's default
 
 
 def _write(out: Path, table: str, cols: dict[str, tuple[list, pa.DataType]]) -> None:
@@ -53,9 +57,10 @@ def render_view(caster, K: np.ndarray, T: np.ndarray, width: int, height: int, b
             hit.reshape(height, width))
 
 
-def build_toy_dataset(out, per_family: int = 5, seed: int = 0, views: int = 4, image_size: int = 64,
-                      n_points: int = 2048, n_grasps: int = 60, families=None) -> Path:
-    """Write objects/meshes/voxels/points/renders/grasps/parts tables for `per_family` shapes per family."""
+def build_toy_dataset(out, per_family: int = 5, seed: int = 0, views: int = 4, image_size: int = 96,
+                      n_points: int = 2048, n_grasps: int = 60, families=None, val: bool = False) -> Path:
+    """Write objects/meshes/voxels/points/renders/grasps/parts tables for `per_family` shapes per family
+    (val: every 7th shape that is not a 5th goes to the val split)."""
     import trimesh
 
     out = Path(out)
@@ -73,7 +78,7 @@ def build_toy_dataset(out, per_family: int = 5, seed: int = 0, views: int = 4, i
             v, f, part = P.make_shape(family, i, seed)
             offset = -(v.min(0) + v.max(0)) / 2  # object frame: bbox centre at the origin
             v = v + offset
-            split = "test" if i % 5 == 0 else "train"
+            split = "test" if i % 5 == 0 else "val" if val and i % 7 == 0 else "train"
             add("objects", object_id=oid, category=family, split=split, source="parametric",
                 source_path=f"{family}/{family}-{i:04d}.obj")
             add("meshes", object_id=oid, vertices=v.astype(np.float32), faces=f.astype(np.int32), scale=1.0,
@@ -86,11 +91,10 @@ def build_toy_dataset(out, per_family: int = 5, seed: int = 0, views: int = 4, i
             pts, nrm, _ = sample_surface(v, f, n_points, rng)
             add("points", object_id=oid, surface=pts.astype(np.float32), normals=nrm.astype(np.float32))
             caster = RayCaster(v, f)
-            radius = float(np.linalg.norm(v.max(0) - v.min(0))) / 2
-            K = intrinsics_from_fov(image_size, image_size, 40.0)
+            K = intrinsics_from_fov(image_size, image_size, FOV_DEG)
             for view in range(views):
                 az, el = rng.uniform(0, 360), rng.uniform(15, 45)
-                dist = radius / np.sin(np.radians(20.0)) * 1.1
+                dist = rng.uniform(*DISTANCE_M)
                 eye = spherical_eye(np.array([az]), np.array([el]), np.array([dist]))[0]
                 T = look_at(eye, np.zeros(3), np.array([0.0, 0.0, 1.0]))
                 rgb, depth, mask = render_view(caster, K, T, image_size, image_size)
@@ -118,5 +122,5 @@ def build_toy_dataset(out, per_family: int = 5, seed: int = 0, views: int = 4, i
         _write(out, table, typed)
     (out / "data_manifest.yaml").write_text(
         f"# toy dataset (deformgrasp.train.toy)\nstages:\n  grasps: {{friction_coef: {MU}, max_width: {MAX_WIDTH}, "
-        f"rfc_samples: {RFC_SAMPLES}}}\n")
+        f"rfc_samples: {RFC_SAMPLES}}}\n  render: {{camera_distance: metric, distance_m: [{DISTANCE_M[0]}, {DISTANCE_M[1]}]}}\n")
     return out

@@ -1,0 +1,150 @@
+"""Tables over several evaluations: training seeds, library sizes (the data-efficiency curve), DeformNet heads.
+
+Owns combining `evaluate` output folders. Evaluations are grouped by (head, templates per family,
+test-time overrides); within a group each folder is one training seed, on the same test objects.
+For every paired comparison (report.COMPARISONS), ranking and metric it gives:
+- mean: the mean over seeds of the per-seed paired mean (= the mean over objects of d_i averaged
+  over seeds);
+- sd_seeds: the standard deviation (ddof=1) of the per-seed means across seeds: training noise
+  (weights, batches and which shapes are the templates);
+- se_objects: scoring.mean_se of the seed-averaged per-object differences: test-object sampling;
+- se: sqrt(se_objects^2 + sd_seeds^2 / seeds), the standard error the "more than two standard
+  errors" statements use (it counts both sources of noise; conservative, as sd_seeds already
+  holds some object noise); z = mean / se.
+A single seed gives sd_seeds NaN and se = se_objects, the paired SE of one evaluation.
+Writes aggregate.md, paired.parquet, sources.parquet into the output folder.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .report import COMPARISONS, RANKINGS, column
+from .scoring import METRICS, mean_se
+
+
+def _load(d: Path) -> dict:
+    s = json.loads((d / "summary.json").read_text())
+    rows = pq.read_table(d / "results.parquet").to_pylist()
+    cfg = s.get("config", {})
+    return dict(dir=str(d), seed=cfg.get("seed", 0), head=cfg.get("head", "modes"),
+                templates=cfg.get("templates_per_family", 0), overrides=json.dumps(s.get("overrides", {}), sort_keys=True),
+                variants=["generated", *cfg.get("variants", [])], rows=sorted(rows, key=lambda r: r["object_id"]))
+
+
+def _cats(rows: list[dict]) -> list[str]:
+    return ["all", *sorted({r["category"] for r in rows})]
+
+
+def _stats(per_seed: list[np.ndarray]) -> dict:
+    """per_seed : one (objects,) array of per-object values per seed, same objects in the same order."""
+    means = np.array([np.nanmean(x) for x in per_seed])
+    m, se_obj = mean_se(np.nanmean(np.stack(per_seed), 0))
+    sd = float(np.std(means, ddof=1)) if len(means) > 1 else float("nan")
+    se = float(np.hypot(se_obj, sd / np.sqrt(len(means)))) if len(means) > 1 else se_obj
+    return dict(mean=m, sd_seeds=sd, se_objects=se_obj, se=se, z=m / se if se > 0 else float("nan"),
+                seeds=len(means), seed_means=[float(x) for x in means])
+
+
+def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict]]:
+    ids = [r["object_id"] for r in runs[0]["rows"]]
+    for r in runs[1:]:
+        if [x["object_id"] for x in r["rows"]] != ids:
+            raise ValueError(f"{r['dir']} was evaluated on other test objects than {runs[0]['dir']}")
+    head, templates, overrides = key
+    base = dict(head=head, templates_per_family=templates, overrides=overrides)
+    sources, paired = [], []
+    srcs = [s for s in runs[0]["variants"] if all(s in r["variants"] for r in runs)]
+    for cat in _cats(runs[0]["rows"]):
+        sel = [[x for x in r["rows"] if cat == "all" or x["category"] == cat] for r in runs]
+        for ranking in RANKINGS:
+            for metric in METRICS:
+                if metric == "all" and ranking != "oracle":
+                    continue
+                for s in srcs:
+                    if s == "generated" and ranking != "oracle":
+                        continue
+                    st = _stats([column(rs, s, ranking, metric) for rs in sel])
+                    sources.append(dict(base, category=cat, source=s, ranking=ranking, metric=metric, **st, n=len(sel[0])))
+                for a, b in COMPARISONS:
+                    if a in srcs and b in srcs:
+                        st = _stats([column(rs, a, ranking, metric) - column(rs, b, ranking, metric) for rs in sel])
+                        paired.append(dict(base, category=cat, comparison=f"{a} - {b}", ranking=ranking, metric=metric,
+                                           **st, n=len(sel[0])))
+    return sources, paired
+
+
+def _cell(r: dict | None) -> str:
+    if r is None:
+        return ""
+    sd = "" if not np.isfinite(r["sd_seeds"]) else f", sd {r['sd_seeds']:.3f}"
+    star = " **" if np.isfinite(r["z"]) and abs(r["z"]) > 2 else ""
+    return f"{r['mean']:+.3f} ± {r['se']:.3f}{sd}{star}"
+
+
+def _markdown(paired: list[dict], sources: list[dict]) -> str:
+    get = {(r["head"], r["templates_per_family"], r["overrides"], r["category"], r["comparison"], r["ranking"],
+            r["metric"]): r for r in paired}
+    groups = sorted({(r["head"], r["templates_per_family"], r["overrides"]) for r in paired}, key=lambda g: (g[0], g[2], g[1]))
+    L = ["# Grasp transfer over seeds", "",
+         "Cells: mean over seeds of the paired mean over test objects ± SE = sqrt(se_objects² + sd_seeds²/seeds), "
+         "sd = spread of the per-seed means across seeds; ** marks |mean| > 2 SE. See deformgrasp/train/aggregate.py.", ""]
+    for comp in dict.fromkeys(r["comparison"] for r in paired):
+        for ranking in RANKINGS:
+            L += [f"## {comp}, {ranking} ranking", "", "| head | templates/family | overrides | seeds | top-50 | top-5 | best | all |",
+                  "|---|---|---|---|---|---|---|---|"]
+            for g in groups:
+                cells = [get.get((*g, "all", comp, ranking, m)) for m in METRICS]
+                if all(c is None for c in cells):
+                    continue
+                seeds = next(c["seeds"] for c in cells if c is not None)
+                L.append(f"| {g[0]} | {g[1] or 'all'} | {g[2] if g[2] != '{}' else ''} | {seeds} | "
+                         + " | ".join(_cell(c) for c in cells) + " |")
+            L.append("")
+    cats = sorted({r["category"] for r in paired} - {"all"})
+    L += ["## deformed - rigid per family, top-5, template ranking", "",
+          "| head | templates/family | " + " | ".join(cats) + " | all |", "|---|---|" + "---|" * (len(cats) + 1)]
+    for g in groups:
+        cells = [get.get((*g, c, "deformed - rigid", "template", "top5")) for c in [*cats, "all"]]
+        if any(c is not None for c in cells):
+            L.append(f"| {g[0]} | {g[1] or 'all'} | " + " | ".join(_cell(c) for c in cells) + " |")
+    sget = {(r["head"], r["templates_per_family"], r["overrides"], r["source"], r["ranking"]): r
+            for r in sources if r["category"] == "all" and r["metric"] == "top5"}
+    srcs = list(dict.fromkeys(r["source"] for r in sources))
+    L += ["", "## top-5 of each source (oracle / template ranking), mean over seeds", "",
+          "| head | templates/family | " + " | ".join(srcs) + " |", "|---|---|" + "---|" * len(srcs)]
+    for g in groups:
+        cells = []
+        for s in srcs:
+            o, t = sget.get((*g, s, "oracle")), sget.get((*g, s, "template"))
+            cells.append("" if o is None else f"{o['mean']:.3f}" + ("" if t is None else f" / {t['mean']:.3f}"))
+        L.append(f"| {g[0]} | {g[1] or 'all'} | " + " | ".join(cells) + " |")
+    return "\n".join(L) + "\n"
+
+
+def aggregate_runs(eval_dirs: list[Path], out_dir: Path) -> dict:
+    """Group the evaluations, compute the tables, write them; returns {'paired': rows, 'sources': rows}."""
+    runs = [_load(Path(d)) for d in eval_dirs]
+    if not runs:
+        raise ValueError("no evaluation folders given")
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault((r["head"], r["templates"], r["overrides"]), []).append(r)
+    sources, paired = [], []
+    for key, rs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][2], kv[0][1])):
+        seeds = [r["seed"] for r in rs]
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"two evaluations of group {key} have the same seed: {[r['dir'] for r in rs]}")
+        s, p = _group_tables(key, sorted(rs, key=lambda r: r["seed"]))
+        sources += s
+        paired += p
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.Table.from_pylist(paired), out_dir / "paired.parquet")
+    pq.write_table(pa.Table.from_pylist(sources), out_dir / "sources.parquet")
+    (out_dir / "aggregate.md").write_text(_markdown(paired, sources))
+    return dict(paired=paired, sources=sources)

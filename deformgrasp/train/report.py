@@ -1,0 +1,182 @@
+"""The evaluation's tables: per-object rows -> Table 1, paired comparisons, per family; Markdown and Parquet.
+
+Owns the table layouts (their columns are checked by tests/test_train_evaluate_outputs.py):
+- results.parquet: one row per test object (evaluation.evaluate_one's figures);
+- tables/table1.parquet: category ('all' or a family), source, ranking (oracle | template), metric
+  (top50 | top5 | best | all), mean, se, n: every source's figures with the SE of the mean over objects;
+- tables/paired.parquet: category, comparison ('deformed - rigid', ...), ranking, metric, mean, se, n, z
+  (= mean / se): the paired difference per object, its mean and SE (scoring.mean_se);
+- tables/measures.parquet: category, measure, source, value: closing rate, semantic retention,
+  Chamfer to the truth, retrieval recall@K, pool sizes;
+- results.md: the same as Markdown, summary.json: the overall figures flat, for scripts.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .panels import plot_histograms, plot_panel
+from .scoring import METRICS, mean_se
+
+RANKINGS = ("oracle", "template")
+COMPARISONS = (("deformed", "rigid"), ("deformed", "rigid_scale"), ("rigid_scale", "rigid"),
+               ("deformed_random", "rigid_random"), ("deformed", "deformed_random"), ("rigid", "rigid_random"))
+NAMES = {"generated": "generated on the true shape", "deformed": "deformed (DeformNet, nearest of K)",
+         "rigid": "rigid (nearest of K)", "rigid_scale": "rigid + per-axis scale from the silhouette",
+         "deformed_random": "deformed (random one of K, the paper)", "rigid_random": "rigid (random one of K)"}
+
+
+def column(rows: list[dict], src: str, ranking: str, metric: str) -> np.ndarray:
+    key = f"{src}_all" if metric == "all" else f"{src}_{ranking}_{metric}"
+    return np.array([r.get(key, np.nan) for r in rows], np.float64)
+
+
+def _groups(rows: list[dict]) -> dict[str, list[dict]]:
+    g = {"all": rows}
+    for c in sorted({r["category"] for r in rows}):
+        g[c] = [r for r in rows if r["category"] == c]
+    return g
+
+
+def table1(rows: list[dict], sources: list[str]) -> list[dict]:
+    out = []
+    for cat, rs in _groups(rows).items():
+        for src in sources:
+            for ranking in (("oracle",) if src == "generated" else RANKINGS):
+                for metric in METRICS:
+                    if metric == "all" and ranking != "oracle":
+                        continue
+                    m, se = mean_se(column(rs, src, ranking, metric))
+                    out.append(dict(category=cat, source=src, ranking=ranking, metric=metric, mean=m, se=se, n=len(rs)))
+    return out
+
+
+def paired(rows: list[dict], sources: list[str]) -> list[dict]:
+    out = []
+    for cat, rs in _groups(rows).items():
+        for a, b in COMPARISONS:
+            if a not in sources or b not in sources:
+                continue
+            for ranking in RANKINGS:
+                for metric in METRICS:
+                    if metric == "all" and ranking != "oracle":
+                        continue
+                    m, se = mean_se(column(rs, a, ranking, metric) - column(rs, b, ranking, metric))
+                    out.append(dict(category=cat, comparison=f"{a} - {b}", ranking=ranking, metric=metric, mean=m,
+                                    se=se, n=len(rs), z=m / se if se and np.isfinite(se) and se > 0 else float("nan")))
+    return out
+
+
+def measures(rows: list[dict], sources: list[str]) -> list[dict]:
+    out = []
+    for cat, rs in _groups(rows).items():
+        def add(measure, src, value):
+            out.append(dict(category=cat, measure=measure, source=src, value=float(value)))
+        add("recall_at_k", "retrieval", np.mean([r["recall_at_k"] for r in rs]))
+        add("category_match", "retrieval", np.mean([r["category_match"] for r in rs]))
+        add("chamfer", "oracle template", np.mean([r["oracle_chamfer"] for r in rs]))
+        for src in sources:
+            add("pool", src, np.mean([r[f"{src}_pool"] for r in rs]))
+            if src == "generated":
+                continue
+            add("closed", src, np.mean([r[f"{src}_closed"] for r in rs]))
+            add("chamfer", src, np.mean([r[f"{src}_chamfer"] for r in rs]))
+            kept, cnt = sum(r[f"{src}_semantic_retained"] for r in rs), sum(r[f"{src}_semantic_counted"] for r in rs)
+            add("semantic_retention", src, kept / cnt if cnt else float("nan"))
+            add("semantic_counted", src, cnt)
+        for src in sources:
+            sim = [r.get(f"{src}_sim_first5", np.nan) for r in rs]
+            if np.isfinite(sim).any():
+                add("sim_first1", src, np.nanmean([r[f"{src}_sim_first1"] for r in rs]))
+                add("sim_first5", src, np.nanmean(sim))
+    return out
+
+
+def _f(x, fmt=".3f"):
+    return "n/a" if x is None or not np.isfinite(x) else format(x, fmt)
+
+
+def markdown(t1: list[dict], pr: list[dict], ms: list[dict], cfg, n: int, settings: dict) -> str:
+    get = {(r["category"], r["source"], r["ranking"], r["metric"]): r for r in t1}
+    L = ["# Grasp transfer by shape deformation: test split", "",
+         f"{n} test objects; library {cfg.templates_per_family or 'all'} templates per family; K = {cfg.k_retrieved()}; "
+         f"DeformNet head {cfg.head}; pools of {cfg.max_template_grasps} grasps; every figure is the mean over "
+         f"objects of fresh RFC draws ({cfg.eval_rfc_samples} per grasp) that chose nothing, ± its standard error "
+         f"(sd / sqrt(n)). oracle: ranked by {settings['rfc_samples']} other draws on the true shape (the paper); "
+         "template: ranked by the template grasp's own rfc (what a robot can do).", "",
+         "| grasps | ranking | top-50 | top-5 | best | all |", "|---|---|---|---|---|---|"]
+    for src in dict.fromkeys(r["source"] for r in t1):
+        for ranking in (("oracle",) if src == "generated" else RANKINGS):
+            cells = [get.get(("all", src, ranking, m)) for m in METRICS]
+            L.append(f"| {NAMES.get(src, src)} | {ranking} | " + " | ".join(
+                "" if c is None else f"{_f(c['mean'])} ± {_f(c['se'])}" for c in cells) + " |")
+    L += ["", "Paired differences over the same objects (mean ± SE; z = mean / SE):", "",
+          "| comparison | ranking | top-50 | top-5 | best | all |", "|---|---|---|---|---|---|"]
+    pget = {(r["category"], r["comparison"], r["ranking"], r["metric"]): r for r in pr}
+    for comp in dict.fromkeys(r["comparison"] for r in pr):
+        for ranking in RANKINGS:
+            cells = [pget.get(("all", comp, ranking, m)) for m in METRICS]
+            L.append(f"| {comp} | {ranking} | " + " | ".join(
+                "" if c is None else f"{c['mean']:+.3f} ± {_f(c['se'])} (z {_f(c['z'], '.1f')})" for c in cells) + " |")
+    L += ["", "Per family, top-5 (template ranking for transfers), mean ± SE:", ""]
+    cats = [c for c in dict.fromkeys(r["category"] for r in t1) if c != "all"]
+    srcs = list(dict.fromkeys(r["source"] for r in t1))
+    L += ["| family | n | " + " | ".join(srcs) + " | deformed - rigid |", "|" + "---|" * (len(srcs) + 3)]
+    for c in cats:
+        cells = [get.get((c, s, "oracle" if s == "generated" else "template", "top5")) for s in srcs]
+        d = pget.get((c, "deformed - rigid", "template", "top5"))
+        L.append(f"| {c} | {cells[0]['n'] if cells[0] else ''} | " + " | ".join(
+            "" if x is None else f"{_f(x['mean'])} ± {_f(x['se'])}" for x in cells) + " | "
+            + ("" if d is None else f"{d['mean']:+.3f} ± {_f(d['se'])}") + " |")
+    L += ["", "| measure | " + " | ".join(srcs) + " |", "|" + "---|" * (len(srcs) + 1)]
+    mget = {(r["category"], r["measure"], r["source"]): r["value"] for r in ms}
+    for m in ("pool", "closed", "semantic_retention", "semantic_counted", "chamfer", "sim_first1", "sim_first5"):
+        if any(("all", m, s) in mget for s in srcs):
+            L.append(f"| {m} | " + " | ".join(_f(mget.get(("all", m, s), np.nan), ".3e" if m == "chamfer" else ".3f")
+                                              for s in srcs) + " |")
+    L += ["", f"retrieval: recall@{cfg.k_retrieved()} {_f(mget[('all', 'recall_at_k', 'retrieval')])}, same category "
+          f"{_f(mget[('all', 'category_match', 'retrieval')])}; oracle template Chamfer "
+          f"{_f(mget[('all', 'chamfer', 'oracle template')], '.3e')} m^2 (the oracle uses the true shape: a diagnostic)."]
+    return "\n".join(L) + "\n"
+
+
+def _parquet(path: Path, rows: list[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.Table.from_pylist(rows), path)
+
+
+def flat_summary(t1: list[dict], pr: list[dict], n: int) -> dict:
+    s: dict = {"objects": n}
+    for r in t1:
+        if r["category"] == "all":
+            s[f"{r['source']}_{r['ranking']}_{r['metric']}"] = r["mean"]
+            s[f"{r['source']}_{r['ranking']}_{r['metric']}_se"] = r["se"]
+    for r in pr:
+        if r["category"] == "all":
+            key = r["comparison"].replace(" - ", "_minus_") + f"_{r['ranking']}_{r['metric']}"
+            s[key], s[key + "_se"] = r["mean"], r["se"]
+    return s
+
+
+def write_results(out_dir: Path, rows: list[dict], kept: list[dict], pooled: dict, cfg, settings: dict) -> dict:
+    """Write every table, the histogram and the panels under out_dir; return the flat summary."""
+    sources = ["generated", *cfg.variants]
+    t1, pr, ms = table1(rows, sources), paired(rows, sources), measures(rows, sources)
+    (out_dir / "results.md").write_text(markdown(t1, pr, ms, cfg, len(rows), settings))
+    pq.write_table(pa.Table.from_pylist(rows), out_dir / "results.parquet")
+    _parquet(out_dir / "tables" / "table1.parquet", t1)
+    _parquet(out_dir / "tables" / "paired.parquet", pr)
+    _parquet(out_dir / "tables" / "measures.parquet", ms)
+    plot_histograms(out_dir / "rfc_hist.png", pooled)
+    (out_dir / "panels").mkdir(exist_ok=True)
+    for keep in kept:
+        plot_panel(out_dir / "panels" / f"{keep['target'].object_id}.png", keep)
+    summary = flat_summary(t1, pr, len(rows))
+    summary["measures"] = {f"{r['measure']}/{r['source']}": r["value"] for r in ms if r["category"] == "all"}
+    summary["panels"] = [k["target"].object_id for k in kept]
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary

@@ -1,0 +1,158 @@
+"""`evaluate` writes the tables (Markdown and Parquet) with the protocol's columns, and the Figure 1-style panels;
+scoring never reports a figure with the draws that chose it; pools are of equal size; simulation plugs in."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+torch = pytest.importorskip("torch")
+
+SOURCES = ("generated", "deformed", "rigid", "rigid_scale", "deformed_random", "rigid_random")
+POOL = 12
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    from deformgrasp.train import evaluate, train
+    from deformgrasp.train.toy import build_toy_dataset
+
+    root = tmp_path_factory.mktemp("eval")
+    ds = build_toy_dataset(root / "ds", per_family=10, views=2, n_points=512, n_grasps=POOL + 4,
+                           families=["mug", "remote"], val=True)
+    ck = train(ds, root / "run", dict(retrieval_epochs=1, deform_epochs=1, batch_size=4, train_points=128,
+                                      eval_points=256, max_template_grasps=POOL, templates_per_family=3, threads=1),
+               log_fn=lambda s: None)
+    tried = []
+
+    def try_grasps(target, centers, axes):  # the grasp_sim stage's place; here: did the jaws close at all
+        from deformgrasp.geometry.raycast import RayCaster, contacts_along_axis
+
+        tried.append((target.object_id, len(centers)))
+        return contacts_along_axis(RayCaster(target.vertices, target.faces), centers, axes, 0.085)[0].astype(float)
+
+    s = evaluate(ck, ds, root / "eval", log_fn=lambda s: None, overrides={"panels": 2, "eval_rfc_samples": 32},
+                 try_grasps=try_grasps)
+    return root, ds, ck, s, tried
+
+
+def test_tables_hold_the_protocol_columns(evaluated):
+    root, *_ = evaluated
+    out = root / "eval"
+    t1 = pq.read_table(out / "tables" / "table1.parquet")
+    assert t1.column_names == ["category", "source", "ranking", "metric", "mean", "se", "n"]
+    rows = t1.to_pylist()
+    assert {r["source"] for r in rows} == set(SOURCES)
+    assert {r["category"] for r in rows} == {"all", "mug", "remote"}
+    assert {(r["ranking"], r["metric"]) for r in rows if r["source"] == "deformed"} == {
+        ("oracle", "top50"), ("oracle", "top5"), ("oracle", "best"), ("oracle", "all"),
+        ("template", "top50"), ("template", "top5"), ("template", "best")}
+    pr = pq.read_table(out / "tables" / "paired.parquet")
+    assert pr.column_names == ["category", "comparison", "ranking", "metric", "mean", "se", "n", "z"]
+    comps = {r["comparison"] for r in pr.to_pylist()}
+    assert {"deformed - rigid", "deformed - rigid_scale", "rigid_scale - rigid", "deformed_random - rigid_random",
+            "deformed - deformed_random"} <= comps
+    ms = pq.read_table(out / "tables" / "measures.parquet")
+    assert ms.column_names == ["category", "measure", "source", "value"]
+    assert {"closed", "semantic_retention", "chamfer", "recall_at_k", "pool", "sim_first1", "sim_first5"} <= set(
+        ms.column("measure").to_pylist())
+    per_object = pq.read_table(out / "results.parquet")
+    assert per_object.num_rows == 4
+    for src in SOURCES:
+        for col in ("oracle_top50", "oracle_top5", "oracle_best", "all", "pool", "sim_first1", "sim_first5"):
+            assert f"{src}_{col}" in per_object.column_names, (src, col)
+    for src in SOURCES[1:]:
+        for col in ("template_top5", "template_best", "samedraws_top5", "closed", "chamfer", "template_id"):
+            assert f"{src}_{col}" in per_object.column_names, (src, col)
+    md = (out / "results.md").read_text()
+    assert "| generated on the true shape | oracle |" in md and "| deformed - rigid | template |" in md
+    assert json.loads((out / "summary.json").read_text())["objects"] == 4
+
+
+def test_the_paired_se_is_the_sd_of_per_object_differences_over_root_n(evaluated):
+    root, *_ = evaluated
+    rows = pq.read_table(root / "eval" / "results.parquet").to_pylist()
+    d = np.array([r["deformed_template_top5"] - r["rigid_template_top5"] for r in rows])
+    got = next(r for r in pq.read_table(root / "eval" / "tables" / "paired.parquet").to_pylist()
+               if r["category"] == "all" and r["comparison"] == "deformed - rigid" and r["ranking"] == "template"
+               and r["metric"] == "top5")
+    assert got["mean"] == pytest.approx(d.mean()) and got["n"] == 4
+    assert got["se"] == pytest.approx(d.std(ddof=1) / 2.0)
+
+
+def test_pools_are_equal_and_rankings_differ_only_in_order(evaluated):
+    root, *_ = evaluated
+    for r in pq.read_table(root / "eval" / "results.parquet").to_pylist():
+        assert {r[f"{s}_pool"] for s in SOURCES} == {POOL}
+        for s in SOURCES[1:]:
+            # the whole pool's mean does not depend on the order; the oracle's best-first order can only help top-k
+            assert r[f"{s}_oracle_top50"] == pytest.approx(r[f"{s}_template_top50"])  # pool < 50: all of it
+            assert r[f"{s}_oracle_top50"] == pytest.approx(r[f"{s}_all"])
+
+
+def test_panels_are_drawn_for_random_test_objects_with_a_fixed_seed(evaluated):
+    from deformgrasp.train.evaluation import panel_objects
+
+    root, *_, s, _ = evaluated
+    pngs = sorted(p.stem for p in (root / "eval" / "panels").glob("*.png"))
+    assert len(pngs) == 2 and all((root / "eval" / "panels" / f"{p}.png").stat().st_size > 5000 for p in pngs)
+    tests = [r["object_id"] for r in pq.read_table(root / "eval" / "results.parquet").to_pylist()]
+    assert pngs == panel_objects(tests, 2, 0) == s["panels"]  # a function of the test ids and the seed alone
+    assert panel_objects(tests, 2, 0) == panel_objects(list(reversed(tests)), 2, 0)
+
+
+def test_simulation_plug_in_tries_the_first_five_of_each_pool(evaluated):
+    root, *_, tried = evaluated
+    assert len(tried) == 4 * len(SOURCES) and {n for _, n in tried} == {5}
+    rows = pq.read_table(root / "eval" / "results.parquet").to_pylist()
+    assert all(r["generated_sim_first1"] == 1.0 for r in rows)  # the object's own grasps close on it
+    assert all(0 <= r["rigid_sim_first5"] <= 1 for r in rows)
+
+
+def test_report_draws_are_fresh_and_common_to_every_pool():
+    from deformgrasp.geometry.raycast import RayCaster
+    from deformgrasp.sources import parametric as P
+    from deformgrasp.train.scoring import draws, score_pool
+
+    v, f, _ = P.make_shape("remote", 1)
+    v = v - (v.min(0) + v.max(0)) / 2
+    caster = RayCaster(v, f)
+    settings = dict(mu=0.5, max_width=0.085, rfc_samples=25, sigmas={})
+    centers = np.zeros((6, 3)) + [[0.0, 0.0, 0.0]]
+    centers[:, 0] = np.linspace(-0.03, 0.03, 6)
+    axes = np.tile([0.0, 0.0, 1.0], (6, 1))
+    a = score_pool(caster, "x", centers, axes, np.ones(6, bool), settings, 200)
+    assert not np.array_equal(draws("x", "select").standard_normal(8), draws("x", "report").standard_normal(8))
+    # common random numbers: a pool that differs in its last grasp only scores the first five identically
+    other = centers.copy()
+    other[5] = [0.01, 0.005, 0.0]
+    b = score_pool(caster, "x", other, axes, np.ones(6, bool), settings, 200)
+    np.testing.assert_array_equal(a["report"][:5], b["report"][:5])
+    c = score_pool(caster, "x", centers, axes, np.ones(6, bool), settings, 200)
+    np.testing.assert_array_equal(a["report"], c["report"])
+    np.testing.assert_array_equal(a["select"], c["select"])
+    assert not np.array_equal(a["report"], score_pool(caster, "y", centers, axes, np.ones(6, bool), settings, 200)["report"])
+    # a grasp whose jaws did not close scores 0 with both draw sets
+    d = score_pool(caster, "x", centers, axes, np.array([True] * 5 + [False]), settings, 200)
+    assert d["report"][5] == 0 and d["select"][5] == 0 and np.array_equal(d["report"][:5], a["report"][:5])
+
+
+def test_ranking_by_the_reported_draws_is_biased_upwards_and_the_protocol_is_not():
+    """The maximum of noisy estimates, reported with the same draws, exceeds its fresh re-score on average;
+    ranking with one set and reporting with an independent set removes the bias."""
+    from deformgrasp.train.scoring import by_score, ranked_means
+
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0.2, 0.8, (400, 100))  # 400 objects, 100 grasps of true quality p
+    same, fresh, truth = [], [], []
+    for q in p:
+        select = rng.binomial(25, q) / 25
+        report = rng.binomial(100, q) / 100
+        order = by_score(select)
+        same.append(ranked_means(select, order)["top5"])
+        fresh.append(ranked_means(report, order)["top5"])
+        truth.append(ranked_means(q, order)["top5"])
+    assert np.mean(same) > np.mean(truth) + 0.05  # the winner's curse
+    assert abs(np.mean(fresh) - np.mean(truth)) < 0.005
