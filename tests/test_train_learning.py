@@ -40,7 +40,7 @@ def test_chamfer_matches_the_dense_definition_in_value_and_gradient():
     ga, = torch.autograd.grad(ref.sum(), a)
     gb, = torch.autograd.grad(chamfer(a, b).sum(), a)
     assert torch.allclose(ga, gb)
-    assert abs(chamfer_np(a[0].detach().numpy(), b[0].numpy(), chunk=64) - float(ref[0].detach())) < 1e-12
+    assert abs(chamfer_np(a[0].detach().numpy(), b[0].numpy()) - float(ref[0].detach())) < 1e-12
 
 
 def test_shape_similarity_loss_prefers_embeddings_ordered_like_the_shapes():

@@ -52,6 +52,16 @@ def _load_objects(dataset_dir, cfg):
     return load(dataset_dir, cfg.image_size, max_views=cfg.max_views, crop=cfg.crop, crop_pad=cfg.crop_pad)
 
 
+def _shape_distances(objects, train_ids, cfg, reuse):
+    """Chamfer distances over the train split: those of checkpoint `reuse` when it computed the same ones."""
+    if reuse is not None:
+        other = torch.load(reuse, map_location="cpu", weights_only=False)
+        sd = other.get("shape_distances")
+        if sd is not None and sd["ids"] == train_ids and sd["seed"] == cfg.seed:
+            return np.asarray(sd["D"], np.float32)
+    return shape_distances(objects, train_ids, seed=cfg.seed)
+
+
 def _retrieval(objects, train_ids, cfg, sd, log_fn, reuse, dataset_dir):
     """(RetrievalNet, losses, where it came from): trained here, or taken from checkpoint `reuse`."""
     if reuse is None:
@@ -88,7 +98,7 @@ def train(dataset_dir, out_dir, config=None, log_fn=_say, retrieval=None) -> Pat
     library = template_ids(objects, cfg.templates_per_family, cfg.seed)
     dev = cfg.torch_device()
     t0 = time.perf_counter()
-    sd = shape_distances(objects, train_ids, seed=cfg.seed)
+    sd = _shape_distances(objects, train_ids, cfg, retrieval)
     retr, rlosses, retr_from = _retrieval(objects, train_ids, cfg, sd, log_fn, retrieval, dataset_dir)
     t1 = time.perf_counter()
     index = TemplateIndex.build(retr, {i: objects[i] for i in library}, dev)
@@ -107,6 +117,7 @@ def train(dataset_dir, out_dir, config=None, log_fn=_say, retrieval=None) -> Pat
     ckpt = dict(config=cfg.to_dict(), dataset_manifest_sha256=manifest_sha256(dataset_dir), dataset_dir=str(dataset_dir),
                 template_ids=library, train_ids=train_ids, library_counts=library_counts(objects, library),
                 retrieval=retr.state_dict(), deformnet=net.state_dict(), retrieval_from=retr_from,
+                shape_distances=dict(ids=train_ids, seed=cfg.seed, D=sd.tolist()),
                 retrieval_losses=rlosses, deform_history=history, camera_distance=camera_distance_mode(dataset_dir),
                 camera_distance_median=float(np.median(np.concatenate([objects[i].cameras[:, 0] for i in train_ids]))),
                 torch_version=torch.__version__, threads=torch.get_num_threads(),
@@ -186,7 +197,7 @@ def transfer(checkpoint, dataset_dir, query):
     return pa.table({k: A.to_arrow(v, t) for k, (v, t) in cols.items()})
 
 
-EVAL_OVERRIDES = ("k", "max_template_grasps", "eval_view", "eval_points", "eval_rfc_samples", "variants", "panels",
+EVAL_OVERRIDES = ("k", "max_template_grasps", "eval_view", "eval_limit", "eval_points", "eval_rfc_samples", "variants", "panels",
                   "panel_seed", "transfer_axis", "silhouette_refine", "silhouette_steps", "silhouette_scale_prior",
                   "silhouette_translate", "threads")
 

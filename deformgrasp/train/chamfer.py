@@ -8,6 +8,7 @@ of the memory and time.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from . import require_torch
 
@@ -33,15 +34,11 @@ def chamfer(a, b):
     return ab + ba
 
 
-def _min_sq(a, b, chunk: int):
-    """a (N, 3), b (M, 3) tensors -> (N,) squared distance of each a point to its nearest b point."""
-    return torch.cat([torch.cdist(a[lo:lo + chunk], b).min(1).values ** 2 for lo in range(0, len(a), chunk)])
-
-
-def chamfer_np(a, b, chunk: int = 2048) -> float:
-    """Chamfer distance of two numpy clouds (N, 3), (M, 3) as a float (same definition, no batch; float64,
-    distance matrices in blocks of `chunk` rows)."""
-    with torch.no_grad():
-        a = torch.as_tensor(np.asarray(a, np.float64))
-        b = torch.as_tensor(np.asarray(b, np.float64))
-        return float(_min_sq(a, b, chunk).mean() + _min_sq(b, a, chunk).mean())
+def chamfer_np(a, b, tree_a=None, tree_b=None) -> float:
+    """Chamfer distance of two numpy clouds (N, 3), (M, 3) as a float (same definition, no batch; float64),
+    by k-d tree nearest neighbours (exact; a dense distance matrix of 4096-point clouds took ~40x as long).
+    tree_a / tree_b : optional prebuilt scipy cKDTree of a / b."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    ta = tree_a if tree_a is not None else cKDTree(a)
+    tb = tree_b if tree_b is not None else cKDTree(b)
+    return float(np.mean(tb.query(a)[0] ** 2) + np.mean(ta.query(b)[0] ** 2))

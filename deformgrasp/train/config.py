@@ -47,7 +47,7 @@ class TrainConfig:
     modes: int = 16  # dimension of the local deformation code (a learned basis of lattice modes)
     dropout: float = 0.1
     weight_decay: float = 1e-4
-    deform_epochs: int = 40
+    deform_epochs: int = 30
     batch_size: int = 16  # paper: 16
     lr: float = 1e-3  # Adam, cosine decay ...
     lr_final: float = 5e-5  # ... to this
@@ -59,6 +59,7 @@ class TrainConfig:
     #                                 many of the target's own generated grasps (best stage rfc first)
     eval_rfc_samples: int = 100  # fresh Monte Carlo draws that score every reported figure (they choose nothing)
     eval_view: int = 0  # the render of each test object used as the query image
+    eval_limit: int = 0  # evaluate this many test objects, drawn at random (panel_seed); 0: all of them
     variants: tuple = VARIANTS  # transfers evaluated on every test object (the generated grasps always are)
     panels: int = 4  # Figure 1-style PNG panels of this many test objects, drawn at random (panel_seed)
     panel_seed: int = 0

@@ -14,9 +14,9 @@ import copy
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from . import require_torch
-from .chamfer import chamfer
 from .data import image_tensor, object_silhouettes
 from .deformnet import build_model, loss_fn, template_box, view_features
 
@@ -24,14 +24,14 @@ torch = require_torch()
 
 
 def shape_distances(objects: dict, ids: list[str], n: int = 512, seed: int = 0) -> np.ndarray:
-    """(len(ids), len(ids)) Chamfer distances (m^2, object frames) of n-point subsamples."""
+    """(len(ids), len(ids)) Chamfer distances (m^2, object frames; chamfer.chamfer's definition) of n-point
+    subsamples. One k-d tree per cloud: M[a, b] = mean squared distance of b's points to a's cloud, and
+    D = M + M^T (a dense distance matrix per pair took 30x as long at 300 shapes)."""
     rng = np.random.default_rng(seed)
-    P = torch.stack([torch.as_tensor(objects[i].points[rng.choice(len(objects[i].points), n)]) for i in ids])
-    D = torch.zeros(len(ids), len(ids))
-    with torch.no_grad():
-        for a in range(len(ids)):
-            D[a] = chamfer(P[a:a + 1].expand(len(ids), -1, -1), P)
-    return D.numpy()
+    P = [np.asarray(objects[i].points, np.float64)[rng.choice(len(objects[i].points), n)] for i in ids]
+    trees = [cKDTree(p) for p in P]
+    M = np.array([[np.mean(t.query(q)[0] ** 2) for q in P] for t in trees])
+    return (M + M.T).astype(np.float32)
 
 
 def nearest_in(D: np.ndarray, ids: list[str], pool: list[str], k: int) -> dict[str, list[str]]:

@@ -24,7 +24,7 @@ Chamfer distances to the truth of the retrieved, deformed, silhouette-scaled and
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -32,7 +32,9 @@ import numpy as np
 
 from ..core.hashing import object_seed
 from ..geometry.raycast import RayCaster
-from .chamfer import chamfer, chamfer_np
+from scipy.spatial import cKDTree
+
+from .chamfer import chamfer_np
 from .grasp_transfer import close_on_target, ffd_np, move_grasps
 from .query import Deformation, deform, neighbours, pick, query_of, silhouette_scale
 from .report import write_results
@@ -50,8 +52,9 @@ class Context:
     templates: dict
     cfg: object
     settings: dict
-    tpl_clouds: dict
+    tpl_trees: dict  # template id -> cKDTree of a 1024-point subsample (the oracle search)
     try_grasps: TryGrasps | None = None
+    tpl_parts: dict = field(default_factory=dict)  # template id -> part held by each pool grasp (cached)
 
 
 def subsample(points: np.ndarray, n: int, key: str) -> np.ndarray:
@@ -63,21 +66,13 @@ def subsample(points: np.ndarray, n: int, key: str) -> np.ndarray:
     return np.asarray(points)[np.sort(rng.choice(len(points), n, replace=False))]
 
 
-def nearest_by_chamfer(target_points: np.ndarray, ids: list, clouds: dict, n: int = 1024) -> str:
-    """The id among `ids` whose cloud (clouds[id], (m, 3)) is nearest to the target by Chamfer (n-point subsamples)."""
-    import torch
-
-    t = torch.tensor(subsample(target_points, n, "oracle-target"), dtype=torch.float32)[None]  # a copy: read-only buffers
-    best, best_d = None, float("inf")
-    with torch.no_grad():
-        for lo in range(0, len(ids), 32):
-            chunk = ids[lo:lo + 32]
-            c = torch.stack([torch.tensor(clouds[i][:n], dtype=torch.float32) for i in chunk])
-            d = chamfer(c, t.expand(len(chunk), -1, -1))
-            j = int(d.argmin())
-            if float(d[j]) < best_d:
-                best, best_d = chunk[j], float(d[j])
-    return best
+def nearest_by_chamfer(target_points: np.ndarray, ids: list, trees: dict, n: int = 1024) -> str:
+    """The id among `ids` whose cloud (trees[id]: a cKDTree of its n-point subsample) is nearest to the
+    target by Chamfer (the target's n-point subsample)."""
+    t = subsample(target_points, n, "oracle-target")
+    tt = cKDTree(t)
+    d = [chamfer_np(trees[i].data, t, trees[i], tt) for i in ids]
+    return ids[int(np.argmin(d))]
 
 
 def semantic_retention(template_part: np.ndarray, part: np.ndarray, ok: np.ndarray) -> tuple[int, int]:
@@ -130,7 +125,8 @@ def generated_figures(ctx: Context, T, caster, row: dict) -> dict:
 def transfer_figures(ctx: Context, T, caster, row: dict, src: str, S, d: Deformation) -> dict:
     """One transfer's pool on the target: moved, closed, scored; its figures go into row."""
     cfg = ctx.cfg
-    moved = move_grasps(S, cfg.max_template_grasps, d.offsets, d.box, cfg.transfer_axis)
+    moved = move_grasps(S, cfg.max_template_grasps, d.offsets, d.box, cfg.transfer_axis, ctx.tpl_parts.get(S.object_id))
+    ctx.tpl_parts[S.object_id] = moved["template_part"]
     parts = (T.face_part, T.part_names) if T.face_part is not None else None
     closed = close_on_target(caster, T.vertices, T.faces, moved, ctx.settings["max_width"], parts)
     sc = score_pool(caster, T.object_id, moved["center"], moved["axis"], closed["ok"], ctx.settings,
@@ -143,6 +139,12 @@ def transfer_figures(ctx: Context, T, caster, row: dict, src: str, S, d: Deforma
     row[f"{src}_semantic_retained"], row[f"{src}_semantic_counted"] = semantic_retention(
         moved["template_part"], closed["part"], closed["ok"])
     row[f"{src}_seconds_fit"] = float(d.info.get("seconds", 0.0))
+    # how far the deformation moved the grasps from where the template has them (0 for rigid transfers)
+    rigid = move_grasps(S, cfg.max_template_grasps, None, d.box, cfg.transfer_axis, moved["template_part"])
+    row[f"{src}_moved_mm"] = float(1000 * np.linalg.norm(moved["center"] - rigid["center"], axis=1).mean()) \
+        if len(oracle) else 0.0
+    cos = np.abs(np.einsum("ij,ij->i", moved["axis"], rigid["axis"])) if len(oracle) else np.ones(1)
+    row[f"{src}_turned_deg"] = float(np.degrees(np.arccos(np.clip(cos, 0, 1))).mean())
     _simulate(ctx, T, row, src, moved["center"], moved["axis"])
     return dict(moved=moved, closed=closed, report=sc["report"], deformation=d)
 
@@ -165,19 +167,20 @@ def evaluate_one(ctx: Context, T) -> tuple[dict, dict]:
     dev = cfg.torch_device()
     q = query_of(T, cfg.eval_view)
     knn = neighbours(ctx.models["retrieval"], ctx.index, q, cfg.k_retrieved(), dev, exclude=T.object_id)
-    oracle = nearest_by_chamfer(T.points, [t for t in sorted(ctx.templates) if t != T.object_id], ctx.tpl_clouds)
+    oracle = nearest_by_chamfer(T.points, [t for t in sorted(ctx.templates) if t != T.object_id], ctx.tpl_trees)
     row = dict(object_id=T.object_id, category=T.category, recall_at_k=float(oracle in knn),
                category_match=float(ctx.templates[knn[0]].category == T.category), oracle_template_id=oracle)
     caster = RayCaster(T.vertices, T.faces)
     keep = dict(query=q, target=T, generated=generated_figures(ctx, T, caster, row), transfers={})
     tp = subsample(T.points, cfg.eval_points, T.object_id)
+    tp_tree = cKDTree(tp)
     clouds = {oracle: subsample(ctx.templates[oracle].points, cfg.eval_points, oracle)}
     for src, (S, d) in _deformations(ctx, q, knn).items():
         keep["transfers"][src] = dict(transfer_figures(ctx, T, caster, row, src, S, d), template=S)
         cloud = clouds.setdefault(S.object_id, subsample(S.points, cfg.eval_points, S.object_id))
         moved = cloud if d.offsets is None else ffd_np(cloud, d.offsets, d.box)
-        row[f"{src}_chamfer"] = chamfer_np(moved, tp)
-    row["oracle_chamfer"] = chamfer_np(clouds[oracle], tp)
+        row[f"{src}_chamfer"] = chamfer_np(moved, tp, None, tp_tree)
+    row["oracle_chamfer"] = chamfer_np(clouds[oracle], tp, None, tp_tree)
     return row, keep
 
 
@@ -196,8 +199,10 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
     tests = sorted(i for i, o in objects.items() if o.split == "test")
     if not tests:
         raise ValueError("the dataset has no test-split objects to evaluate")
-    ctx = Context(models, index, templates, cfg, settings, {t: subsample(templates[t].points, 1024, t) for t in templates},
-                  try_grasps)
+    if cfg.eval_limit > 0:
+        tests = panel_objects(tests, cfg.eval_limit, cfg.panel_seed + 1)
+    ctx = Context(models, index, templates, cfg, settings,
+                  {t: cKDTree(subsample(templates[t].points, 1024, t)) for t in templates}, try_grasps)
     shown = set(panel_objects(tests, cfg.panels, cfg.panel_seed))
     rows, kept, pooled = [], [], {}
     for oid in tests:

@@ -79,11 +79,12 @@ def deformed_axes(template, idx, offsets, box, axis_rule: str, ca: np.ndarray, c
     return d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
 
 
-def move_grasps(template, n_max: int, offsets, box, axis_rule: str = "normal") -> dict:
+def move_grasps(template, n_max: int, offsets, box, axis_rule: str = "normal", template_part=None) -> dict:
     """The pool of template grasps (best template rfc first) moved by the deformation (offsets None: rigid).
 
     Returns dict of arrays over the pool: template_grasp_id, template_rfc, template_part, deformed_contact_a/b
-    (g, 3), center, axis (g, 3), deformed_width (g,). Reads the template only.
+    (g, 3), center, axis (g, 3), deformed_width (g,). Reads the template only. template_part : the pool's
+    parts when known already (they do not depend on the deformation), else found from the template's labels.
     """
     g = template.grasps
     idx = template_grasps(template, n_max)
@@ -92,8 +93,8 @@ def move_grasps(template, n_max: int, offsets, box, axis_rule: str = "normal") -
     if offsets is not None:
         moved = ffd_np(np.concatenate([a0, b0]), offsets, box)
         ca, cb = moved[:len(idx)], moved[len(idx):]
-    parts = contact_parts(template.vertices, template.faces, template.face_part, template.part_names, a0, b0,
-                          np.ones(len(idx), bool))
+    parts = template_part if template_part is not None else contact_parts(
+        template.vertices, template.faces, template.face_part, template.part_names, a0, b0, np.ones(len(idx), bool))
     return dict(template_grasp_id=np.asarray(g["grasp_id"])[idx], template_rfc=np.asarray(g["rfc"], np.float64)[idx],
                 template_part=parts, deformed_contact_a=ca, deformed_contact_b=cb, center=(ca + cb) / 2,
                 axis=deformed_axes(template, idx, offsets, box, axis_rule, ca, cb),
