@@ -1,0 +1,38 @@
+#!/bin/bash
+# Every training and evaluation behind docs/grasp-transfer.md, in the order they were run; resumable (a
+# step whose output exists is skipped). Wall times go to RUNS/times.tsv.
+#   bash docs/grasp-transfer-runs.sh DATASET RUNS
+# DATASET: built with docs/recipes/grasp-transfer-parametric.yaml (or -shapenet.yaml for ShapeNet).
+# One thread per run (threads=1), niced: the machine it ran on was shared.
+set -euo pipefail
+DS=${1:-param-transfer}
+R=${2:-runs}
+mkdir -p "$R/logs" "$R/eval"
+DG="nice -n 10 python -m deformgrasp.app.cli"
+
+timed() {  # timed NAME OUTPUT CMD...: run CMD unless OUTPUT exists, log it, record its wall time
+  local name=$1 output=$2; shift 2
+  [ -e "$output" ] && return 0
+  local t0; t0=$(date +%s)
+  "$@" > "$R/logs/$name.log" 2>&1
+  printf '%s\t%s\n' "$name" "$(( $(date +%s) - t0 ))" >> "$R/times.tsv"
+}
+
+run() {  # run NAME SEED [--retrieval CKPT] [--set K=V ...]: train NAME, then evaluate it (every variant)
+  local name=$1 seed=$2; shift 2
+  timed "train-$name" "$R/$name/checkpoint.pt" $DG train "$DS" "$R/$name" --set seed="$seed" --set threads=1 "$@"
+  timed "eval-$name" "$R/eval/$name/summary.json" $DG evaluate "$R/$name/checkpoint.pt" "$DS" "$R/eval/$name" \
+    --set threads=1
+}
+
+for s in 0 1 2; do
+  base="$R/modes-n16-s$s/checkpoint.pt"  # trains the retrieval embedding the seed's other runs share
+  run "modes-n16-s$s" "$s" --set templates_per_family=16
+  for n in 4 8 64; do
+    run "modes-n$n-s$s" "$s" --retrieval "$base" --set templates_per_family="$n"
+  done
+  for head in free scale; do
+    run "$head-n4-s$s" "$s" --retrieval "$base" --set templates_per_family=4 --set head="$head"
+  done
+done
+timed aggregate "$R/aggregate/aggregate.md" $DG aggregate "$R"/eval/*-s? --out "$R/aggregate"
