@@ -7,8 +7,14 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from deformgrasp.train.config import load_config  # noqa: E402
-from deformgrasp.train.retrieval import (TemplateIndex, embed, lifted_structure_loss, object_views,  # noqa: E402
-                                         shape_similarity_loss, train_embedding)
+from deformgrasp.train.retrieval import (  # noqa: E402
+    TemplateIndex,
+    embed,
+    lifted_structure_loss,
+    object_views,
+    shape_similarity_loss,
+    train_embedding,
+)
 
 
 @pytest.fixture(scope="module")

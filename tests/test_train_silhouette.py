@@ -28,8 +28,8 @@ def test_refine_recovers_per_axis_scale_of_a_box(scale, az):
     import trimesh
 
     from deformgrasp.train.ffd import lattice_box
-    from deformgrasp.train.silhouette import refine
     from deformgrasp.train.grasp_transfer import ffd_np
+    from deformgrasp.train.silhouette import refine
 
     extent = np.array([0.2, 0.06, 0.04])
     tpl = trimesh.creation.box(extent)
@@ -46,8 +46,8 @@ def test_refine_recovers_per_axis_scale_of_a_box(scale, az):
 
 def test_compose_offsets_is_scale_after_deformation():
     from deformgrasp.train.ffd import lattice_box
-    from deformgrasp.train.silhouette import compose_offsets
     from deformgrasp.train.grasp_transfer import ffd_np
+    from deformgrasp.train.silhouette import compose_offsets
 
     rng = np.random.default_rng(0)
     p = rng.normal(size=(200, 3)) * [0.1, 0.03, 0.02]
@@ -76,8 +76,8 @@ def test_refine_leaves_offsets_alone_on_an_empty_mask():
 def test_normal_axis_rule_keeps_an_antipodal_axis_on_the_stretched_normals():
     """A slab's faces n.p = +-h stretched by S have normals S^-1 n: the 'normal' rule's axis, J^-T n."""
     from deformgrasp.train.ffd import lattice_box
-    from deformgrasp.train.silhouette import compose_offsets
     from deformgrasp.train.grasp_transfer import ffd_jacobian
+    from deformgrasp.train.silhouette import compose_offsets
 
     rng = np.random.default_rng(1)
     box = lattice_box(rng.normal(size=(50, 3)) * 0.05, 0.15)

@@ -170,7 +170,7 @@ def remote(rng: np.random.Generator):
     rb = rng.uniform(0.0025, 0.0045)
     hb = rng.uniform(0.0015, 0.0035)
     x0, x1 = -L / 2 + rng.uniform(0.25, 0.45) * L, L / 2 - 0.015
-    wmin, tmin = W * taper_w, T * taper_t
+    wmin = W * taper_w
     ys = np.linspace(-1, 1, cols) * max(wmin / 2 - rb - 0.005, 0.0) if cols > 1 else np.zeros(1)
     buttons = []
     for x in np.linspace(x0, x1, rows):

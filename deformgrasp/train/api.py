@@ -197,9 +197,9 @@ def transfer(checkpoint, dataset_dir, query):
     return pa.table({k: A.to_arrow(v, t) for k, (v, t) in cols.items()})
 
 
-EVAL_OVERRIDES = ("k", "max_template_grasps", "eval_view", "eval_limit", "eval_points", "eval_rfc_samples", "variants", "panels",
-                  "panel_seed", "transfer_axis", "silhouette_refine", "silhouette_steps", "silhouette_scale_prior",
-                  "silhouette_translate", "threads")
+EVAL_OVERRIDES = ("k", "max_template_grasps", "eval_view", "eval_limit", "eval_points", "eval_rfc_samples",
+                  "variants", "deform_scale", "panels", "panel_seed", "transfer_axis", "silhouette_refine",
+                  "silhouette_steps", "silhouette_scale_prior", "silhouette_translate", "threads")
 
 
 def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | None = None, try_grasps=None) -> dict:

@@ -61,6 +61,7 @@ class TrainConfig:
     eval_view: int = 0  # the render of each test object used as the query image
     eval_limit: int = 0  # evaluate this many test objects, drawn at random (panel_seed); 0: all of them
     variants: tuple = VARIANTS  # transfers evaluated on every test object (the generated grasps always are)
+    deform_scale: float = 1.0  # a diagnostic: DeformNet's offsets times this (0: rigid, 1: as predicted)
     panels: int = 4  # Figure 1-style PNG panels of this many test objects, drawn at random (panel_seed)
     panel_seed: int = 0
     # deformed grasps' closing axis (grasp_transfer.move_grasps): normal = the template axis carried like a surface

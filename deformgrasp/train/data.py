@@ -18,8 +18,8 @@ import pyarrow.dataset as pads
 import yaml
 from PIL import Image
 
-from ..reader import open_dataset
 from ..geometry.voxelize import unpack
+from ..reader import open_dataset
 from ..schemas.arrow import to_numpy
 
 

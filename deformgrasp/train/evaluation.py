@@ -29,18 +29,17 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..core.hashing import object_seed
 from ..geometry.raycast import RayCaster
-from scipy.spatial import cKDTree
-
 from .chamfer import chamfer_np
+from .deformnet import template_box
 from .grasp_transfer import close_on_target, ffd_np, move_grasps
 from .query import Deformation, deform, neighbours, pick, query_of, silhouette_scale
 from .report import write_results
-from .scoring import TOPS, by_score, ranked_means, score_pool
-from .deformnet import template_box
 from .retrieval import TemplateIndex
+from .scoring import by_score, ranked_means, score_pool
 
 TryGrasps = Callable[[object, np.ndarray, np.ndarray], np.ndarray]
 

@@ -23,8 +23,16 @@ import numpy as np
 
 from ..core.hashing import object_seed
 from . import require_torch
-from .data import (DEFAULT_FOV_DEG, absolute_view_features, frame_to_mask, image_tensor, mask_from_rgb,
-                   object_silhouettes, silhouette_features, view_camera_mask)
+from .data import (
+    DEFAULT_FOV_DEG,
+    absolute_view_features,
+    frame_to_mask,
+    image_tensor,
+    mask_from_rgb,
+    object_silhouettes,
+    silhouette_features,
+    view_camera_mask,
+)
 from .deformnet import predict_offsets, template_box, view_features
 from .retrieval import embed
 from .silhouette import refine
@@ -105,7 +113,7 @@ def deform(model, template, query: Query, cfg) -> Deformation:
     vox = torch.as_tensor(template.voxels, dtype=torch.float32)[None, None].to(dev)
     model.eval()
     off, _ = predict_offsets(model, x, vox, view, torch.as_tensor(box)[None].to(dev))
-    out = Deformation(template.object_id, box, off[0].cpu().numpy())
+    out = Deformation(template.object_id, box, off[0].cpu().numpy() * np.float32(cfg.deform_scale))
     if cfg.silhouette_refine and query.mask is not None:
         out = _fit_scale(template, query, cfg, out)
     return out
