@@ -43,13 +43,13 @@ def plot_histograms(path: Path, pooled: dict) -> None:
 def _cloud_axes(fig, k, title, pts, a, b, rfc, lim):
     ax = fig.add_subplot(2, 3, k, projection="3d")
     p = pts[:: max(1, len(pts) // 1500)]
-    ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=1, c="0.65")
+    ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=0.5, c="0.8", depthshade=False)
     cmap = _plt().get_cmap("RdYlGn")
     for i, (ca, cb) in enumerate(zip(a, b)):
         if np.all(np.isfinite(ca)) and np.all(np.isfinite(cb)):
             c = "tab:blue" if rfc is None else cmap(float(rfc[i]))
-            ax.plot(*np.stack([ca, cb]).T, c=c, lw=1.5)
-            ax.scatter(*np.stack([ca, cb]).T, color=c, s=6)
+            ax.plot(*np.stack([ca, cb]).T, c=c, lw=2.5)
+            ax.scatter(*np.stack([ca, cb]).T, color=c, s=16, edgecolors="k", linewidths=0.3, depthshade=False)
     ax.set_xlim(-lim, lim), ax.set_ylim(-lim, lim), ax.set_zlim(-lim, lim)
     ax.set_title(title, fontsize=8)
 
@@ -75,7 +75,7 @@ def plot_panel(path: Path, keep: dict, n: int = 15) -> None:
         pts = S.points if d.offsets is None else ffd_np(S.points[::4], d.offsets, d.box)
         _cloud_axes(fig, 3, "(c) deformed template, grasps moved", pts, mv["deformed_contact_a"][:n],
                     mv["deformed_contact_b"][:n], None, lim)
-        _cloud_axes(fig, 4, "(d) true shape, deformed grasps closed (colour: rfc)", T.points,
+        _cloud_axes(fig, 4, "(d) true shape, deformed grasps closed (rfc: red 0, green 1)", T.points,
                     main["closed"]["contact_a"][:n], main["closed"]["contact_b"][:n], main["report"][:n], lim)
     if "rigid" in tr:
         r = tr["rigid"]
