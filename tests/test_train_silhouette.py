@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -27,8 +28,8 @@ def test_refine_recovers_per_axis_scale_of_a_box(scale, az):
     import trimesh
 
     from deformgrasp.train.ffd import lattice_box
-    from deformgrasp.train.silhouette import refine
     from deformgrasp.train.grasp_transfer import ffd_np
+    from deformgrasp.train.silhouette import refine
 
     extent = np.array([0.2, 0.06, 0.04])
     tpl = trimesh.creation.box(extent)
@@ -45,8 +46,8 @@ def test_refine_recovers_per_axis_scale_of_a_box(scale, az):
 
 def test_compose_offsets_is_scale_after_deformation():
     from deformgrasp.train.ffd import lattice_box
-    from deformgrasp.train.silhouette import compose_offsets
     from deformgrasp.train.grasp_transfer import ffd_np
+    from deformgrasp.train.silhouette import compose_offsets
 
     rng = np.random.default_rng(0)
     p = rng.normal(size=(200, 3)) * [0.1, 0.03, 0.02]
@@ -75,8 +76,8 @@ def test_refine_leaves_offsets_alone_on_an_empty_mask():
 def test_normal_axis_rule_keeps_an_antipodal_axis_on_the_stretched_normals():
     """A slab's faces n.p = +-h stretched by S have normals S^-1 n: the 'normal' rule's axis, J^-T n."""
     from deformgrasp.train.ffd import lattice_box
-    from deformgrasp.train.silhouette import compose_offsets
     from deformgrasp.train.grasp_transfer import ffd_jacobian
+    from deformgrasp.train.silhouette import compose_offsets
 
     rng = np.random.default_rng(1)
     box = lattice_box(rng.normal(size=(50, 3)) * 0.05, 0.15)
@@ -103,7 +104,8 @@ def test_evaluate_with_silhouette_refinement_and_normal_axes(tmp_path):
     with pytest.raises(ValueError, match="cannot be set"):
         evaluate(ck, ds, tmp_path / "bad", log_fn=lambda s: None, overrides={"lam": 1.0})
     s = evaluate(ck, ds, tmp_path / "eval", log_fn=lambda s: None,
-                 overrides={"silhouette_refine": True, "transfer_axis": "normal"})
-    assert s["silhouette_seconds"] > 0 and s["overrides"]["silhouette_refine"] is True
-    assert 0 <= s["deformed_top50"] <= s["deformed_top5"] <= s["deformed_best"] <= 1
-    assert "silhouette refinement (on)" in (tmp_path / "eval" / "results.md").read_text()
+                 overrides={"silhouette_refine": True, "transfer_axis": "normal", "variants": ["deformed", "rigid"]})
+    assert s["overrides"]["silhouette_refine"] is True
+    assert 0 <= s["deformed_oracle_top50"] <= s["deformed_oracle_top5"] <= s["deformed_oracle_best"] <= 1
+    rows = pq.read_table(tmp_path / "eval" / "results.parquet").to_pylist()
+    assert all(r["deformed_seconds_fit"] > 0 for r in rows) and all(r["rigid_seconds_fit"] == 0 for r in rows)
