@@ -46,6 +46,8 @@ stages:
     elevation_deg: [25.0, 30.0]  # elevation range [lo, hi), degrees, inside (-90, 90)
     distance_ratio: [0.65, 0.95]  # camera distance range as a fraction of max_distance_diagonals x bbox diagonal
     max_distance_diagonals: 1.75  # maximum camera distance in bbox diagonals (3D-R2N2: 1.75 for unit-diagonal ShapeNet objects)
+    camera_distance: relative  # relative: distance_ratio x max_distance_diagonals x bbox diagonal (3D-R2N2; it carries the object's size); metric: U[distance_m) metres, independent of the object
+    distance_m: [0.55, 0.75]  # metric mode: camera distance range [lo, hi), metres
     fov_deg: 49.13434264120263  # field of view over the longer image side, degrees (3D-R2N2: 35 mm lens, 32 mm sensor)
     grid_rings: 1  # grid mode: number of elevation rings (num_views divisible by it)
     up_axis: auto  # object-frame up axis for azimuth/elevation; auto: y for ShapeNet sources, z otherwise
