@@ -274,3 +274,39 @@ def test_select_grasps_spreads_over_the_rfc_range_and_follows_the_seed():
     assert np.array_equal(idx, again) and not np.array_equal(idx, other)
     small, why = S.select_grasps(rfc[:12], ids[:12], 10, 8, np.random.default_rng(5))
     assert len(small) == 12 and list(why).count("spread") == 2
+
+
+def test_evaluate_sim_tries_a_grasp_as_the_stage_does(tmp_path):
+    """`evaluate --sim` (train/sim.py) gets a grasp as a centre, an axis and a width, finds its
+    approach the grasps stage's way and runs the stage's trial: on the stage's own grasps of an
+    object it must give the stage's outcomes, grasp for grasp."""
+    import types
+
+    import pyarrow.parquet as pq
+
+    from deformgrasp.train.sim import SimTrier
+
+    # a cone (convex: its own hull): its grasps are held, pushed out and in collision
+    mug = trimesh.creation.cone(radius=0.025, height=0.06, sections=24)
+    meshes = meshes_table("mug", mug)
+    g = run_one(grasps_stage.STAGE, {"object_id": "mug"}, tables={"meshes": meshes})
+    hull = hull_row(mug)
+    tables = {"meshes": meshes, "collision": rows_to_table(get("collision"), [hull]),
+              "grasps": rows_to_table(get("grasps"), g)}
+    (tmp_path / "collision").mkdir()
+    pq.write_table(tables["collision"].set_column(0, "object_id", __import__("pyarrow").array(["mug"])),
+                   tmp_path / "collision" / "part-0.parquet")
+    rows = run_one(S.STAGE, {"object_id": "mug"}, tables=tables, params=S.GraspSimParams(top_k=8, num_spread=8),
+                   seed=3)
+    by_id = {r["grasp_id"]: r for r in g}
+    centers = np.array([by_id[r["grasp_id"]]["center"] for r in rows])
+    axes = np.array([by_id[r["grasp_id"]]["axis"] for r in rows])
+    widths = np.array([by_id[r["grasp_id"]]["width"] for r in rows])
+    target = types.SimpleNamespace(object_id="mug", vertices=np.asarray(mug.vertices), faces=np.asarray(mug.faces))
+    trier = SimTrier(tmp_path)
+    got = trier(target, centers, axes, widths)
+    assert trier.trials == len(rows)
+    assert list(got) == [float(r["success"]) for r in rows]
+    assert 0 < got.sum() < len(got)
+    # a grasp that did not close (width NaN) is a failure, not a trial
+    assert trier(target, centers[:2], axes[:2], np.array([np.nan, np.nan])).tolist() == [0.0, 0.0]

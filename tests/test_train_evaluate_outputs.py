@@ -27,7 +27,7 @@ def evaluated(tmp_path_factory):
                log_fn=lambda s: None)
     tried = []
 
-    def try_grasps(target, centers, axes):  # the grasp_sim stage's place; here: did the jaws close at all
+    def try_grasps(target, centers, axes, widths):  # SimTrier's place (tested in test_grasp_sim); here: did the jaws close
         from deformgrasp.geometry.raycast import RayCaster, contacts_along_axis
 
         tried.append((target.object_id, len(centers)))
@@ -48,7 +48,8 @@ def test_tables_hold_the_protocol_columns(evaluated):
     assert {r["category"] for r in rows} == {"all", "mug", "remote"}
     assert {(r["ranking"], r["metric"]) for r in rows if r["source"] == "deformed"} == {
         ("oracle", "top50"), ("oracle", "top5"), ("oracle", "best"), ("oracle", "all"),
-        ("template", "top50"), ("template", "top5"), ("template", "best")}
+        ("template", "top50"), ("template", "top5"), ("template", "best"),
+        ("robot", "sim_first1"), ("robot", "sim_first5")}  # physical success in the robot's order
     pr = pq.read_table(out / "tables" / "paired.parquet")
     assert pr.column_names == ["category", "comparison", "ranking", "metric", "mean", "se", "n", "z"]
     comps = {r["comparison"] for r in pr.to_pylist()}
@@ -109,6 +110,12 @@ def test_simulation_plug_in_tries_the_first_five_of_each_pool(evaluated):
     rows = pq.read_table(root / "eval" / "results.parquet").to_pylist()
     assert all(r["generated_sim_first1"] == 1.0 for r in rows)  # the object's own grasps close on it
     assert all(0 <= r["rigid_sim_first5"] <= 1 for r in rows)
+    pr = [r for r in pq.read_table(root / "eval" / "tables" / "paired.parquet").to_pylist() if r["ranking"] == "robot"]
+    d = {(r["category"], r["comparison"], r["metric"]): r for r in pr}
+    got = d[("all", "deformed - rigid", "sim_first5")]
+    diff = [r["deformed_sim_first5"] - r["rigid_sim_first5"] for r in rows]
+    assert got["mean"] == pytest.approx(np.mean(diff)) and got["n"] == len(rows)
+    assert "Physical success in pybullet" in (root / "eval" / "results.md").read_text()
 
 
 def test_report_draws_are_fresh_and_common_to_every_pool():

@@ -75,12 +75,14 @@ def evaluate(checkpoint: Path = typer.Argument(..., help="checkpoint written by 
              out: Path = typer.Argument(Path("runs/evaluate"), help="folder for results.md, results.parquet, plots"),
              set_: Optional[List[str]] = typer.Option(None, "--set", help="KEY=VALUE (YAML value) replacing a "
                                                       "test-time setting of the checkpoint's config, e.g. "
-                                                      "--set silhouette_refine=false; repeatable")):
+                                                      "--set silhouette_refine=false; repeatable"),
+             sim: bool = typer.Option(False, "--sim", help="also try the first 1 and 5 grasps of every pool in "
+                                      "pybullet, as the grasp_sim stage does (needs the dataset's collision table)")):
     """Table 1 of the paper on the test split: generated grasps and every transfer variant, paired differences,
     per family; writes results.md, results.parquet, tables/*.parquet, rfc_hist.png and panels/*.png."""
     overrides = _settings(set_)
     try:
-        res = _call("evaluate", checkpoint, dataset, out, overrides=overrides or None)
+        res = _call("evaluate", checkpoint, dataset, out, overrides=overrides or None, sim=sim)
     except ValueError as e:
         fail(str(e))
     md = Path(out) / "results.md"

@@ -36,6 +36,7 @@ from .grasp_transfer import close_on_target, move_grasps
 from .library import library_counts, template_ids
 from .query import deform, neighbours, pick, query_of, query_of_image
 from .retrieval import RetrievalNet, TemplateIndex, object_views, train_embedding
+from .sim import SimTrier
 from .scoring import score_pool
 
 torch = require_torch()
@@ -202,9 +203,13 @@ EVAL_OVERRIDES = ("k", "max_template_grasps", "eval_view", "eval_limit", "eval_p
                   "silhouette_steps", "silhouette_scale_prior", "silhouette_translate", "threads")
 
 
-def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | None = None, try_grasps=None) -> dict:
+def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | None = None, try_grasps=None,
+             sim: bool = False) -> dict:
     """overrides : test-time settings replacing the checkpoint's (keys of EVAL_OVERRIDES), e.g.
-    {"variants": ["deformed", "rigid"]}. try_grasps : optional simulated grasp trials (evaluation.TryGrasps)."""
+    {"variants": ["deformed", "rigid"]}. try_grasps : optional simulated grasp trials (evaluation.TryGrasps);
+    sim : True tries them with the grasp_sim stage's trial (sim.SimTrier; needs the collision table)."""
+    if sim and try_grasps is None:
+        try_grasps = SimTrier(dataset_dir)
 
     models, cfg, ckpt = load_checkpoint(checkpoint, dataset_dir)
     bad = sorted(set(overrides or {}) - set(EVAL_OVERRIDES))

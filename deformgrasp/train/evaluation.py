@@ -13,9 +13,9 @@ Two rankings per transfer: `oracle` (by select-draw rfc on the true shape, as th
 `template` (by the template grasp's own rfc, what a robot can do; the first k are tried).
 `samedraws` columns rank and report with the same draws, the biased way (a diagnostic).
 
-Optional physics (`try_grasps`): a function (target ObjectData, centers (n, 3), axes (n, 3)) ->
-(n,) success in [0, 1] that tries grasps on the target in simulation (the grasp_sim stage, when it
-exists). When given, the first 1 and 5 grasps of each pool (generated: by stage rfc; transfers:
+Optional physics (`try_grasps`, `evaluate --sim`: train/sim.py): a function (target ObjectData,
+centers (n, 3), axes (n, 3), contact widths (n,), NaN where the jaws did not close) -> (n,) success
+in [0, 1] that tries grasps on the target in simulation as the grasp_sim stage does. When given, the first 1 and 5 grasps of each pool (generated: by stage rfc; transfers:
 by template rfc, the robot's order) are tried, as the `{source}_sim_first1/5` columns.
 
 Also per object: retrieval recall@K (is the library's Chamfer-nearest shape among the K), and
@@ -41,7 +41,7 @@ from .report import write_results
 from .retrieval import TemplateIndex
 from .scoring import by_score, ranked_means, score_pool
 
-TryGrasps = Callable[[object, np.ndarray, np.ndarray], np.ndarray]
+TryGrasps = Callable[[object, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass
@@ -95,12 +95,13 @@ def _figures(row: dict, src: str, report: np.ndarray, orders: dict, same: tuple 
                 row[f"{src}_samedraws_{metric}"] = value
 
 
-def _simulate(ctx: Context, T, row: dict, src: str, centers, axes) -> None:
+def _simulate(ctx: Context, T, row: dict, src: str, centers, axes, widths) -> None:
     """First 1 and 5 grasps (in pool order, already the robot's order) tried in simulation."""
     if ctx.try_grasps is None:
         row[f"{src}_sim_first1"] = row[f"{src}_sim_first5"] = float("nan")
         return
-    ok = np.asarray(ctx.try_grasps(T, np.asarray(centers)[:5], np.asarray(axes)[:5]), np.float64)
+    ok = np.asarray(ctx.try_grasps(T, np.asarray(centers)[:5], np.asarray(axes)[:5], np.asarray(widths)[:5]),
+                    np.float64)
     row[f"{src}_sim_first1"] = float(ok[:1].mean()) if len(ok) else 0.0
     row[f"{src}_sim_first5"] = float(ok.mean()) if len(ok) else 0.0
 
@@ -116,7 +117,7 @@ def generated_figures(ctx: Context, T, caster, row: dict) -> dict:
     ranks = np.arange(len(order))
     _figures(row, "generated", sc["report"], {"oracle": ranks}, (stage, ranks))
     row["generated_pool"] = len(order)
-    _simulate(ctx, T, row, "generated", centers, axes)
+    _simulate(ctx, T, row, "generated", centers, axes, np.asarray(g["width"], np.float64)[order])
     return dict(centers=centers, axes=axes, report=sc["report"], contact_a=np.asarray(g["contact_a"])[order],
                 contact_b=np.asarray(g["contact_b"])[order])
 
@@ -144,7 +145,8 @@ def transfer_figures(ctx: Context, T, caster, row: dict, src: str, S, d: Deforma
         if len(oracle) else 0.0
     cos = np.abs(np.einsum("ij,ij->i", moved["axis"], rigid["axis"])) if len(oracle) else np.ones(1)
     row[f"{src}_turned_deg"] = float(np.degrees(np.arccos(np.clip(cos, 0, 1))).mean())
-    _simulate(ctx, T, row, src, moved["center"], moved["axis"])
+    width = np.where(closed["ok"], np.asarray(closed["width"], np.float64), np.nan)
+    _simulate(ctx, T, row, src, moved["center"], moved["axis"], width)
     return dict(moved=moved, closed=closed, report=sc["report"], deformation=d)
 
 

@@ -6,6 +6,8 @@ Owns the table layouts (their columns are checked by tests/test_train_evaluate_o
   (top50 | top5 | best | all), mean, se, n: every source's figures with the SE of the mean over objects;
 - tables/paired.parquet: category, comparison ('deformed - rigid', ...), ranking, metric, mean, se, n, z
   (= mean / se): the paired difference per object, its mean and SE (scoring.mean_se);
+  with `--sim`, also ranking 'robot', metric sim_first1 | sim_first5: physical success of the first
+  grasps in the robot's order (table1 and paired alike);
 - tables/measures.parquet: category, measure, source, value: closing rate, semantic retention,
   Chamfer to the truth, retrieval recall@K, pool sizes;
 - results.md: the same as Markdown, summary.json: the overall figures flat, for scripts.
@@ -55,6 +57,50 @@ def table1(rows: list[dict], sources: list[str]) -> list[dict]:
     return out
 
 
+SIM_METRICS = ("sim_first1", "sim_first5")
+
+
+def _sim(rows: list[dict], src: str, metric: str) -> np.ndarray:
+    return np.array([r.get(f"{src}_{metric}", np.nan) for r in rows], np.float64)
+
+
+def sim_rows(rows: list[dict], sources: list[str]) -> tuple[list[dict], list[dict]]:
+    """(table1 rows, paired rows) of physical success in the robot's order (ranking 'robot'), when tried."""
+    t1, pr = [], []
+    if not any(np.isfinite(_sim(rows, s, "sim_first5")).any() for s in sources):
+        return t1, pr
+    for cat, rs in _groups(rows).items():
+        for metric in SIM_METRICS:
+            for src in sources:
+                m, se = mean_se(_sim(rs, src, metric))
+                t1.append(dict(category=cat, source=src, ranking="robot", metric=metric, mean=m, se=se, n=len(rs)))
+            for a, b in (("deformed", "rigid"), ("deformed", "rigid_scale"), ("generated", "deformed")):
+                if a in sources and b in sources:
+                    m, se = mean_se(_sim(rs, a, metric) - _sim(rs, b, metric))
+                    pr.append(dict(category=cat, comparison=f"{a} - {b}", ranking="robot", metric=metric, mean=m,
+                                   se=se, n=len(rs), z=m / se if se and np.isfinite(se) and se > 0 else float("nan")))
+    return t1, pr
+
+
+def _sim_markdown(t1: list[dict], pr: list[dict]) -> list[str]:
+    rows = [r for r in t1 if r["ranking"] == "robot" and r["category"] == "all"]
+    if not rows:
+        return []
+    L = ["", "Physical success in pybullet (the grasp_sim stage's gripper and protocol) of the first 1 and 5 grasps "
+         "in the robot's order (generated: stage rfc; transfers: template rfc), mean ± SE over objects:", "",
+         "| grasps | first 1 | first 5 |", "|---|---|---|"]
+    get = {(r["source"], r["metric"]): r for r in rows}
+    for src in dict.fromkeys(r["source"] for r in rows):
+        L.append(f"| {NAMES.get(src, src)} | " + " | ".join(
+            f"{_f(get[(src, m)]['mean'])} ± {_f(get[(src, m)]['se'])}" for m in SIM_METRICS) + " |")
+    prs = {(r["comparison"], r["metric"]): r for r in pr if r["ranking"] == "robot" and r["category"] == "all"}
+    for comp in dict.fromkeys(c for c, _ in prs):
+        L.append(f"| {comp} (paired) | " + " | ".join(
+            f"{prs[(comp, m)]['mean']:+.3f} ± {_f(prs[(comp, m)]['se'])} (z {_f(prs[(comp, m)]['z'], '.1f')})"
+            for m in SIM_METRICS) + " |")
+    return L
+
+
 def paired(rows: list[dict], sources: list[str]) -> list[dict]:
     out = []
     for cat, rs in _groups(rows).items():
@@ -100,7 +146,8 @@ def _f(x, fmt=".3f"):
     return "n/a" if x is None or not np.isfinite(x) else format(x, fmt)
 
 
-def markdown(t1: list[dict], pr: list[dict], ms: list[dict], cfg, n: int, settings: dict) -> str:
+def markdown(t1: list[dict], pr: list[dict], ms: list[dict], cfg, n: int, settings: dict,
+             sim: tuple[list, list] = ([], [])) -> str:
     get = {(r["category"], r["source"], r["ranking"], r["metric"]): r for r in t1}
     L = ["# Grasp transfer by shape deformation: test split", "",
          f"{n} test objects; library {cfg.templates_per_family or 'all'} templates per family; K = {cfg.k_retrieved()}; "
@@ -138,6 +185,7 @@ def markdown(t1: list[dict], pr: list[dict], ms: list[dict], cfg, n: int, settin
         if any(("all", m, s) in mget for s in srcs):
             L.append(f"| {m} | " + " | ".join(_f(mget.get(("all", m, s), np.nan), ".3e" if m == "chamfer" else ".3f")
                                               for s in srcs) + " |")
+    L += _sim_markdown(*sim)
     L += ["", f"retrieval: recall@{cfg.k_retrieved()} {_f(mget[('all', 'recall_at_k', 'retrieval')])}, same category "
           f"{_f(mget[('all', 'category_match', 'retrieval')])}; oracle template Chamfer "
           f"{_f(mget[('all', 'chamfer', 'oracle template')], '.3e')} m^2 (the oracle uses the true shape: a diagnostic)."]
@@ -166,7 +214,9 @@ def write_results(out_dir: Path, rows: list[dict], kept: list[dict], pooled: dic
     """Write every table, the histogram and the panels under out_dir; return the flat summary."""
     sources = ["generated", *cfg.variants]
     t1, pr, ms = table1(rows, sources), paired(rows, sources), measures(rows, sources)
-    (out_dir / "results.md").write_text(markdown(t1, pr, ms, cfg, len(rows), settings))
+    st1, spr = sim_rows(rows, sources)
+    (out_dir / "results.md").write_text(markdown(t1, pr, ms, cfg, len(rows), settings, (st1, spr)))
+    t1, pr = t1 + st1, pr + spr
     pq.write_table(pa.Table.from_pylist(rows), out_dir / "results.parquet")
     _parquet(out_dir / "tables" / "table1.parquet", t1)
     _parquet(out_dir / "tables" / "paired.parquet", pr)

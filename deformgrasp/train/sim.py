@@ -1,0 +1,73 @@
+"""Physical success of grasps on a test target: the grasp_sim stage's trial, for `evaluate --sim`.
+
+A transferred grasp is a centre and a closing axis on the true target (the jaws already closed
+on it by evaluation). To try it as the grasp_sim stage tries the target's own grasps, it needs
+what a grasps row has: an approach (the first collision-free one, found the grasps stage's way),
+a pose and a contact width; then the target's CoACD hulls (`collision` table) and its mass (the
+watertight mesh at grasp_sim's density) go to `physics.session.run_trials` with grasp_sim's
+settings, read from the dataset's manifest. So generated, deformed and rigid grasps meet the same
+gripper, protocol and object, and "held" means what it means in the `grasp_sim` table.
+"""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pyarrow.dataset as ds
+
+from ..geometry.gripper import find_approach, grasp_pose
+from ..geometry.mass import mass_properties
+from ..geometry.raycast import RayCaster
+from ..geometry.urdf import hulls_of
+from ..stages.grasp_sim import GraspSimParams
+from ..stages.grasps import GraspsParams
+from .data import stage_settings
+
+
+class SimTrier:
+    """try_grasps for evaluation: (target ObjectData, centers (n, 3), axes (n, 3), widths (n,)) ->
+    (n,) 1.0 where the grasp held through the tugs, else 0.0 (also for a grasp that did not close,
+    width NaN, which is not tried)."""
+
+    def __init__(self, dataset_dir):
+        self.dataset_dir = Path(dataset_dir)
+        self.sim = GraspSimParams(**stage_settings(dataset_dir, "grasp_sim"))
+        self.grasps = GraspsParams(**stage_settings(dataset_dir, "grasps"))
+        table = self.dataset_dir / "collision"
+        if not table.exists():
+            raise FileNotFoundError(f"{table} is missing: --sim tries grasps on the targets' CoACD hulls; "
+                                    f"run `deformgrasp stage collision --out {self.dataset_dir}` first")
+        self._collision = ds.dataset(table, format="parquet")
+        self.trials = 0
+
+    def hulls(self, object_id: str) -> list:
+        t = self._collision.to_table(filter=ds.field("object_id") == object_id,
+                                     columns=["vertices", "faces", "hull_vertex_offsets", "hull_face_offsets"])
+        if t.num_rows == 0:
+            raise KeyError(f"{object_id} has no collision row (it is an errors row of the collision stage?)")
+        return hulls_of(t.slice(0, 1).to_pylist()[0])
+
+    def __call__(self, T, centers, axes, widths) -> np.ndarray:
+        from ..physics.grippers import gripper_model
+        from ..physics.session import run_trials
+
+        centers, axes = np.asarray(centers, np.float64), np.asarray(axes, np.float64)
+        widths = np.asarray(widths, np.float64)
+        ok = np.zeros(len(centers))
+        tried = np.flatnonzero(np.isfinite(widths) & (widths > 0))
+        if len(tried) == 0:
+            return ok
+        v, f = np.asarray(T.vertices, np.float64), np.asarray(T.faces, np.int64)
+        mass = mass_properties(v, f, self.sim.density)
+        g = self.grasps
+        approach, _, _ = find_approach(RayCaster(v, f), centers[tried], axes[tried], g.gripper(), g.n_approaches,
+                                       g.collision_spacing, toward=mass.com)
+        poses = grasp_pose(centers[tried], axes[tried], approach)
+        with tempfile.TemporaryDirectory() as folder:
+            results = run_trials(self.hulls(T.object_id), mass, poses, widths[tried],
+                                 gripper_model(self.sim.gripper, self.sim.jaw()), self.sim.protocol(),
+                                 self.sim.solver(), self.sim.contact(), Path(folder), self.sim.max_hull_vertices)
+        self.trials += len(tried)
+        ok[tried] = [float(r.held) for r in results]
+        return ok
