@@ -2,7 +2,7 @@
 
 Not a benchmark on its own (run `bench_pipeline.py --faces ...` or `--workers`).
 
-Face count: a thin-walled open cup with a handle (single-sided wall and bottom, a tube
+Face count: a thin-walled open cup (tests/shapes.py) with a handle (single-sided wall and bottom, a tube
 for the handle: what ShapeNet mugs look like), tessellated to each face count, runs
 through the per-object stage chain in one process; core-seconds per stage, and what
 51,000 such models would cost.
@@ -23,39 +23,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import sys
+
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from shapes import open_cup_of_faces  # noqa: E402  (the test suite's meshes made in code)
+
 SHAPENET_MODELS = 51_000
-
-
-def open_cup(faces: int, radius: float = 0.04, height: float = 0.09, tube: float = 0.006):
-    """(vertices, faces) of an open cup with a handle with about `faces` triangles (90% wall, 10% handle)."""
-    wall_faces = 0.9 * faces
-    rings = max(2, int(round(np.sqrt(wall_faces / (2 * 2 * np.pi * radius / height)))))
-    segments = max(8, int(round(wall_faces / (2 * rings + 1))))
-    th = np.linspace(0, 2 * np.pi, segments, endpoint=False)
-    ring = np.stack([radius * np.cos(th), radius * np.sin(th)], 1)
-    z = np.linspace(0, height, rings + 1)
-    wall = np.concatenate([np.c_[ring, np.full(segments, h)] for h in z] + [[[0.0, 0.0, 0.0]]])
-    i, j = np.meshgrid(np.arange(rings), np.arange(segments), indexing="ij")
-    a, b = (i * segments + j).ravel(), (i * segments + (j + 1) % segments).ravel()
-    tri = [np.c_[a, b, b + segments], np.c_[a, b + segments, a + segments],
-           np.c_[np.full(segments, len(wall) - 1), (np.arange(segments) + 1) % segments, np.arange(segments)]]
-    around = max(6, int(round(np.sqrt(0.1 * faces / 8))))
-    along = max(4, int(round(0.1 * faces / (2 * around))))
-    u = np.linspace(-np.pi / 2, np.pi / 2, along)
-    path = np.c_[radius + 0.022 * np.cos(u), np.zeros_like(u), height / 2 + 0.027 * np.sin(u)]
-    tangent = np.gradient(path, axis=0)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    normal = np.cross(tangent, [0.0, 1.0, 0.0])
-    binormal = np.cross(tangent, normal)
-    ph = np.linspace(0, 2 * np.pi, around, endpoint=False)
-    tube_v = (path[:, None] + tube * (np.cos(ph)[None, :, None] * normal[:, None]
-                                      + np.sin(ph)[None, :, None] * binormal[:, None])).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(along - 1), np.arange(around), indexing="ij")
-    a, b = (i * around + j).ravel(), (i * around + (j + 1) % around).ravel()
-    tri += [len(wall) + np.c_[a, b, b + around], len(wall) + np.c_[a, b + around, a + around]]
-    return np.concatenate([wall, tube_v]), np.concatenate(tri)
 
 
 def face_scaling(counts, a) -> None:
@@ -70,7 +45,7 @@ def face_scaling(counts, a) -> None:
     rows = []
     try:
         for n in [200] + list(counts):  # the first one only warms up (imports, the CoACD child)
-            v, f = open_cup(n)
+            v, f = open_cup_of_faces(n)
             name = f"cup-{len(f)}.ply"  # binary PLY: a 1M-face OBJ takes longer to parse than some stages
             trimesh.Trimesh(v, f, process=False).export(root / name)
             obj = dict(object_id=f"cup-{len(f)}", category="mug", synset="", source="dir", source_path=name,

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from shapes import open_cup
 from helpers import fault_env
 from test_geometry_tables import centred, meshes_table, random_urdf
 
@@ -215,32 +216,6 @@ def test_near_convex_mesh_is_one_hull_within_the_vertex_limit():
     assert row["num_hulls"] == 1 and row["coverage"] == 1.0
     assert len(row["vertices"]) <= FAST.max_ch_vertex
     assert 0.98 < _volume_ratio(row) <= 1.0
-
-
-def open_cup(segments=64, rings=24, radius=0.04, height=0.09, tube=0.006):
-    """An open, thin-walled cup with a handle, as ShapeNet mugs are: the wall and bottom are single
-    sheets (no thickness, open at the top) and the handle a bent tube; (vertices, faces)."""
-    th = np.linspace(0, 2 * np.pi, segments, endpoint=False)
-    ring = np.stack([radius * np.cos(th), radius * np.sin(th)], 1)
-    z = np.linspace(0, height, rings + 1)
-    wall = np.concatenate([np.c_[ring, np.full(segments, h)] for h in z] + [[[0.0, 0.0, 0.0]]])
-    i, j = np.meshgrid(np.arange(rings), np.arange(segments), indexing="ij")
-    a, b = (i * segments + j).ravel(), (i * segments + (j + 1) % segments).ravel()
-    faces = [np.c_[a, b, b + segments], np.c_[a, b + segments, a + segments],
-             np.c_[np.full(segments, len(wall) - 1), (np.arange(segments) + 1) % segments, np.arange(segments)]]
-    u = np.linspace(-np.pi / 2, np.pi / 2, 24)
-    path = np.c_[radius + 0.022 * np.cos(u), np.zeros_like(u), height / 2 + 0.027 * np.sin(u)]
-    tangent = np.gradient(path, axis=0)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    normal = np.cross(tangent, [0.0, 1.0, 0.0])
-    binormal = np.cross(tangent, normal)
-    ph = np.linspace(0, 2 * np.pi, 12, endpoint=False)
-    tube_v = (path[:, None] + tube * (np.cos(ph)[None, :, None] * normal[:, None]
-                                      + np.sin(ph)[None, :, None] * binormal[:, None])).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(len(u) - 1), np.arange(12), indexing="ij")
-    a, b = (i * 12 + j).ravel(), (i * 12 + (j + 1) % 12).ravel()
-    faces += [len(wall) + np.c_[a, b, b + 12], len(wall) + np.c_[a, b + 12, a + 12]]
-    return np.concatenate([wall, tube_v]), np.concatenate(faces)
 
 
 def test_thin_walled_open_cup_decomposes_within_its_time_limit(tmp_path, caplog):
