@@ -101,3 +101,21 @@ def test_two_hundred_bundled_objects_are_volumes_under_the_default_load(tmp_path
     assert len(rows) >= 180
     for r in rows:
         assert_loads_closed(r, r["object_id"])
+
+
+def test_a_needle_face_is_collapsed_and_the_solid_stays_closed():
+    """A vertex moved to 3 micrometres from a neighbour, on the line to a third: the face of the
+    three is a needle (height ~0, short edge 30x the weld distance), the kind the flood fill's
+    decimation leaves (bundled-random-103 and -517 had one). Welding alone keeps it; the repair
+    collapses its short edge and the sphere loads closed."""
+    from deformgrasp.geometry.load_safe import load_problems, weld_and_split
+
+    s = trimesh.creation.icosphere(2, radius=0.05)
+    v, f = np.array(s.vertices), np.array(s.faces)
+    a, c, x = f[0]
+    v[c] = v[a] + 3e-6 * (v[x] - v[a]) / np.linalg.norm(v[x] - v[a])
+    assert any("thinner" in p for p in load_problems(v, f, LOAD_TOL_M))
+    v2, f2 = weld_and_split(v, f, LOAD_TOL_M)
+    assert not load_problems(v2.astype(np.float32), f2, LOAD_TOL_M)
+    assert len(f2) == len(f) - 2  # one edge collapsed: its two faces gone, nothing else
+    assert trimesh.Trimesh(v2, f2).volume == pytest.approx(s.volume, rel=0.02)

@@ -5,7 +5,8 @@ A `meshes` row is read by code we do not control, and the ordinary way to load o
 closed solid with two distinct vertices at one position (manifold3d keeps one per body where two
 bodies touch at a point) or a zero-area face then loses its closedness on load. Owns: the rule
 (`load_problems`), and the repair (`weld_and_split`): weld vertices closer than the tolerance,
-then give each fan of faces around a pinched vertex its own copy, moved into its fan.
+collapse the short edge of needle faces thinner than the tolerance, then give each fan of faces
+around a pinched vertex its own copy, moved into its fan.
 """
 from __future__ import annotations
 
@@ -43,13 +44,16 @@ def load_problems(vertices: np.ndarray, faces: np.ndarray, tol: float) -> list[s
     return out
 
 
-def _weld(v: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices closer than tol become one (the lowest index of each cluster); collapsed faces go."""
+def _weld(v: np.ndarray, f: np.ndarray, tol: float, extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices closer than tol (and the `extra` (k, 2) pairs) become one (the lowest index of each
+    cluster); collapsed faces go."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
     pairs = cKDTree(v).query_pairs(tol, output_type="ndarray")
+    if extra is not None and len(extra):
+        pairs = np.concatenate([pairs.reshape(-1, 2), np.asarray(extra, np.int64).reshape(-1, 2)])
     if len(pairs):
         g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(v), len(v)))
         _, label = connected_components(g, directed=False)
@@ -61,6 +65,19 @@ def _weld(v: np.ndarray, f: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndar
     index = np.full(len(v), -1, np.int64)
     index[used] = np.arange(len(used))
     return v[used], index[f]
+
+
+def _needle_edges(v: np.ndarray, f: np.ndarray, tol: float) -> np.ndarray:
+    """(k, 2) the shortest edge of each face thinner than tol whose shortest edge is under a
+    hundredth of its longest (a needle: collapsing that edge removes it, where a cap, thin with no
+    short edge, is left to the caller's check)."""
+    t = v[f]
+    e = np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2)  # edge k joins corners k and k+1
+    height = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1) / np.maximum(e.max(1), 1e-300)
+    k = e.argmin(axis=1)
+    needle = (height < tol) & (e.min(axis=1) < 0.01 * e.max(axis=1))
+    rows = np.flatnonzero(needle)
+    return np.stack([f[rows, k[rows]], f[rows, (k[rows] + 1) % 3]], axis=1)
 
 
 def _fans(f: np.ndarray, vertex: int, faces_of: np.ndarray) -> list[np.ndarray]:
@@ -81,12 +98,17 @@ def _fans(f: np.ndarray, vertex: int, faces_of: np.ndarray) -> list[np.ndarray]:
 
 
 def weld_and_split(vertices: np.ndarray, faces: np.ndarray, tol: float):
-    """(vertices (n', 3) float64, faces (m', 3) int64) with no two vertices within tol and every
-    pinched vertex split: after welding, a vertex whose faces form k > 1 fans (two bodies touching
+    """(vertices (n', 3) float64, faces (m', 3) int64) with no two vertices within tol, no needle
+    faces thinner than tol (their short edge collapsed) and every pinched vertex split: after welding, a vertex whose faces form k > 1 fans (two bodies touching
     at a point) gets k copies, each moved by 2 tol (at most a tenth of its shortest edge) towards
     its own fan's neighbours. Not a repair for edges shared by more than two faces (bodies touching
     along an edge): the caller checks the result and falls back to a flood fill."""
     v, f = _weld(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), tol)
+    for _ in range(3):  # collapsing a needle's short edge can leave another needle beside it
+        needles = _needle_edges(v, f, tol)
+        if not len(needles):
+            break
+        v, f = _weld(v, f, tol, needles)
     order = np.argsort(f.ravel(), kind="stable")
     vert_sorted = f.ravel()[order]
     starts = np.searchsorted(vert_sorted, np.arange(len(v) + 1))
