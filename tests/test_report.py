@@ -39,9 +39,13 @@ def _tiny_dataset(out, ferrari=False):
             s.append(dict(object_id=oid, grasp_id=i, success=ok,
                           outcome="held" if ok else ("slipped" if free else "initial_collision"),
                           selected_by="spread" if i % 2 else "top_k"))
-    for name, rows in (("grasps", g), ("grasp_sim", s)):
+    from deformgrasp.pipeline.store import part_name
+
+    for name, rows in (("grasps", g), ("grasp_sim", s)):  # split in two shards, named as finalize names them
         (out / name).mkdir(parents=True)
-        pq.write_table(pa.Table.from_pylist(rows), out / name / "part-00000-of-00001.parquet")
+        half = len(rows) // 2
+        pq.write_table(pa.Table.from_pylist(rows[:half]), out / name / part_name(0, 1, "train"))
+        pq.write_table(pa.Table.from_pylist(rows[half:]), out / name / part_name(0, 1, "test"))
     return out
 
 

@@ -30,7 +30,7 @@ _SIM_COLS = ["object_id", "grasp_id", "outcome", "success", "selected_by"]
 
 def _read(out: Path, table: str, columns: list[str]) -> pa.Table:
     folder = Path(out) / table
-    parts = sorted(folder.glob("part-*.parquet"))
+    parts = sorted(folder.glob("*.parquet"))  # the shards finalize writes ({split}-00000-of-00001.parquet)
     if not parts:
         raise FileNotFoundError(f"no finalized {table!r} table in {out} (run the {table} stage, "
                                 "then `deformgrasp finalize`)")
