@@ -356,3 +356,73 @@ def test_per_object_timeout_is_an_error_row_and_the_batch_goes_on(tmp_path):
     errs = [e for e in read_tables(out)["errors"].to_pylist() if e["stage"] == "watertight"]
     assert {e["error"] for e in errs} == {"Timeout"} and "per-object limit" in errs[0]["message"]
     assert validate(out) == []
+
+
+def _boxes(folder: Path, indices) -> None:
+    import trimesh
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for i in indices:
+        trimesh.creation.box(extents=(1 + 0.01 * i, 1, 2)).export(folder / f"box{i:02d}.obj")
+
+
+def _two_shards_and_two_new(tmp_path):
+    """A store whose `objects` are two shards (box10-29, box30-49) and a file of two new objects
+    that sort first (box00, box01); returns (store, files to merge, target bytes for two shards)."""
+    import pyarrow as pa
+
+    from deformgrasp.pipeline.store import Store, atomic_write_parquet, part_name
+
+    _boxes(tmp_path / "old", range(10, 50))
+    _boxes(tmp_path / "new", range(0, 2))
+    run(tmp_path / "ds", load_recipe(source=str(tmp_path / "old")), stages=["ingest"])
+    run(tmp_path / "extra", load_recipe(source=str(tmp_path / "new")), stages=["ingest"])
+    store = Store(tmp_path / "ds")
+    rows = read_tables(tmp_path / "ds")["objects"].sort_by("object_id")
+    for p in store.parts("objects"):
+        p.unlink()
+    files = [store.table_dir("objects") / part_name(i, 2, "train") for i in range(2)]
+    atomic_write_parquet(files[0], rows.slice(0, 20))
+    atomic_write_parquet(files[1], rows.slice(20))
+    new = pa.concat_tables([pq.read_table(p) for p in Store(tmp_path / "extra").parts("objects")])
+    files.append(tmp_path / "new.parquet")
+    pq.write_table(new, files[-1])
+    per_object = sum(f.stat().st_size for f in files) / 42
+    return store, files, per_object * 42 / 1.5, rows.num_rows + new.num_rows
+
+
+def test_a_merge_that_moves_shard_boundaries_loses_no_row(tmp_path):
+    """Two objects that sort first move both shards' ranges while the shard names stay the same:
+    the new shard 0 must not overwrite the old one while the rows it held for shard 1 are still to
+    be read (bundled-random-660 vanished from `points` that way after a --retry-failed run, and
+    validate said OK)."""
+    from deformgrasp.pipeline.merge import merge_table
+
+    store, files, target, n = _two_shards_and_two_new(tmp_path)
+    parts = merge_table(store, "objects", files, target, {}, None)
+    assert [p.name for p in parts] == ["train-00000-of-00002.parquet", "train-00001-of-00002.parquet"]
+    ids = pa_ids(parts)
+    assert ids == sorted(ids) and len(ids) == n == 42 and len(set(ids)) == 42
+    assert not (store.table_dir("objects") / ".merge-new").exists()
+
+
+def pa_ids(parts) -> list[str]:
+    return [i for p in parts for i in pq.read_table(p, columns=["object_id"]).column(0).to_pylist()]
+
+
+def test_a_merge_killed_after_its_new_shards_are_complete_is_finished_by_the_next(tmp_path):
+    from deformgrasp.pipeline import merge
+
+    store, files, target, n = _two_shards_and_two_new(tmp_path)
+    real = merge._swap_in
+    merge._swap_in = lambda *a: (_ for _ in ()).throw(KeyboardInterrupt("killed after COMPLETE"))
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            merge.merge_table(store, "objects", files, target, {}, None)
+    finally:
+        merge._swap_in = real
+    staging = store.table_dir("objects") / ".merge-new"
+    assert (staging / "COMPLETE").is_file() and len(pa_ids(store.parts("objects"))) == 40  # old shards as they were
+    merge.finish_interrupted_merge(store, "objects")
+    ids = pa_ids(store.parts("objects"))
+    assert len(ids) == len(set(ids)) == n and not staging.exists()

@@ -28,7 +28,7 @@ from ..core.version import __version__, git_revision
 from ..schemas import get as get_schema
 from .card import dataset_card
 from .job import Job
-from .merge import SINGLE, already_merged, merge_table, object_splits
+from .merge import SINGLE, already_merged, finish_interrupted_merge, merge_table, object_splits
 from .plan import StagePlan, root_plan
 from .store import Store, atomic_write_parquet, atomic_write_text, part_name
 
@@ -133,6 +133,7 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
         if not st or st["param_hash"] != p.param_hash:
             continue
         stages_state[name] = {"param_hash": p.param_hash, "version": p.version, "table": p.table, "params": p.params}
+        finish_interrupted_merge(store, p.table)
         files = store.files(p.table, p.param_hash)
         meta = {"deformgrasp.param_hash": p.param_hash, "deformgrasp.stage": name, "deformgrasp.version": __version__}
         # Only the chunks listed here are merged, so only they may be removed: a task still

@@ -5,10 +5,19 @@ with split train, validation or test: the split of each row's object in the root
 that is not about objects (errors) is one split, train. Deterministic: rows are sorted by the
 table's key, each split's sorted objects are cut into contiguous ranges of about the target
 size, and merging twice gives the same files.
+
+Crash-safe and loss-free: the new shards are written beside the table (`.merge-new/`) while the
+old ones are still read, because a new shard may have the name of an old one whose rows belong
+to the next new shard (an object added early in the order shifts every cut). Only when the
+whole new set is there (a COMPLETE marker) do they move into place, by renames; a merge killed
+before the marker leaves the old shards as they were, one killed after it is finished by the
+next merge (`finish_interrupted_merge`).
 """
 from __future__ import annotations
 
 import math
+import os
+import shutil
 from pathlib import Path
 
 import pyarrow as pa
@@ -49,30 +58,61 @@ def already_merged(parts: list[Path]) -> bool:
                for s, names in by_split.items())
 
 
+STAGING = ".merge-new"
+COMPLETE = "COMPLETE"
+
+
+def finish_interrupted_merge(store: Store, table: str) -> None:
+    """Complete a merge that wrote its whole new set (moves it into place, removes the old shards
+    it replaces), or drop one that did not (the old shards are untouched)."""
+    staging = store.table_dir(table) / STAGING
+    if not staging.is_dir():
+        return
+    if (staging / COMPLETE).is_file():
+        _swap_in(store, table, staging)
+    shutil.rmtree(staging, ignore_errors=True)
+
+
+def _swap_in(store: Store, table: str, staging: Path) -> list[Path]:
+    names = set((staging / COMPLETE).read_text().split())
+    for name in sorted(names):
+        if (staging / name).is_file():
+            os.replace(staging / name, store.table_dir(table) / name)
+    for p in store.parts(table):
+        if p.name not in names:
+            p.unlink(missing_ok=True)
+    return [store.table_dir(table) / n for n in sorted(names)]
+
+
 def merge_table(store: Store, table: str, files: list[Path], target_bytes: float, metadata: dict[str, str],
                 splits: dict[str, str] | None) -> list[Path]:
-    """Rewrite `files` as sorted shards per split (splits: object id -> split, None for one split); return them."""
+    """Rewrite `files` as sorted shards per split (splits: object id -> split, None for one split); return them.
+
+    `files` must not hold a shard of an interrupted merge: call finish_interrupted_merge first."""
     schema = get_schema(table)
     owner = _first_file_owner(store, files)
     ids = sorted(owner)
-    old_parts = store.parts(table)
+    staging = store.table_dir(table) / STAGING
+    shutil.rmtree(staging, ignore_errors=True)
     groups: dict[str, list[str]] = {}
     for oid in ids:
         groups.setdefault(splits.get(oid, SINGLE) if splits is not None else SINGLE, []).append(oid)
     per_object = sum(f.stat().st_size for f in files) / max(len(ids), 1)
-    new_parts = []
+    names = []
     for split in sorted(groups):
         group = groups[split]
         n = max(1, min(len(group), math.ceil(len(group) * per_object / target_bytes)))
         bounds = [round(i * len(group) / n) for i in range(n + 1)]
         for i in range(n):
-            path = store.table_dir(table) / part_name(i, n, split)
-            atomic_write_parquet(path, _rows(files, owner, group[bounds[i]:bounds[i + 1]], schema), metadata)
-            new_parts.append(path)
-    keep = set(new_parts)
-    for p in old_parts:
-        if p not in keep:
-            p.unlink(missing_ok=True)
+            names.append(part_name(i, n, split))
+            atomic_write_parquet(staging / names[-1], _rows(files, owner, group[bounds[i]:bounds[i + 1]], schema),
+                                 metadata)
+    staging.mkdir(parents=True, exist_ok=True)
+    tmp = staging / (COMPLETE + ".tmp")
+    tmp.write_text("\n".join(names) + "\n")
+    os.replace(tmp, staging / COMPLETE)  # from here the new set is the table: a kill is finished later
+    new_parts = _swap_in(store, table, staging)
+    shutil.rmtree(staging, ignore_errors=True)
     return new_parts
 
 

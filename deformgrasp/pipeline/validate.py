@@ -2,7 +2,8 @@
 
 Checks, from the realized manifest: every listed file exists with its sha256 and row
 count; each file reads fully and matches its table's schema; no key appears twice;
-every object_id is known to `objects`; nothing is left unmerged.
+every object_id is known to `objects`; every object has a row in each one-row-per-object table
+or an errors row (a lost row is a problem, not a smaller table); nothing is left unmerged.
 """
 from __future__ import annotations
 
@@ -31,7 +32,8 @@ def validate(out: str | Path) -> list[str]:
     object_ids: set[str] | None = None
     if "objects" in tables:
         object_ids = set()
-    for name in sorted(tables, key=lambda t: t != "objects"):
+    seen: dict[str, set[str]] = {}  # table -> its object ids
+    for name in sorted(tables, key=lambda t: (t != "objects", t == "errors")):
         desc = tables[name]
         schema = TABLES.get(name)
         if schema is None:
@@ -69,6 +71,7 @@ def validate(out: str | Path) -> list[str]:
                     break
                 keys.add(key)
             ids = set(pc.unique(t.column("object_id")).to_pylist())
+            seen.setdefault(name, set()).update(ids)
             if name == "objects" and object_ids is not None:
                 object_ids |= ids
             elif object_ids is not None:
@@ -79,8 +82,26 @@ def validate(out: str | Path) -> list[str]:
                     problems.append(f"{f['path']}: object_id {sorted(unknown)[0]!r} is not in objects ({len(unknown)} such)")
         if sum(f["rows"] for f in desc["files"]) != desc["rows"]:
             problems.append(f"{name}: manifest row count {desc['rows']} does not add up over its files")
+    problems += _missing_rows(tables, seen, object_ids)
     leftover = list((store.state / "chunks").rglob("chunk-*.parquet")) if (store.state / "chunks").is_dir() else []
     if leftover:
         problems.append(f"{len(leftover)} chunk files not merged yet (a run is in progress or was cut short; "
                         f"rerun it, or run `deformgrasp finalize --out {out}`)")
     return problems
+
+
+def _missing_rows(tables: dict, seen: dict[str, set[str]], object_ids: set[str] | None) -> list[str]:
+    """Objects with neither a row in a one-row-per-object table nor an errors row of any stage."""
+    if not object_ids:
+        return []
+    failed = seen.get("errors", set())
+    out = []
+    for name in tables:
+        schema = TABLES.get(name)
+        if name in ("objects", "errors") or schema is None or tuple(schema.key) != ("object_id",):
+            continue
+        missing = object_ids - failed - seen.get(name, set())
+        if missing:
+            out.append(f"{name}: {len(missing)} objects of `objects` have neither a row nor an errors row "
+                       f"(e.g. {sorted(missing)[0]!r}: a row lost, or the stage ran on a selection)")
+    return out
