@@ -94,9 +94,15 @@ def test_two_hundred_bundled_objects_are_volumes_under_the_default_load(tmp_path
     from deformgrasp.app.wiring import run_recipe
     from deformgrasp.pipeline.job import Selection
 
+    import subprocess
+    import sys
+
     out = tmp_path / "ds"
     run_recipe(out, load_recipe(), stages=["ingest", "watertight"], sel=Selection(shard_index=0, num_shards=5),
                workers=2)
+    # one shard of five is not the last to finish, so it leaves merging to `finalize`
+    subprocess.run([sys.executable, "-m", "deformgrasp.app.cli", "finalize", "--out", str(out)], check=True,
+                   capture_output=True)
     rows = pq.read_table(out / "meshes", columns=["object_id", "vertices", "faces"]).to_pylist()
     assert len(rows) >= 180
     for r in rows:

@@ -1,0 +1,65 @@
+"""What the physics label is worth at other object frictions: rfc's ROC AUC for `held`, per friction.
+
+    python benchmarks/grasp_sim_friction.py [--data dataset] [--objects 150] [--frictions 1.0,0.5,0.3]
+
+On the bundled default, `grasp_sim` at ACRONYM's friction 1.0 holds 99.5% of the collision-free
+grasps, so `rfc` cannot predict the outcome (AUC 0.49). This runs the stage again on a seeded
+sample of a finished dataset's objects (its meshes, collision and grasps tables), the same grasps
+at each friction (the stage's own selection, seed 0), and prints per friction: the share held
+among collision-free grasps, the ROC AUC of rfc for held among them, and the top-1-by-rfc success.
+The first friction is the baseline of the same run. CPU seconds per object are printed too.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.dataset as ds
+
+from deformgrasp.stages import grasp_sim as S
+from deformgrasp.stages import run_one
+from deformgrasp.viz.calibration import roc_auc
+
+
+def _tables(data: Path, oid: str) -> dict:
+    return {t: ds.dataset(data / t, format="parquet").to_table(filter=ds.field("object_id") == oid)
+            for t in ("meshes", "collision", "grasps")}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", type=Path, default=Path("dataset"))
+    ap.add_argument("--objects", type=int, default=150)
+    ap.add_argument("--frictions", default="1.0,0.5,0.3")
+    a = ap.parse_args()
+    ids = sorted(set(ds.dataset(a.data / "collision", format="parquet").to_table(columns=["object_id"])
+                     .column(0).to_pylist()))
+    sample = sorted(np.random.default_rng(0).choice(ids, size=min(a.objects, len(ids)), replace=False))
+    tables = {oid: _tables(a.data, oid) for oid in sample}
+    print(f"{len(sample)} objects of {a.data}, grasp_sim's default selection (seed 0) at each friction")
+    print("friction  trials  held (collision_free)  AUC rfc (collision_free)  top-1 held  CPU s/object")
+    for mu in [float(x) for x in a.frictions.split(",")]:
+        p = S.GraspSimParams(friction=mu)
+        rfc, held, first = [], [], []
+        t0 = time.process_time()
+        for oid in sample:
+            t = tables[oid]
+            g = {k: v for k, v in zip(t["grasps"].column("grasp_id").to_pylist(),
+                                      zip(t["grasps"].column("rfc").to_pylist(),
+                                          t["grasps"].column("collision_free").to_pylist()))}
+            rows = [r for r in run_one(S.STAGE, {"object_id": oid}, tables=t, params=p, seed=0)
+                    if g[r["grasp_id"]][1]]
+            rfc += [g[r["grasp_id"]][0] for r in rows]
+            held += [bool(r["success"]) for r in rows]
+            if rows:
+                first.append(bool(max(rows, key=lambda r: g[r["grasp_id"]][0])["success"]))
+        cpu = (time.process_time() - t0) / len(sample)
+        rfc_a, held_a = np.array(rfc), np.array(held)
+        print(f"{mu:8.2f}  {len(held_a):6d}  {held_a.mean():21.1%}  {roc_auc(rfc_a, held_a):24.3f}  "
+              f"{np.mean(first):10.1%}  {cpu:12.3f}")
+
+
+if __name__ == "__main__":
+    main()
