@@ -3,8 +3,9 @@
 python docs/grasp-transfer-se.py EVAL_DIR [EVAL_DIR ...]
 Reads evaluate output folders (results.parquet) and prints, for each, the paired SE of deformed - rigid
 on top-5 with the per-object spread behind it and how far the deformation moved the grasps; then, for the
-first folder, the spread per tercile of that movement, and the same difference scored the old way (ranked
-and reported with the same 25 draws, the `samedraws` columns).
+first folder, the spread per tercile of that movement, the same difference scored the old way (ranked
+and reported with the same 25 draws, the `samedraws` columns), and how much the SE itself varies when
+only 32 test objects are drawn (the old test split's size): 20,000 subsets of 32, seed 0.
 """
 from __future__ import annotations
 
@@ -50,6 +51,15 @@ def main(dirs: list[Path]) -> None:
           f"sd {np.std(old, ddof=1):.4f}, SE {se(old):.4f}")
     print(f"this protocol (ranked by 25 draws, reported by fresh ones): mean {new.mean():+.4f}, "
           f"sd {np.std(new, ddof=1):.4f}, SE {se(new):.4f}")
+    rng = np.random.default_rng(0)
+    print("\nthe SE of 32 test objects (20,000 random subsets of this evaluation's objects), top-5:")
+    print("| ranking | SE with all objects | 5% | median | 95% | 95% / 5% |")
+    print("|---|---|---|---|---|---|")
+    for ranking in ("oracle", "template"):
+        x = np.array([r[f"deformed_{ranking}_top5"] - r[f"rigid_{ranking}_top5"] for r in rows])
+        sub = np.array([se(rng.choice(x, 32, replace=False)) for _ in range(20000)])
+        q = np.quantile(sub, [0.05, 0.5, 0.95])
+        print(f"| {ranking} | {se(x):.4f} | {q[0]:.4f} | {q[1]:.4f} | {q[2]:.4f} | {q[2] / q[0]:.1f} |")
 
 
 if __name__ == "__main__":

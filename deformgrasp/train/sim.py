@@ -25,6 +25,13 @@ from ..stages.grasps import GraspsParams
 from .data import stage_settings
 
 
+def _params(model, settings: dict):
+    """The stage's parameters as the dataset's manifest records them (the realized `params` over the
+    recipe's section); names this version no longer has (an older stage's) are left out."""
+    merged = {**settings, **(settings.get("params") or {})}
+    return model(**{k: v for k, v in merged.items() if k in model.model_fields})
+
+
 class SimTrier:
     """try_grasps for evaluation: (target ObjectData, centers (n, 3), axes (n, 3), widths (n,)) ->
     (n,) 1.0 where the grasp held through the tugs, else 0.0 (also for a grasp that did not close,
@@ -32,8 +39,8 @@ class SimTrier:
 
     def __init__(self, dataset_dir):
         self.dataset_dir = Path(dataset_dir)
-        self.sim = GraspSimParams(**stage_settings(dataset_dir, "grasp_sim"))
-        self.grasps = GraspsParams(**stage_settings(dataset_dir, "grasps"))
+        self.sim = _params(GraspSimParams, stage_settings(dataset_dir, "grasp_sim"))
+        self.grasps = _params(GraspsParams, stage_settings(dataset_dir, "grasps"))
         table = self.dataset_dir / "collision"
         if not table.exists():
             raise FileNotFoundError(f"{table} is missing: --sim tries grasps on the targets' CoACD hulls; "
