@@ -36,3 +36,8 @@ for s in 0 1 2; do
   done
 done
 timed aggregate "$R/aggregate/aggregate.md" $DG aggregate "$R"/eval/*-s? --out "$R/aggregate"
+# physical success (evaluate --sim; the dataset needs its collision table)
+for name in modes-n4-s0 modes-n16-s0; do
+  timed "sim-$name" "$R/sim/$name/summary.json" $DG evaluate "$R/$name/checkpoint.pt" "$DS" "$R/sim/$name" \
+    --set threads=1 --sim
+done

@@ -152,37 +152,9 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
         tables[p.table] = _describe(parts, p.table, p.param_hash, previous.get(p.table))
         error_files += store.error_chunks(name, p.param_hash)
 
-    # Errors of every stage in one table; rows of stages whose parameters changed are dropped.
-    current = {(n, s["param_hash"]) for n, s in stages_state.items()}
-    err_parts = store.parts("errors")
-    kept_old = []
-    if err_parts:
-        old = pads.dataset([str(p) for p in err_parts], format="parquet").to_table()
-        mask = pc.is_in(pc.binary_join_element_wise(old.column("stage"), old.column("param_hash"), "\x00"),
-                        pa.array([f"{a}\x00{b}" for a, b in current] or [""]))
-        kept_old = [old.filter(mask)]
-    pieces = kept_old + [pads.dataset(str(f), format="parquet").to_table() for f in error_files]
-    errs = pa.concat_tables(pieces) if pieces else None
-    if errs is not None and errs.num_rows:
-        errs = errs.sort_by([("stage", "ascending"), ("object_id", "ascending")])
-        # An object may have been retried: keep one row per (stage, object).
-        seen, keep = set(), []
-        for i, (s, o) in enumerate(zip(errs.column("stage").to_pylist(), errs.column("object_id").to_pylist())):
-            if (s, o) not in seen:
-                seen.add((s, o))
-                keep.append(i)
-        errs = errs.take(pa.array(keep, pa.int64()))
-        path = store.table_dir("errors") / part_name(0, 1, SINGLE)
-        atomic_write_parquet(path, errs.cast(get_schema("errors").arrow_schema), {"deformgrasp.version": __version__})
-        for p in err_parts:
-            if p != path:
-                p.unlink(missing_ok=True)
-        tables["errors"] = _describe([path], "errors", None, previous.get("errors"))
-    else:
-        for p in err_parts:
-            p.unlink(missing_ok=True)
-    for f in error_files:
-        f.unlink(missing_ok=True)
+    errors = _merge_errors(store, stages_state, error_files, previous.get("errors"))
+    if errors is not None:
+        tables["errors"] = errors
 
     manifest = {
         "deformgrasp_version": __version__,
@@ -228,3 +200,40 @@ def _describe(parts: list[Path], table: str, param_hash: str | None, previous: d
                       "sha256": file_sha256(p)})
     return {"schema_version": get_schema(table).version, "param_hash": param_hash,
             "rows": sum(f["rows"] for f in files), "files": files}
+
+
+def _merge_errors(store: Store, stages_state: dict, error_files: list[Path], previous: dict | None) -> dict | None:
+    """Merge the errors chunks into the one errors table; its manifest entry, or None when empty."""
+    described = None
+    # Errors of every stage in one table; rows of stages whose parameters changed are dropped.
+    current = {(n, s["param_hash"]) for n, s in stages_state.items()}
+    err_parts = store.parts("errors")
+    kept_old = []
+    if err_parts:
+        old = pads.dataset([str(p) for p in err_parts], format="parquet").to_table()
+        mask = pc.is_in(pc.binary_join_element_wise(old.column("stage"), old.column("param_hash"), "\x00"),
+                        pa.array([f"{a}\x00{b}" for a, b in current] or [""]))
+        kept_old = [old.filter(mask)]
+    pieces = kept_old + [pads.dataset(str(f), format="parquet").to_table() for f in error_files]
+    errs = pa.concat_tables(pieces) if pieces else None
+    if errs is not None and errs.num_rows:
+        errs = errs.sort_by([("stage", "ascending"), ("object_id", "ascending")])
+        # An object may have been retried: keep one row per (stage, object).
+        seen, keep = set(), []
+        for i, (s, o) in enumerate(zip(errs.column("stage").to_pylist(), errs.column("object_id").to_pylist())):
+            if (s, o) not in seen:
+                seen.add((s, o))
+                keep.append(i)
+        errs = errs.take(pa.array(keep, pa.int64()))
+        path = store.table_dir("errors") / part_name(0, 1, SINGLE)
+        atomic_write_parquet(path, errs.cast(get_schema("errors").arrow_schema), {"deformgrasp.version": __version__})
+        for p in err_parts:
+            if p != path:
+                p.unlink(missing_ok=True)
+        described = _describe([path], "errors", None, previous)
+    else:
+        for p in err_parts:
+            p.unlink(missing_ok=True)
+    for f in error_files:
+        f.unlink(missing_ok=True)
+    return described

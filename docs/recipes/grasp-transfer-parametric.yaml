@@ -1,6 +1,6 @@
 # The dataset of the grasp-transfer experiments (docs/grasp-transfer.md) on the parametric families.
 # deformgrasp run --config docs/recipes/grasp-transfer-parametric.yaml --out param-transfer --workers 2 \
-#     --stages ingest,watertight,voxels,points,render,grasps,parts,grasp_parts
+#     --stages ingest,watertight,voxels,points,render,grasps,parts,grasp_parts,collision  (collision: for evaluate --sim)
 name: grasp-transfer-parametric
 source: parametric:140           # 140 shapes per family (version 3 families)
 seed: 0
