@@ -34,9 +34,10 @@ def _render(longest_side: float, params: RenderParams) -> list[dict]:
 
 
 def _mask_area(row) -> int:
+    from deformgrasp.render.decode import png_bytes
     from deformgrasp.render.png import decode_png
 
-    return int((decode_png(row["mask"]) > 0).sum())
+    return int((decode_png(png_bytes(row["mask"])) > 0).sum())
 
 
 def test_metric_distance_is_the_same_for_a_small_and_a_large_object_and_the_image_shows_the_size():

@@ -33,18 +33,19 @@ def _swap_geometry(src, dst, target: str, other: str, scale: float) -> None:
     voxels, grasps and parts change; its renders (and every other object) stay as they were."""
     shutil.copytree(src, dst)
     for table in GEOMETRY_TABLES:
-        f = dst / table / "part-0000.parquet"
-        t = pq.read_table(f)
-        rows = t.to_pylist()
-        donor = next(r for r in rows if r["object_id"] == other)
-        for k, r in enumerate(rows):
-            if r["object_id"] == target:
-                new = dict(donor, object_id=target)
-                for key in ("vertices", "surface", "center", "contact_a", "contact_b", "origin"):
-                    if key in new and new[key] is not None:
-                        new[key] = (np.asarray(new[key], np.float64) * scale).tolist()
-                rows[k] = new
-        pq.write_table(pa.Table.from_pylist(rows, schema=t.schema), f)
+        files = sorted((dst / table).glob("*.parquet"))  # the split shards: target and donor may sit apart
+        donor = next(r for f in files for r in pq.read_table(f).to_pylist() if r["object_id"] == other)
+        for f in files:
+            t = pq.read_table(f)
+            rows = t.to_pylist()
+            for k, r in enumerate(rows):
+                if r["object_id"] == target:
+                    new = dict(donor, object_id=target)
+                    for key in ("vertices", "surface", "center", "contact_a", "contact_b", "origin"):
+                        if key in new and new[key] is not None:
+                            new[key] = (np.asarray(new[key], np.float64) * scale).tolist()
+                    rows[k] = new
+            pq.write_table(pa.Table.from_pylist(rows, schema=t.schema), f)
 
 
 def _recording(monkeypatch):
