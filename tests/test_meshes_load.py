@@ -59,6 +59,9 @@ def test_stress_shapes_stay_closed_when_loaded(tmp_path, name):
 def test_every_usable_fixture_stays_closed_when_loaded(tmp_path, fixtures_dir):
     from deformgrasp.core.errors import BadInput
 
+    # Refused, with their reason: a file with no mesh, and a soup of 100 loose triangles whose flood
+    # fill at the lowest resolution is closed only as stored (two vertices at one point once merged)
+    refused = {"empty.obj": "no triangle mesh", "soup.stl": "would not stay closed"}
     done = 0
     for path in sorted(fixtures_dir.iterdir()):
         if path.suffix.lower() not in (".obj", ".stl", ".ply", ".glb"):
@@ -66,7 +69,8 @@ def test_every_usable_fixture_stays_closed_when_loaded(tmp_path, fixtures_dir):
         try:
             (row,) = run_one(STAGE, dict(object_id=path.stem, category="fixture", source="dir",
                                          source_path=path.name, source_scale=1.0), source_root=fixtures_dir)
-        except BadInput:  # empty.obj and the like: an errors row, not a mesh
+        except BadInput as e:  # an errors row, not a mesh: only the expected ones
+            assert path.name in refused and refused[path.name] in str(e), f"{path.name}: {e}"
             continue
         assert_loads_closed(row, path.name)
         done += 1
