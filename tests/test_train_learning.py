@@ -26,6 +26,21 @@ def toy(tmp_path_factory):
     return load(out)
 
 
+def _steps_then_chamfer(model, batch, lam: float, steps: int = 40) -> float:
+    """Adam (lr 2e-3) on one batch for `steps` steps; the Chamfer term after, in eval mode."""
+    from deformgrasp.train.deformnet import loss_fn
+
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    for _ in range(steps):
+        loss, _ = loss_fn(model, *batch, lam)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        return float(loss_fn(model, *batch, lam)[1])
+
+
 def test_lifted_structure_loss_is_zero_for_separated_clusters_and_positive_when_mixed():
     labels = torch.tensor([0, 0, 1, 1])
     apart = torch.tensor([[0.0, 0], [0.01, 0], [10, 0], [10.01, 0]])
@@ -80,17 +95,9 @@ def test_deformnet_training_lowers_the_chamfer_loss_on_its_pairs(toy):
     batch = batcher.batch(ids[:8], np.random.default_rng(0), 256)
     torch.manual_seed(0)
     model = DeformNet()
-    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
     with torch.no_grad():
         before = float(loss_fn(model, *batch, cfg.lam)[1])
-    for _ in range(40):  # 20 steps gave a 20% drop on some toy draws: right at the bound
-        loss, _ = loss_fn(model, *batch, cfg.lam)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    model.eval()
-    with torch.no_grad():
-        after = float(loss_fn(model, *batch, cfg.lam)[1])
+    after = _steps_then_chamfer(model, batch, cfg.lam)  # 20 steps gave a 20% drop on some toy draws
     assert after < 0.8 * before
 
 
@@ -130,15 +137,8 @@ def test_each_head_starts_at_the_identity_and_learns(toy, head):
     with torch.no_grad():
         assert float(predict_offsets(model, *batch[:4])[0].abs().max()) == 0.0
         before = float(loss_fn(model, *batch, cfg.lam)[1])
-    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
-    for _ in range(40):
-        loss, _ = loss_fn(model, *batch, cfg.lam)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    model.eval()
+    assert _steps_then_chamfer(model, batch, cfg.lam) < 0.9 * before
     with torch.no_grad():
-        assert float(loss_fn(model, *batch, cfg.lam)[1]) < 0.9 * before
         off, local = predict_offsets(model, *batch[:4])
     if head == "scale":
         assert float(local.abs().max()) == 0.0
