@@ -47,6 +47,7 @@ class SimTrier:
                                     f"run `deformgrasp stage collision --out {self.dataset_dir}` first")
         self._collision = ds.dataset(table, format="parquet")
         self.trials = 0
+        self._target: tuple = (None, None)  # (object id, (caster, mass, hulls)): every pool of an object meets it
 
     def hulls(self, object_id: str) -> list:
         t = self._collision.to_table(filter=ds.field("object_id") == object_id,
@@ -54,6 +55,14 @@ class SimTrier:
         if t.num_rows == 0:
             raise KeyError(f"{object_id} has no collision row (it is an errors row of the collision stage?)")
         return hulls_of(t.slice(0, 1).to_pylist()[0])
+
+    def _target_of(self, T) -> tuple:
+        """(ray caster, mass properties, hulls) of a target, made once for all its pools."""
+        if self._target[0] != T.object_id:
+            v, f = np.asarray(T.vertices, np.float64), np.asarray(T.faces, np.int64)
+            self._target = (T.object_id, (RayCaster(v, f), mass_properties(v, f, self.sim.density),
+                                          self.hulls(T.object_id)))
+        return self._target[1]
 
     def __call__(self, T, centers, axes, widths) -> np.ndarray:
         from ..physics.grippers import gripper_model
@@ -65,14 +74,13 @@ class SimTrier:
         tried = np.flatnonzero(np.isfinite(widths) & (widths > 0))
         if len(tried) == 0:
             return ok
-        v, f = np.asarray(T.vertices, np.float64), np.asarray(T.faces, np.int64)
-        mass = mass_properties(v, f, self.sim.density)
+        caster, mass, hulls = self._target_of(T)
         g = self.grasps
-        approach, _, _ = find_approach(RayCaster(v, f), centers[tried], axes[tried], g.gripper(), g.n_approaches,
+        approach, _, _ = find_approach(caster, centers[tried], axes[tried], g.gripper(), g.n_approaches,
                                        g.collision_spacing, toward=mass.com)
         poses = grasp_pose(centers[tried], axes[tried], approach)
         with tempfile.TemporaryDirectory() as folder:
-            results = run_trials(self.hulls(T.object_id), mass, poses, widths[tried],
+            results = run_trials(hulls, mass, poses, widths[tried],
                                  gripper_model(self.sim.gripper, self.sim.jaw()), self.sim.protocol(),
                                  self.sim.solver(), self.sim.contact(), Path(folder), self.sim.max_hull_vertices)
         self.trials += len(tried)
