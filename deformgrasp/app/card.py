@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pyarrow.dataset as pads
 
+from ..pipeline.store import part_split
 from ..reader import open_dataset
 from ..schemas import TABLES
 from ..schemas.docs import table_markdown
@@ -122,7 +123,7 @@ def _recipe(m: dict) -> str:
     r, v = m["recipe"], m.get("versions", {})
     counts = Counter()
     for f in m["tables"].get("objects", {}).get("files", []):
-        counts[Path(f["path"]).name.split("-")[0]] += f["rows"]
+        counts[part_split(Path(f["path"]))] += f["rows"]
     stages = ", ".join(f"{n} v{s['version']}" for n, s in m.get("stages", {}).items())
     return "\n".join([
         "## Recipe", "",

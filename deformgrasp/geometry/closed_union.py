@@ -55,7 +55,8 @@ def as_closed(mesh):
     if len(parts) > 1 and all(p.volume() > 0 for p in parts) and bboxes_overlap(parts, tol):
         # Overlapping closed bodies are a self-intersecting solid; their union is not.
         u = manifold3d.Manifold.batch_boolean(parts, manifold3d.OpType.Add)
-        if len(u.decompose()) > 1 and bboxes_overlap(u.decompose(), tol):
+        shells = u.decompose()
+        if len(shells) > 1 and bboxes_overlap(shells, tol):
             # Bodies a hair apart survive a union as separate shells, and a ray through the
             # gap sees two faces at one place: `hair_gap_union` or the flood fill closes them.
             return None

@@ -37,10 +37,10 @@ def load_problems(vertices: np.ndarray, faces: np.ndarray, tol: float) -> list[s
     if thin:
         out.append(f"{thin} faces are thinner than {tol:g} (zero area or nearly)")
     merged = trimesh.Trimesh(v, f)  # what `trimesh.Trimesh(vertices, faces)` makes of the row
-    if not merged.is_volume:
+    problems = check_volume(merged.vertices, merged.faces)  # trimesh's is_volume checks, then manifold3d's
+    if any("manifold3d" not in p for p in problems):
         out.append("not a volume when loaded with trimesh's default processing (vertex merging)")
-    out += [f"after vertex merging: {p}" for p in check_volume(merged.vertices, merged.faces)
-            if "manifold3d" in p]
+    out += [f"after vertex merging: {p}" for p in problems if "manifold3d" in p]
     return out
 
 

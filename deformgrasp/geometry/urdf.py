@@ -33,7 +33,8 @@ def hulls_of(row: dict) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(v[vo[h]:vo[h + 1]], f[fo[h]:fo[h + 1]] - vo[h]) for h in range(len(vo) - 1)]
 
 
-def _write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+def write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """A triangle mesh as a plain OBJ file (9 significant digits, 1-based faces)."""
     lines = ["v %.9g %.9g %.9g" % tuple(p) for p in vertices]
     lines += ["f %d %d %d" % tuple(t + 1) for t in faces]  # OBJ indices start at 1
     path.write_text("\n".join(lines) + "\n")
@@ -89,11 +90,11 @@ def write_urdf(row: dict, out_dir: str | Path, name: str, mass: float | None = N
     files = []
     for h, (v, f) in enumerate(hulls):
         fn = f"{name}_hull_{h}.obj"
-        _write_obj(out / fn, v, f)
+        write_obj(out / fn, v, f)
         files.append(fn)
     if visual_mesh is not None:
         visual = [f"{name}_visual.obj"]
-        _write_obj(out / visual[0], np.asarray(visual_mesh.vertices), np.asarray(visual_mesh.faces))
+        write_obj(out / visual[0], np.asarray(visual_mesh.vertices), np.asarray(visual_mesh.faces))
     else:
         visual = files
     props = urdf_mass_properties(row, meshes_row, density, mass)

@@ -25,6 +25,7 @@ import pybullet as pb
 import trimesh
 
 from ..geometry.mass import MassProperties, rotation_to_quaternion
+from ..geometry.urdf import write_obj
 
 
 def farthest_points(points: np.ndarray, k: int) -> np.ndarray:
@@ -86,9 +87,7 @@ def hull_shape(client: int, hulls: list, folder: Path) -> int:
     files = []
     for h, (v, f) in enumerate(hulls):
         files.append(str(folder / f"hull_{h}.obj"))
-        text = ["v %.9g %.9g %.9g\n" % tuple(x) for x in v]
-        text += ["f %d %d %d\n" % tuple(t + 1) for t in f]  # OBJ indices start at 1
-        Path(files[-1]).write_text("".join(text))
+        write_obj(Path(files[-1]), v, f)
     n = len(files)
     return pb.createCollisionShapeArray(
         shapeTypes=[pb.GEOM_MESH] * n, fileNames=files, meshScales=[[1, 1, 1]] * n,

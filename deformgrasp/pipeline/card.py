@@ -11,14 +11,14 @@ from typing import Callable
 
 import yaml
 
-from .store import Store, part_split
+from .store import HUB_SPLITS, Store, part_split
 
 CardBody = Callable[[Path, dict], str]  # (output folder, realized manifest) -> Markdown
 
 
 def configs(tables: dict[str, dict]) -> list[dict]:
     """The card's `configs`: per table, its splits' shard patterns, train first."""
-    order = {"train": 0, "validation": 1, "test": 2}
+    order = {s: i for i, s in enumerate(HUB_SPLITS.values())}  # train, validation, test
     out = []
     for name, desc in tables.items():
         splits = sorted({part_split(Path(f["path"])) for f in desc["files"]} - {None}, key=lambda s: order.get(s, 9))

@@ -57,14 +57,9 @@ def roc_auc(score: np.ndarray, label: np.ndarray) -> float:
     score, label = np.asarray(score, np.float64), np.asarray(label, bool)
     if np.isnan(score).any() or label.all() or not label.any():
         return float("nan")
-    order = np.argsort(score, kind="stable")
-    ranks = np.empty(len(score))
-    s = score[order]
-    # average ranks over ties (1-based)
-    starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])
-    ends = np.r_[starts[1:], len(s)]
-    for a, b in zip(starts, ends):
-        ranks[order[a:b]] = 0.5 * (a + b - 1) + 1
+    from scipy.stats import rankdata
+
+    ranks = rankdata(score)  # 1-based, ties given their average rank
     n1, n0 = int(label.sum()), int((~label).sum())
     return float((ranks[label].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
 
