@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow.compute as pc
 import pyarrow.dataset as ds
 
 from deformgrasp.stages import grasp_sim as S
@@ -23,9 +24,11 @@ from deformgrasp.stages import run_one
 from deformgrasp.viz.calibration import roc_auc
 
 
-def _tables(data: Path, oid: str) -> dict:
-    return {t: ds.dataset(data / t, format="parquet").to_table(filter=ds.field("object_id") == oid)
-            for t in ("meshes", "collision", "grasps")}
+def _tables(data: Path, sample: list[str]) -> dict:
+    """object id -> {meshes, collision, grasps: its rows}: each table read once for the whole sample."""
+    whole = {t: ds.dataset(data / t, format="parquet").to_table(filter=ds.field("object_id").isin(sample))
+             for t in ("meshes", "collision", "grasps")}
+    return {oid: {t: w.filter(pc.field("object_id") == oid) for t, w in whole.items()} for oid in sample}
 
 
 def main() -> None:
@@ -36,8 +39,11 @@ def main() -> None:
     a = ap.parse_args()
     ids = sorted(set(ds.dataset(a.data / "collision", format="parquet").to_table(columns=["object_id"])
                      .column(0).to_pylist()))
-    sample = sorted(np.random.default_rng(0).choice(ids, size=min(a.objects, len(ids)), replace=False))
-    tables = {oid: _tables(a.data, oid) for oid in sample}
+    sample = sorted(str(i) for i in np.random.default_rng(0).choice(ids, size=min(a.objects, len(ids)), replace=False))
+    tables = _tables(a.data, sample)
+    scores = {oid: dict(zip(t["grasps"].column("grasp_id").to_pylist(),  # grasp id -> (rfc, collision_free)
+                            zip(t["grasps"].column("rfc").to_pylist(), t["grasps"].column("collision_free").to_pylist())))
+              for oid, t in tables.items()}
     print(f"{len(sample)} objects of {a.data}, grasp_sim's default selection (seed 0) at each friction")
     print("friction  trials  held (collision_free)  AUC rfc (collision_free)  top-1 held  CPU s/object")
     for mu in [float(x) for x in a.frictions.split(",")]:
@@ -45,10 +51,7 @@ def main() -> None:
         rfc, held, first = [], [], []
         t0 = time.process_time()
         for oid in sample:
-            t = tables[oid]
-            g = {k: v for k, v in zip(t["grasps"].column("grasp_id").to_pylist(),
-                                      zip(t["grasps"].column("rfc").to_pylist(),
-                                          t["grasps"].column("collision_free").to_pylist()))}
+            t, g = tables[oid], scores[oid]
             rows = [r for r in run_one(S.STAGE, {"object_id": oid}, tables=t, params=p, seed=0)
                     if g[r["grasp_id"]][1]]
             rfc += [g[r["grasp_id"]][0] for r in rows]

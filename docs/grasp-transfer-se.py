@@ -16,9 +16,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from deformgrasp.train.scoring import mean_se
+
 
 def se(d: np.ndarray) -> float:
-    return float(np.std(d, ddof=1) / np.sqrt(len(d)))
+    return mean_se(d)[1]  # the one SE formula of evaluate and aggregate
 
 
 def main(dirs: list[Path]) -> None:

@@ -18,10 +18,12 @@ import pyarrow.dataset as pads
 import yaml
 from PIL import Image
 
+from ..geometry.camera import intrinsics_from_fov
 from ..geometry.voxelize import unpack
 from ..reader import open_dataset
 from ..render.decode import png_bytes
 from ..schemas.arrow import to_numpy
+from ..stages.render import R2N2_FOV_DEG
 
 
 @dataclass
@@ -107,7 +109,12 @@ def decode_rgb(png: bytes) -> np.ndarray:
 
 
 SIL_DIM = 5
-DEFAULT_FOV_DEG = 49.13434264120263  # the render stage's default (35 mm lens, 32 mm sensor)
+DEFAULT_FOV_DEG = R2N2_FOV_DEG  # the render stage's default (35 mm lens, 32 mm sensor)
+
+
+def default_focal_px(height: int, width: int) -> float:
+    """The focal length in pixels of a view rendered with the render stage's default field of view."""
+    return float(intrinsics_from_fov(width, height, DEFAULT_FOV_DEG)[0, 0])
 
 
 def mask_from_rgb(rgb: np.ndarray, background=None, tol: int = 12) -> np.ndarray:
@@ -250,8 +257,7 @@ def _view_silhouette(r: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rgb = np.asarray(Image.open(io.BytesIO(png_bytes(r["rgb"]))).convert("RGB"))
     m = _decode_mask(png_bytes(r["mask"])) if r.get("mask") else mask_from_rgb(rgb)
     K = r.get("intrinsics")
-    f = float(np.asarray(K, np.float64).reshape(3, 3)[0, 0]) if K is not None else \
-        0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2)
+    f = float(np.asarray(K, np.float64).reshape(3, 3)[0, 0]) if K is not None else default_focal_px(*m.shape)
     return silhouette_features(m, f, r.get("distance", 0.0) or 0.0), m, rgb
 
 
@@ -281,7 +287,7 @@ def object_silhouettes(obj) -> np.ndarray:
     """(views, SIL_DIM) silhouette features of an ObjectData (measured on its RGB when the table had no mask)."""
     if obj.silhouettes is not None:
         return obj.silhouettes
-    f = 0.5 * obj.images.shape[2] / np.tan(np.radians(DEFAULT_FOV_DEG) / 2)
+    f = default_focal_px(*obj.images.shape[1:3])  # square images: the longer side is the width
     return np.stack([silhouette_features(mask_from_rgb(im), f, c[0]) for im, c in zip(obj.images, obj.cameras)])
 
 

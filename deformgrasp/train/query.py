@@ -24,8 +24,8 @@ import numpy as np
 from ..core.hashing import object_seed
 from . import require_torch
 from .data import (
-    DEFAULT_FOV_DEG,
     absolute_view_features,
+    default_focal_px,
     frame_to_mask,
     image_tensor,
     mask_from_rgb,
@@ -74,7 +74,7 @@ def query_of_image(rgb: np.ndarray, object_id: str, distance: float, size: int, 
     view, the given camera distance (m) and elevation; no K / T, so no silhouette fit."""
     m = mask_from_rgb(rgb)
     camera = np.array([distance, 0.0, np.radians(elevation_deg)], np.float32)
-    sil = silhouette_features(m, 0.5 * max(m.shape) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), distance)
+    sil = silhouette_features(m, default_focal_px(*m.shape), distance)
     return Query(object_id, frame_to_mask(rgb, m, size, crop_pad), camera, sil)
 
 

@@ -27,10 +27,11 @@ from ..geometry.voxelize import pack, voxelize
 from ..render.png import depth_to_png, encode_png
 from ..schemas import arrow as A
 from ..sources import parametric as P
+from ..stages.render import RenderParams
+from .data import DEFAULT_FOV_DEG
 
 MU, MAX_WIDTH, RFC_SAMPLES = 0.5, 0.085, 16
-DISTANCE_M = (0.55, 0.75)
-FOV_DEG = 49.13434264120263  # the render stage's default
+DISTANCE_M = RenderParams.model_fields["distance_m"].default  # the render stage's metric range
 
 
 def _write(out: Path, table: str, cols: dict[str, tuple[list, pa.DataType]]) -> None:
@@ -91,7 +92,7 @@ def build_toy_dataset(out, per_family: int = 5, seed: int = 0, views: int = 4, i
             pts, nrm, _ = sample_surface(v, f, n_points, rng)
             add("points", object_id=oid, surface=pts.astype(np.float32), normals=nrm.astype(np.float32))
             caster = RayCaster(v, f)
-            K = intrinsics_from_fov(image_size, image_size, FOV_DEG)
+            K = intrinsics_from_fov(image_size, image_size, DEFAULT_FOV_DEG)
             for view in range(views):
                 az, el = rng.uniform(0, 360), rng.uniform(15, 45)
                 dist = rng.uniform(*DISTANCE_M)
