@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .load_safe import compact
 from .solid import check_volume
 
 # Each convex body grows by this x bbox diagonal: closes gaps up to twice it.
@@ -217,11 +218,7 @@ def welded(out):
     f = np.asarray(out.tri_verts, np.int64)
     to = np.arange(len(v))
     to[np.asarray(out.merge_from_vert, np.int64)] = np.asarray(out.merge_to_vert, np.int64)
-    f = to[f]
-    used = np.unique(f)
-    index = np.full(len(v), -1, np.int64)
-    index[used] = np.arange(len(used))
-    return v[used], index[f]
+    return compact(v, to[f])
 
 
 def _unpinched(v: np.ndarray, f: np.ndarray, tol: float):

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .closed_union import welded
+from .load_safe import cluster_first
 
 # Set (to anything) in the child's environment to make it abort() before running CoACD:
 # lets tests exercise real process death without a mesh that crashes CoACD.
@@ -167,19 +168,9 @@ def rehull(points: np.ndarray):
 def _distinct(points: np.ndarray, rel: float = 1e-6) -> np.ndarray:
     """points without the ones within rel x extent of an earlier one (merged parts share corners a
     rounding apart; trimesh's hull would weld such a pair into a face that is not closed)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
     if len(points) < 2:
         return points
-    pairs = cKDTree(points).query_pairs(rel * float(np.ptp(points, axis=0).max()), output_type="ndarray")
-    if not len(pairs):
-        return points
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points),) * 2)
-    _, label = connected_components(graph, directed=False)
-    _, first = np.unique(label, return_index=True)
-    return points[np.sort(first)]
+    return points[np.unique(cluster_first(points, rel * float(np.ptp(points, axis=0).max())))]
 
 
 def limit_vertices(points: np.ndarray, max_vertices: int) -> np.ndarray:

@@ -44,27 +44,40 @@ def load_problems(vertices: np.ndarray, faces: np.ndarray, tol: float) -> list[s
     return out
 
 
-def _weld(v: np.ndarray, f: np.ndarray, tol: float, extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices closer than tol (and the `extra` (k, 2) pairs) become one (the lowest index of each
-    cluster); collapsed faces go."""
+def cluster_first(points: np.ndarray, tol: float, extra: np.ndarray | None = None) -> np.ndarray:
+    """(n,) int: for each point, the lowest index of its cluster, where points closer than tol (and
+    the `extra` (k, 2) index pairs) are joined; np.arange(n) when nothing is joined."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
-    pairs = cKDTree(v).query_pairs(tol, output_type="ndarray")
+    n = len(points)
+    pairs = cKDTree(points).query_pairs(tol, output_type="ndarray")
     if extra is not None and len(extra):
         pairs = np.concatenate([pairs.reshape(-1, 2), np.asarray(extra, np.int64).reshape(-1, 2)])
-    if len(pairs):
-        g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(v), len(v)))
-        _, label = connected_components(g, directed=False)
-        first = np.full(label.max() + 1, len(v))
-        np.minimum.at(first, label, np.arange(len(v)))
-        f = first[label][f]
-    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    if not len(pairs):
+        return np.arange(n)
+    _, label = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
+                                    directed=False)
+    first = np.full(label.max() + 1, n)
+    np.minimum.at(first, label, np.arange(n))
+    return first[label]
+
+
+def compact(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) with the vertices no face uses dropped and the faces renumbered."""
     used = np.unique(f)
     index = np.full(len(v), -1, np.int64)
     index[used] = np.arange(len(used))
     return v[used], index[f]
+
+
+def _weld(v: np.ndarray, f: np.ndarray, tol: float, extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices closer than tol (and the `extra` (k, 2) pairs) become one (the lowest index of each
+    cluster); collapsed faces go."""
+    f = cluster_first(v, tol, extra)[f]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    return compact(v, f)
 
 
 def _needle_edges(v: np.ndarray, f: np.ndarray, tol: float) -> np.ndarray:
