@@ -112,7 +112,7 @@ stages:
     coverage_tol_m: 0.001  # a sample within this distance of a hull counts as covered
     source_parts: true  # use the source's convex parts when the mesh is their union
     convex_fill: 0.98  # a mesh filling this share of its convex hull is one hull
-    merge_free_volume: 0.001  # below the cap, still merge two parts when that adds less empty volume than this share of the parts' volume
+    merge_free_volume: 0.01  # below the cap, still merge two parts when that adds less empty volume than this share of the parts' volume
     box_resolution: 24  # voxels along the longest side for the voxel-box fallback
   grasp_sim:  # physics trials of grasps in pybullet (gravity off, close, GraspGen's tugs)
     gripper: parallel_jaw  # parallel_jaw: the grasps stage's gripper (its sizes below); panda: the Franka hand of pybullet_data (0.08 m opening)

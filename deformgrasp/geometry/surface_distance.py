@@ -1,13 +1,36 @@
 """Unsigned distance from points to a triangle mesh: exact through voxel lists, or through a k-d tree of samples.
 
-Owns the two distance structures the flood fill and the fidelity figures use
-(`VoxelTriangles`, exact, for meshes with few triangles per cell; `SurfaceDistance`, lattice
-samples in a k-d tree, for dense ones), the exact point-triangle distance, and the node grid
-they share. Knows nothing of what the distances are for.
+Owns the two distance structures the flood fill uses (`VoxelTriangles`, exact, for meshes
+with few triangles per cell; `SurfaceDistance`, lattice samples in a k-d tree, for dense
+ones), the exact distance of scattered points (`mesh_distance`, libigl's AABB tree, for the
+fidelity figures), the exact point-triangle distance, and the node grid they share. Knows
+nothing of what the distances are for.
 """
 from __future__ import annotations
 
+import os
+
 import numpy as np
+
+
+def mesh_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Exact unsigned distance (n,) from points (n, 3) to the triangle mesh (vertices, faces).
+
+    libigl's `point_mesh_squared_distance` (an AABB tree over the triangles): exact, unlike
+    `SurfaceDistance`, and 4-5x cheaper than it for 20,000 points on a mesh of a few thousand
+    faces (about the same at 1M faces, where building either structure dominates). Degenerate
+    triangles count as their segment or point.
+    """
+    # A pipeline worker is one core; libigl would otherwise start a thread per core in each worker.
+    os.environ.setdefault("IGL_NUM_THREADS", "1")
+    import igl
+
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    if not len(p):
+        return np.zeros(0)
+    d2, _, _ = igl.point_mesh_squared_distance(p, np.ascontiguousarray(vertices, dtype=np.float64),
+                                               np.ascontiguousarray(faces, dtype=np.int64))
+    return np.sqrt(np.maximum(d2, 0.0))
 
 
 def sample_lattice(triangles: np.ndarray, spacing: float):

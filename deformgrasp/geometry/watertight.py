@@ -42,9 +42,9 @@ from .closed_union import as_closed, hair_gap_union
 from .inside import contains
 from .solid import MeshInputError, check_volume, clean_mesh, manifold_or_none
 from .surface_distance import (
-    SurfaceDistance,
     VoxelTriangles,
     closest_points,
+    mesh_distance,
     node_grid,
     surface_distance,
 )
@@ -308,7 +308,8 @@ def surface_fidelity(ref_vertices: np.ndarray, ref_faces: np.ndarray, vertices: 
     """Mean surface distances between a reference mesh and a solid made from it, over the reference bbox diagonal.
 
     ref_vertices, ref_faces : the original (n, 3), (m, 3); vertices, faces : the result (a volume).
-    count : area-uniform samples per direction; seed : their seed (deterministic).
+    count : area-uniform samples per direction; seed : their seed (deterministic). Each
+        sample's distance to the other surface is exact (`mesh_distance`).
     hidden_margin : a reference sample inside the result deeper than this (fraction of the
         diagonal) is internal structure the conversion drops on purpose (internal faces,
         parts inside parts).
@@ -327,8 +328,7 @@ def surface_fidelity(ref_vertices: np.ndarray, ref_faces: np.ndarray, vertices: 
     out = dict(diagonal=diag)
     for name, a, b in (("forward", ref, res), ("reverse", res, ref)):
         pts, _ = trimesh.sample.sample_surface(a, count, seed=seed)
-        spacing = max(np.sqrt(b.area / max(count, 1)), diag * 1e-3)
-        _, d, _ = SurfaceDistance(b.vertices, b.faces, spacing).closest(pts, k=3)
+        d = mesh_distance(pts, b.vertices, b.faces)
         out[name] = float(d.mean() / diag)
         if name == "forward":
             out["max_forward"] = float(d.max() / diag)

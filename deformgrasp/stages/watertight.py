@@ -117,6 +117,7 @@ def watertight(obj: ObjectInput, params: WatertightParams) -> list[dict]:
 
 # v2: closed convex parts a hair apart (the random_urdfs) are unioned (`hair_gap_union`), not flood-filled.
 # v3: every row stays closed under trimesh's default load (LOAD_TOL_M); the work is done at unit size.
-STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=3,
+# v4: the fidelity figures use exact distances (libigl), not the k-d tree's upper bounds; meshes unchanged.
+STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=4,
               doc="close every source mesh into a manifold solid (kept, unioned, or flood fill at 128^3), "
                   "size it in metres, centre it")
