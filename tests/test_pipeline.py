@@ -426,3 +426,42 @@ def test_a_merge_killed_after_its_new_shards_are_complete_is_finished_by_the_nex
     merge.finish_interrupted_merge(store, "objects")
     ids = pa_ids(store.parts("objects"))
     assert len(ids) == len(set(ids)) == n and not staging.exists()
+
+
+def test_merge_sorts_runs_of_rows_as_sort_by_does_and_chunks_skip_other_objects(tmp_path):
+    """The merge's sort (runs of rows put in order by slices) gives Table.sort_by's rows,
+    contiguous; a chunk file written with a row group per object lets a filtered read of one
+    object skip the other objects' rows (their groups' object_id ranges exclude it)."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.dataset as pads
+
+    from deformgrasp.pipeline.merge import sorted_by_key
+    from deformgrasp.pipeline.store import atomic_write_parquet
+
+    rng = np.random.default_rng(0)
+    pieces = []
+    for oid in rng.permutation(40):  # objects out of order, each one's rows in runs and a few swapped
+        n = int(rng.integers(0, 5))
+        g = list(range(n))
+        if n > 2:
+            g[0], g[1] = g[1], g[0]
+        pieces.append(pa.table({"object_id": pa.array([f"o{oid:02d}"] * n, pa.string()),
+                                "grasp_id": pa.array(g, pa.int32()),
+                                "pts": pa.array([rng.normal(size=3 * (i + 1)).tolist() for i in range(n)],
+                                                pa.list_(pa.float64()))}))
+    t = pa.concat_tables(pieces)
+    key = ("object_id", "grasp_id")
+    got = sorted_by_key(t, key)
+    assert got.equals(t.sort_by([(k, "ascending") for k in key]))
+    assert all(c.num_chunks <= 1 for c in got.columns)
+
+    path = tmp_path / "chunk.parquet"
+    atomic_write_parquet(path, t, group_rows=[p.num_rows for p in pieces])
+    meta = pq.ParquetFile(path).metadata
+    assert meta.num_row_groups == sum(p.num_rows > 0 for p in pieces)
+    for i in range(meta.num_row_groups):
+        s = meta.row_group(i).column(0).statistics
+        assert s.min == s.max  # one object per group: a filter on another object skips it
+    one = pads.dataset(str(path), format="parquet").to_table(filter=pads.field("object_id") == "o07")
+    assert one.equals(t.filter(pa.compute.equal(t["object_id"], "o07")))

@@ -14,6 +14,7 @@ import os
 import platform
 import socket
 import time
+from concurrent.futures import ThreadPoolExecutor
 from importlib import metadata as md
 from pathlib import Path
 
@@ -128,6 +129,7 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
     tables: dict[str, dict] = {}
     stages_state: dict[str, dict] = {}
     error_files: list[Path] = []
+    todo = []
     for name, p in plans.items():
         st = store.read_stage_state(name)
         if not st or st["param_hash"] != p.param_hash:
@@ -135,22 +137,33 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
         stages_state[name] = {"param_hash": p.param_hash, "version": p.version, "table": p.table, "params": p.params}
         finish_interrupted_merge(store, p.table)
         files = store.files(p.table, p.param_hash)
-        meta = {"deformgrasp.param_hash": p.param_hash, "deformgrasp.stage": name, "deformgrasp.version": __version__}
         # Only the chunks listed here are merged, so only they may be removed: a task still
         # running may add chunks meanwhile, and those wait for the next merge.
         chunk_dir = store.chunk_dir(p.table, p.param_hash)
         chunks = [c for c in files if c.parent == chunk_dir]
-        if not chunks and files and already_merged(files):
-            parts = files  # nothing new: a finished dataset is not rewritten
+        done = bool(files) and not chunks and already_merged(files)  # a finished table is not rewritten
+        if files and not done and splits is None:
+            splits = object_splits(store, root.table, root.param_hash)
+        todo.append((name, p, files, chunks, done))
+        error_files += store.error_chunks(name, p.param_hash)
+
+    def merged(name: str, p: StagePlan, files: list[Path], chunks: list[Path], done: bool) -> dict:
+        if done:
+            parts = files
         else:
-            if splits is None:
-                splits = object_splits(store, root.table, root.param_hash)
+            meta = {"deformgrasp.param_hash": p.param_hash, "deformgrasp.stage": name, "deformgrasp.version": __version__}
             by_object = get_schema(p.table).split_by_object
             parts = merge_table(store, p.table, files, target, meta, splits if by_object else None) if files else []
         for c in chunks:
             c.unlink(missing_ok=True)
-        tables[p.table] = _describe(parts, p.table, p.param_hash, previous.get(p.table))
-        error_files += store.error_chunks(name, p.param_hash)
+        return _describe(parts, p.table, p.param_hash, previous.get(p.table))
+
+    # The tables merge side by side: each touches only its own folder, and pyarrow reads and writes
+    # without the GIL, so on a node whose workers are idle by now this takes half the time or less.
+    with ThreadPoolExecutor(max_workers=max(1, min(len(todo), os.cpu_count() or 1))) as pool:
+        described = list(pool.map(lambda t: merged(*t), todo))
+    for (_, p, *_), d in zip(todo, described):
+        tables[p.table] = d
 
     errors = _merge_errors(store, stages_state, error_files, previous.get("errors"))
     if errors is not None:

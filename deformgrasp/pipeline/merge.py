@@ -20,7 +20,9 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.dataset as pads
 
 from ..schemas import get as get_schema
@@ -124,4 +126,20 @@ def _rows(files: list[Path], owner: dict[str, int], group: list[str], schema) ->
         if mine:
             pieces.append(pads.dataset(str(f), format="parquet").to_table(filter=pads.field("object_id").isin(mine)))
     t = pa.concat_tables(pieces).cast(schema.arrow_schema) if pieces else schema.arrow_schema.empty_table()
-    return t.sort_by([(k, "ascending") for k in schema.key])
+    return sorted_by_key(t, schema.key)
+
+
+def sorted_by_key(t: pa.Table, key) -> pa.Table:
+    """`t` sorted by the columns `key` (stable), as `Table.sort_by` sorts it.
+
+    Rows come in runs already in order (one object's rows, as its worker wrote them), so the runs
+    are put in order by zero-copy slices and copied once into contiguous arrays: `take` gathers
+    list columns element by element and took 3x as long on the points table. Contiguous either
+    way, so the shard's bytes do not depend on how the rows were chunked."""
+    idx = pc.sort_indices(t, sort_keys=[(k, "ascending") for k in key]).to_numpy()
+    starts = np.flatnonzero(np.r_[True, np.diff(idx) != 1])
+    if len(starts) > 4096:  # rows that arrive out of order one by one: a gather is cheaper than slices
+        return t.take(idx)
+    ends = np.r_[starts[1:], len(idx)]
+    runs = [t.slice(int(idx[a]), int(b - a)) for a, b in zip(starts, ends)]
+    return pa.concat_tables(runs).combine_chunks() if runs else t

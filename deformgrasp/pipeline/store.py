@@ -58,35 +58,67 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
-_CODEC_CACHE: dict[str, object] = {}
+_OPTIONS_CACHE: dict[str, dict] = {}
 
 
-def parquet_compression(schema: pa.Schema, codec: str = "zstd"):
-    """`codec` for every Parquet leaf column, except "none" under fields whose Arrow metadata marks
-    them precompressed (PNG bytes: zstd would cost time and save ~4%). A plain codec string when
-    nothing is marked."""
+def parquet_options(schema: pa.Schema, codec: str = "zstd") -> dict:
+    """Per-leaf writer options for `pq.write_table`: compression, use_dictionary, write_statistics.
+
+    - compression: `codec`, except "none" under fields whose Arrow metadata marks them
+      precompressed (PNG bytes: zstd would cost time and save ~4%);
+    - dictionary encoding only for scalar leaves that are not floats (ids, names, counts, flags):
+      on coordinates, face indices and PNG bytes it is built, found too large and dropped, which
+      took a third of the points table's write time and made the file 7% larger;
+    - statistics on every scalar leaf (the object_id ranges are what filtered reads skip row
+      groups by; a float column's let a reader filter on it), none for list elements, whose min
+      and max over thousands of points select nothing, nor for PNG bytes.
+    """
     marked = {f.name for f in schema if (f.metadata or {}).get(PRECOMPRESSED_KEY.encode()) == b"true"}
-    if not marked:
-        return codec
     key = schema.to_string(show_field_metadata=False) + "|" + ",".join(sorted(marked)) + "|" + codec
-    if key not in _CODEC_CACHE:
+    if key not in _OPTIONS_CACHE:
         buf = io.BytesIO()  # the leaf paths as the writer names them, from an empty file
         pq.write_table(schema.empty_table(), buf)
         leaves = pq.ParquetFile(io.BytesIO(buf.getvalue())).schema
-        _CODEC_CACHE[key] = {leaves.column(i).path: ("none" if leaves.column(i).path.split(".")[0] in marked
-                                                     else codec) for i in range(len(leaves))}
-    return _CODEC_CACHE[key]
+        compression, dictionary, statistics = {}, [], []
+        for i in range(len(leaves)):
+            leaf = leaves.column(i)
+            top = leaf.path.split(".")[0]
+            compression[leaf.path] = "none" if top in marked else codec
+            if top in marked or leaf.max_repetition_level > 0:
+                continue
+            statistics.append(leaf.path)
+            if leaf.physical_type not in ("FLOAT", "DOUBLE"):
+                dictionary.append(leaf.path)
+        _OPTIONS_CACHE[key] = dict(compression=compression if marked else codec, use_dictionary=dictionary,
+                                   write_statistics=statistics)
+    return _OPTIONS_CACHE[key]
 
 
-def atomic_write_parquet(path: Path, table: pa.Table, metadata: dict[str, str] | None = None) -> None:
+def atomic_write_parquet(path: Path, table: pa.Table, metadata: dict[str, str] | None = None,
+                         group_rows: list[int] | None = None) -> None:
+    """Write `table` to `path` (fsynced, then renamed into place).
+
+    group_rows : row counts of consecutive row groups; default groups of 2048 rows. A chunk file
+        gives each object its own group, so the merge's reads of a few objects skip the others'
+        rows by the groups' object_id statistics instead of decoding the whole file once per shard.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     if metadata:
         meta = dict(table.schema.metadata or {})
         meta.update({k.encode(): v.encode() for k, v in metadata.items()})
         table = table.replace_schema_metadata(meta)
     tmp = _tmp_name(path)
-    # Row groups of modest size keep filtered reads by object_id cheap.
-    pq.write_table(table, tmp, compression=parquet_compression(table.schema), row_group_size=2048)
+    options = parquet_options(table.schema)
+    if group_rows and sum(group_rows) == table.num_rows and table.num_rows:
+        with pq.ParquetWriter(tmp, table.schema, **options) as w:
+            start = 0
+            for n in group_rows:
+                if n:
+                    w.write_table(table.slice(start, n), row_group_size=n)
+                start += n
+    else:
+        # Row groups of modest size keep filtered reads by object_id cheap.
+        pq.write_table(table, tmp, row_group_size=2048, **options)
     with open(tmp, "rb+") as f:
         os.fsync(f.fileno())
     os.replace(tmp, path)

@@ -186,6 +186,6 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
                              rows_to_table(errors_schema.SCHEMA, err_rows), meta)
     if tables:
         atomic_write_parquet(store.chunk_dir(stage.table, task.param_hash) / name,
-                             pa.concat_tables(tables), meta)
+                             pa.concat_tables(tables), meta, group_rows=[t.num_rows for t in tables])
     result.seconds = time.perf_counter() - t0
     return result
