@@ -210,6 +210,20 @@ def test_merge_parts_takes_the_cheapest_pairs_and_respects_the_cap():
     assert convex.merge_parts(stacked + far, max_hulls=2, free_volume=0.0, near=0.1)[0].tolist() == capped[0].tolist()
 
 
+def test_a_free_merge_never_makes_a_hull_over_the_vertex_limit_but_the_cap_may():
+    # Two half-cylinders of 64 segments each: together one cylinder, so merging them costs no
+    # volume, but its hull has 256 corners, over a limit of 200 (the stage would then simplify it
+    # and cut off surface).
+    a = np.linspace(0, np.pi, 65)
+    ring = np.c_[np.cos(a), np.sin(a)]
+    top = np.c_[ring, np.ones(len(ring))]
+    half = np.vstack([np.c_[ring, np.zeros(len(ring))], top])
+    other = half * np.array([1, -1, 1])
+    assert len(convex.merge_parts([half, other], max_hulls=16, free_volume=0.01, near=0.1)) == 1
+    assert len(convex.merge_parts([half, other], max_hulls=16, free_volume=0.01, near=0.1, max_vertices=200)) == 2
+    assert len(convex.merge_parts([half, other], max_hulls=1, free_volume=0.01, near=0.1, max_vertices=200)) == 1
+
+
 def test_near_convex_mesh_is_one_hull_within_the_vertex_limit():
     ball = trimesh.creation.icosphere(subdivisions=5, radius=0.05)  # 10242 vertices on its hull
     row = run("ball", ball, FAST)[0]

@@ -199,7 +199,7 @@ def hull_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np
     return n, np.einsum("ij,ij->i", n, tri[:, 0])
 
 
-def merge_parts(parts, max_hulls: int, free_volume: float, near: float):
+def merge_parts(parts, max_hulls: int, free_volume: float, near: float, max_vertices: int | None = None):
     """Greedy merge of convex parts into fewer, the cheapest first.
 
     parts : list of (k_i, 3) point sets, each the corners of one convex part.
@@ -208,6 +208,9 @@ def merge_parts(parts, max_hulls: int, free_volume: float, near: float):
         share of the parts' total volume (two stacked boxes of one footprint cost nothing).
     near : only parts whose bounding boxes come within this distance are paired while any
         such pair is left (far pairs are never cheap); then every pair is.
+    max_vertices : a merge below the cap may not make a hull with more corners than this
+        (the stage later simplifies such a hull, which cuts off surface: two bundled objects
+        lost 0.12% coverage that way); merges the cap forces may.
     Cost of a merge: volume of the hull of both minus both volumes, i.e. the empty space the
     merged hull adds (what `collision.volume` over `mesh_volume` measures). Deterministic:
     ties go to the lowest index pair. Returns a list of (k, 3) point sets (hull vertices).
@@ -224,18 +227,28 @@ def merge_parts(parts, max_hulls: int, free_volume: float, near: float):
         h = ConvexHull(np.vstack([pts[i], pts[j]]))
         return h.volume - vol[i] - vol[j], h
 
+    def entry(i, j):  # (added volume, whether the merged hull has too many corners)
+        c, h = merged(i, j)
+        return c, max_vertices is not None and len(h.vertices) > max_vertices
+
     def close(i, j):
         return bool(np.all(lo[i] - near <= hi[j]) and np.all(lo[j] - near <= hi[i]))
 
-    cost = {(i, j): merged(i, j)[0] for i in alive for j in alive if i < j and close(i, j)}
+    cost = {(i, j): entry(i, j) for i in alive for j in alive if i < j and close(i, j)}
     wide = False
     while len(alive) > 1:
         if not cost and not wide:  # no near pair left: all pairs from now on
             wide = True
-            cost = {(i, j): merged(i, j)[0] for i in alive for j in alive if i < j}
-        (i, j), c = min(cost.items(), key=lambda kv: (kv[1], kv[0]))
-        if not (0 < max_hulls < len(alive)) and c > free_volume * total:
-            break
+            cost = {(i, j): entry(i, j) for i in alive for j in alive if i < j}
+        if 0 < max_hulls < len(alive):  # over the cap: the cheapest merge, whatever it makes
+            (i, j), (c, _) = min(cost.items(), key=lambda kv: (kv[1][0], kv[0]))
+        else:
+            allowed = [kv for kv in cost.items() if not kv[1][1]]
+            if not allowed:
+                break
+            (i, j), (c, _) = min(allowed, key=lambda kv: (kv[1][0], kv[0]))
+            if c > free_volume * total:
+                break
         _, h = merged(i, j)
         pts[i], vol[i] = h.points[h.vertices], h.volume
         lo[i], hi[i] = np.minimum(lo[i], lo[j]), np.maximum(hi[i], hi[j])
@@ -243,7 +256,7 @@ def merge_parts(parts, max_hulls: int, free_volume: float, near: float):
         cost = {k: v for k, v in cost.items() if i not in k and j not in k}
         for k in alive - {i}:
             if wide or close(i, k):
-                cost[(min(i, k), max(i, k))] = merged(i, k)[0]
+                cost[(min(i, k), max(i, k))] = entry(i, k)
     return [pts[i] for i in sorted(alive)]
 
 

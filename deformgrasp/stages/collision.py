@@ -59,7 +59,7 @@ class CollisionParams(Params):
     source_parts: bool = Field(True, description="use the source's convex parts when the mesh is their union")
     convex_fill: float = Field(0.98, gt=0, le=1, description="a mesh filling this share of its convex hull is one hull")
     # 0.01: on bench_pipeline's 48-object sample, 0.001 gave 6.0 hulls a mean (CoACD had given 5.5) at 1.049 x the
-    # mesh volume; 0.01 gives 5.2 at 1.052, coverage 1.0 at both (CoACD's hulls were 1.096 x).
+    # mesh volume; 0.01 gives 5.25 at 1.052, coverage 1.0 at both (CoACD's hulls were 1.096 x).
     merge_free_volume: float = Field(0.01, ge=0, description="below the cap, still merge two parts when that adds "
                                      "less empty volume than this share of the parts' volume")
     box_resolution: int = Field(24, ge=4, description="voxels along the longest side for the voxel-box fallback")
@@ -78,7 +78,7 @@ def collision(obj: ObjectInput, params: CollisionParams) -> list[dict]:
             parts = [np.asarray(hull.vertices, np.float64)]
     if parts is None:
         parts = _coacd_parts(obj, mesh, params)
-    merged = merge_parts(parts, params.max_convex_hull, params.merge_free_volume, near)
+    merged = merge_parts(parts, params.max_convex_hull, params.merge_free_volume, near, params.max_ch_vertex)
     hulls = [h for h in (rehull(limit_vertices(p, params.max_ch_vertex)) for p in merged) if h is not None]
     if len(hulls) < len(merged):
         obj.warn(f"{len(merged) - len(hulls)} of {len(merged)} convex parts were flat and are left out")
@@ -163,7 +163,8 @@ def _hull_volume(v: np.ndarray, f: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
 
 
-# v3: merge_free_volume 0.001 -> 0.01 (fewer hulls: the source's convex parts were kept apart for 0.1% gains).
+# v3: merge_free_volume 0.001 -> 0.01 (fewer hulls: the source's convex parts were kept apart for 0.1% gains);
+#     a merge below the cap may not make a hull over max_ch_vertex corners (its simplification lost coverage).
 STAGE = Stage(name="collision", table="collision", reads=("meshes",), params=CollisionParams, process=collision,
               version=3, doc="convex decomposition for physics and URDF: the source's convex parts when the mesh "
               "is their union, else CoACD (child process, time-limited); merged greedily to the hull cap")
