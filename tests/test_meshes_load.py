@@ -129,3 +129,30 @@ def test_a_needle_face_is_collapsed_and_the_solid_stays_closed():
     assert not load_problems(v2.astype(np.float32), f2, LOAD_TOL_M)
     assert len(f2) == len(f) - 2  # one edge collapsed: its two faces gone, nothing else
     assert trimesh.Trimesh(v2, f2).volume == pytest.approx(s.volume, rel=0.02)
+
+
+def test_a_cap_face_is_flipped_and_the_solid_stays_closed():
+    """A vertex moved onto the middle of the opposite edge of one of its faces: that face is a cap
+    (height 0 with no short edge: collapsing an edge would not remove it), the kind the flood
+    fill left on the 975-face open cup. The repair flips the cap's long edge with the face across
+    it, and the sphere loads closed with its faces' count and volume kept."""
+    from deformgrasp.geometry.load_safe import load_problems, weld_and_split
+
+    s = trimesh.creation.icosphere(2, radius=0.05)
+    v, f = np.array(s.vertices), np.array(s.faces)
+    a, b, c = f[0]
+    v[c] = 0.5 * (v[a] + v[b])
+    assert any("thinner" in p for p in load_problems(v, f, LOAD_TOL_M))
+    v2, f2 = weld_and_split(v, f, LOAD_TOL_M)
+    assert not load_problems(v2.astype(np.float32), f2, LOAD_TOL_M)
+    assert len(f2) == len(f)
+    assert trimesh.Trimesh(v2, f2).volume == pytest.approx(trimesh.Trimesh(v, f, process=False).volume, rel=1e-9)
+
+
+@pytest.mark.parametrize("faces", [1000, 4000])
+def test_thin_walled_open_cups_become_rows_that_load_closed(tmp_path, faces):
+    from shapes import open_cup_of_faces
+
+    v, f = open_cup_of_faces(faces)  # the 1000-face one was refused: a cap face after the flood fill
+    row = watertight_row(tmp_path, trimesh.Trimesh(v, f, process=False), f"cup{faces}", category="mug")
+    assert_loads_closed(row, f"cup{faces}")

@@ -5,7 +5,8 @@ A `meshes` row is read by code we do not control, and the ordinary way to load o
 closed solid with two distinct vertices at one position (manifold3d keeps one per body where two
 bodies touch at a point) or a zero-area face then loses its closedness on load. Owns: the rule
 (`load_problems`), and the repair (`weld_and_split`): weld vertices closer than the tolerance,
-collapse the short edge of needle faces thinner than the tolerance, then give each fan of faces
+collapse the short edge of needle faces thinner than the tolerance, flip the long edge of caps
+(thin faces with no short edge), then give each fan of faces
 around a pinched vertex its own copy, moved into its fan.
 """
 from __future__ import annotations
@@ -93,6 +94,39 @@ def _needle_edges(v: np.ndarray, f: np.ndarray, tol: float) -> np.ndarray:
     return np.stack([f[rows, k[rows]], f[rows, (k[rows] + 1) % 3]], axis=1)
 
 
+def _flip_caps(v: np.ndarray, f: np.ndarray, tol: float) -> np.ndarray:
+    """Faces with every cap flipped away: a face thinner than tol with no short edge (its third
+    corner lies on its longest edge, as decimation or the projection back onto the source can
+    leave one) and the face across that edge become the two faces on the other diagonal of their
+    quad, when that diagonal is not an edge already and both new faces are thicker than tol."""
+    f = f.copy()
+    t = v[f]
+    e = np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2)
+    thin = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1) < tol * e.max(axis=1)
+    for face in np.flatnonzero(thin):  # a few faces at most; each flip changes only its own pair
+        t = v[f[face]]
+        e = np.linalg.norm(t[[1, 2, 0]] - t, axis=1)
+        if np.linalg.norm(np.cross(t[1] - t[0], t[2] - t[0])) >= tol * e.max():
+            continue  # a flip before made it thick
+        k = int(e.argmax())
+        a, b, c = f[face, k], f[face, (k + 1) % 3], f[face, (k + 2) % 3]
+        across = np.flatnonzero((f == a).any(1) & (f == b).any(1))
+        across = across[across != face]
+        if len(across) != 1:
+            continue
+        g = across[0]
+        d = int(next(x for x in f[g] if x not in (a, b)))
+        if ((f == c).any(1) & (f == d).any(1)).any():
+            continue
+        new = np.array([[a, d, c], [d, b, c]])
+        nt = v[new]
+        ne = np.linalg.norm(nt[:, [1, 2, 0]] - nt, axis=2).max(1)
+        if (np.linalg.norm(np.cross(nt[:, 1] - nt[:, 0], nt[:, 2] - nt[:, 0]), axis=1) < tol * ne).any():
+            continue
+        f[face], f[g] = new
+    return f
+
+
 def _fans(f: np.ndarray, vertex: int, faces_of: np.ndarray) -> list[np.ndarray]:
     """The faces around `vertex` grouped into fans: faces that share an edge through it."""
     ring = {int(i): set(int(x) for x in f[i] if x != vertex) for i in faces_of}
@@ -112,7 +146,8 @@ def _fans(f: np.ndarray, vertex: int, faces_of: np.ndarray) -> list[np.ndarray]:
 
 def weld_and_split(vertices: np.ndarray, faces: np.ndarray, tol: float):
     """(vertices (n', 3) float64, faces (m', 3) int64) with no two vertices within tol, no needle
-    faces thinner than tol (their short edge collapsed) and every pinched vertex split: after welding, a vertex whose faces form k > 1 fans (two bodies touching
+    faces thinner than tol (their short edge collapsed), no caps (`_flip_caps`) and every pinched
+    vertex split: after welding, a vertex whose faces form k > 1 fans (two bodies touching
     at a point) gets k copies, each moved by 2 tol (at most a tenth of its shortest edge) towards
     its own fan's neighbours. Not a repair for edges shared by more than two faces (bodies touching
     along an edge): the caller checks the result and falls back to a flood fill."""
@@ -122,6 +157,7 @@ def weld_and_split(vertices: np.ndarray, faces: np.ndarray, tol: float):
         if not len(needles):
             break
         v, f = _weld(v, f, tol, needles)
+    f = _flip_caps(v, f, tol)
     order = np.argsort(f.ravel(), kind="stable")
     vert_sorted = f.ravel()[order]
     starts = np.searchsorted(vert_sorted, np.arange(len(v) + 1))

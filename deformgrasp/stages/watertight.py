@@ -117,7 +117,8 @@ def watertight(obj: ObjectInput, params: WatertightParams) -> list[dict]:
 
 # v2: closed convex parts a hair apart (the random_urdfs) are unioned (`hair_gap_union`), not flood-filled.
 # v3: every row stays closed under trimesh's default load (LOAD_TOL_M); the work is done at unit size.
-# v4: the fidelity figures use exact distances (libigl), not the k-d tree's upper bounds; meshes unchanged.
+# v4: the fidelity figures use exact distances (libigl), not the k-d tree's upper bounds; a cap face (thin,
+#     no short edge) is flipped away instead of refusing the object (the 975-face open cup).
 STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=4,
               doc="close every source mesh into a manifold solid (kept, unioned, or flood fill at 128^3), "
                   "size it in metres, centre it")
