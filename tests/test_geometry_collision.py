@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
-from shapes import open_cup
+from shapes import open_cup, open_cup_of_faces
 from helpers import fault_env
 from test_geometry_tables import centred, meshes_table, random_urdf
 
@@ -232,10 +232,13 @@ def test_near_convex_mesh_is_one_hull_within_the_vertex_limit():
     assert 0.98 < _volume_ratio(row) <= 1.0
 
 
-def test_thin_walled_open_cup_decomposes_within_its_time_limit(tmp_path, caplog):
+@pytest.mark.parametrize("faces", [None, 10000])
+def test_thin_walled_open_cup_decomposes_within_its_time_limit(tmp_path, caplog, faces):
     # An open ShapeNet mug ran past the 120 s limit (v1 of this stage): decimation tore the 0.5-cell
-    # wall and CoACD's manifold preprocess, then its own merge, took the time.
-    v, f = open_cup()
+    # wall and CoACD's manifold preprocess, then its own merge, took the time. The 10,000-face cup
+    # (v2): quadric decimation folded its wall into itself, closed but with a third of the volume,
+    # and CoACD took 65 s on that for hulls that covered 73% of the cup.
+    v, f = open_cup() if faces is None else open_cup_of_faces(faces)
     trimesh.Trimesh(v, f, process=False).export(tmp_path / "cup.obj")
     row = dict(object_id="cup", category="mug", synset="", source="dir", source_path="cup.obj",
                source_scale=1.0, split="train")
@@ -245,6 +248,7 @@ def test_thin_walled_open_cup_decomposes_within_its_time_limit(tmp_path, caplog)
     # the decimated CoACD input stayed a closed manifold, so CoACD ran, its preprocess off
     small = collision_stage._decimated(mesh, collision_stage.CollisionParams().input_faces)
     assert small is not None and check_volume(*small) == []
+    assert trimesh.Trimesh(*small, process=False).volume == pytest.approx(mesh.volume, rel=0.1)
     assert "voxel boxes" not in caplog.text  # CoACD finished, well inside the limit
     assert 1 < out["num_hulls"] <= 16 and out["coverage"] >= 0.99
     assert _volume_ratio(out) < 5.0  # v1: 16 hulls at 6.3x the mesh volume, coverage 0.94, 49 s

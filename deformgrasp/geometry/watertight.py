@@ -125,8 +125,9 @@ def _quadric(vertices, faces, max_faces: int):
     return np.asarray(dv, np.float64), np.asarray(df, np.int64)
 
 
-def _manifold_simplify(vertices, faces, max_faces: int, pitch: float, tolerances=(0.25, 0.5, 1.0)):
-    """manifold3d's topology-safe simplify with a growing tolerance (cells); unchecked, or None."""
+def _manifold_simplify(vertices, faces, max_faces: int, pitch: float, tolerances=(0.25, 0.5, 1.0), keeps=None):
+    """manifold3d's topology-safe simplify with a growing tolerance (cells): the first result within
+    the face count that `keeps` (a test of (v, f), when given) accepts; otherwise unchecked, or None."""
     man = manifold_or_none(vertices, faces)
     if man is None:
         return None
@@ -134,24 +135,35 @@ def _manifold_simplify(vertices, faces, max_faces: int, pitch: float, tolerances
         s = man.simplify(tol * pitch)
         if s.num_tri() <= max_faces * 1.05:
             out = s.to_mesh()  # not _tidy: manifold3d may keep distinct vertices at one point
-            return np.asarray(out.vert_properties, np.float64)[:, :3], np.asarray(out.tri_verts, np.int64)
+            out = np.asarray(out.vert_properties, np.float64)[:, :3], np.asarray(out.tri_verts, np.int64)
+            if keeps is None or keeps(*out):
+                return out
     return None
 
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int, pitch: float,
-             tolerances=(0.25, 0.5, 1.0)):
+             tolerances=(0.25, 0.5, 1.0), volume_tol: float | None = None):
     """At most ~max_faces faces, still a valid solid; (n, 3), (m, 3) -> (n', 3), (m', 3).
 
     Quadric decimation (fast_simplification) does not promise to keep a mesh closed, so
     its result is re-validated; then manifold3d's topology-safe `simplify` is tried with a
     growing tolerance (`tolerances`, in units of pitch: the grid cell size, the scale of
     detail worth keeping). None when all fail.
+    volume_tol : also refuse a result whose volume is off by more than this share. Quadric
+        decimation of a wall a few cells thin can fold it into itself and stay "closed": on a
+        10,000-face open cup it kept a third of the volume, and CoACD took 65 s on that to make
+        hulls covering 73% of the cup.
     """
+    v0 = abs(_volume(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))) if volume_tol is not None else 0.0
+
+    def keeps(v, f) -> bool:
+        return not check_volume(v, f) and (volume_tol is None or abs(abs(_volume(v, f)) - v0) <= volume_tol * v0)
+
     dv, df = _quadric(vertices, faces, max_faces)
-    if len(df) <= max_faces * 1.05 and not check_volume(dv, df):
+    if len(df) <= max_faces * 1.05 and keeps(dv, df):
         return dv, df
-    out = _manifold_simplify(vertices, faces, max_faces, pitch, tolerances)
-    return out if out is not None and not check_volume(*out) else None
+    out = _manifold_simplify(vertices, faces, max_faces, pitch, tolerances, keeps if volume_tol is not None else None)
+    return out if out is not None and keeps(*out) else None
 
 
 def _face_normals(v, f):

@@ -154,7 +154,7 @@ def _decimated(mesh, target: int):
     if len(mesh.faces) <= target:
         return (mesh.vertices, mesh.faces) if not check_volume(mesh.vertices, mesh.faces) else None
     return decimate(mesh.vertices, mesh.faces, target, float(mesh.extents.max()) / 128,
-                    tolerances=(0.25, 0.5, 1.0, 2.0, 4.0))
+                    tolerances=(0.25, 0.5, 1.0, 2.0, 4.0), volume_tol=0.1)
 
 
 def _hull_volume(v: np.ndarray, f: np.ndarray) -> float:
@@ -164,7 +164,8 @@ def _hull_volume(v: np.ndarray, f: np.ndarray) -> float:
 
 
 # v3: merge_free_volume 0.001 -> 0.01 (fewer hulls: the source's convex parts were kept apart for 0.1% gains);
-#     a merge below the cap may not make a hull over max_ch_vertex corners (its simplification lost coverage).
+#     a merge below the cap may not make a hull over max_ch_vertex corners (its simplification lost coverage);
+#     CoACD's decimated input keeps the mesh's volume within 10% (a folded thin wall took 65 s, covered 73%).
 STAGE = Stage(name="collision", table="collision", reads=("meshes",), params=CollisionParams, process=collision,
               version=3, doc="convex decomposition for physics and URDF: the source's convex parts when the mesh "
               "is their union, else CoACD (child process, time-limited); merged greedily to the hull cap")
