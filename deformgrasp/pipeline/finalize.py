@@ -160,7 +160,8 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
 
     # The tables merge side by side: each touches only its own folder, and pyarrow reads and writes
     # without the GIL, so on a node whose workers are idle by now this takes half the time or less.
-    with ThreadPoolExecutor(max_workers=max(1, min(len(todo), os.cpu_count() or 1))) as pool:
+    # At most 4 at once: each holds a shard of up to target_part_mb in memory while it writes it.
+    with ThreadPoolExecutor(max_workers=max(1, min(len(todo), os.cpu_count() or 1, 4))) as pool:
         described = list(pool.map(lambda t: merged(*t), todo))
     for (_, p, *_), d in zip(todo, described):
         tables[p.table] = d
