@@ -16,6 +16,14 @@ import numpy as np
 from .solid import check_volume
 
 
+def _edges_heights(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles (k, 3, 3) -> edge lengths (k, 3), edge i joining corners i and i+1, and each
+    face's height over its longest edge (k,): the thickness the load rule measures."""
+    e = np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2)
+    area2 = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    return e, area2 / np.maximum(e.max(axis=1), 1e-300)
+
+
 def load_problems(vertices: np.ndarray, faces: np.ndarray, tol: float) -> list[str]:
     """Why these arrays would not load as a closed volume the ordinary way; empty when they do.
 
@@ -31,10 +39,7 @@ def load_problems(vertices: np.ndarray, faces: np.ndarray, tol: float) -> list[s
     close = cKDTree(v).query_pairs(tol, output_type="ndarray")
     if len(close):
         out.append(f"{len(close)} pairs of distinct vertices are closer than {tol:g}")
-    t = v[f]
-    e = np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2).max(axis=1)
-    height = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1) / np.maximum(e, 1e-300)
-    thin = int((height < tol).sum())
+    thin = int((_edges_heights(v[f])[1] < tol).sum())
     if thin:
         out.append(f"{thin} faces are thinner than {tol:g} (zero area or nearly)")
     merged = trimesh.Trimesh(v, f)  # what `trimesh.Trimesh(vertices, faces)` makes of the row
@@ -85,9 +90,7 @@ def _needle_edges(v: np.ndarray, f: np.ndarray, tol: float) -> np.ndarray:
     """(k, 2) the shortest edge of each face thinner than tol whose shortest edge is under a
     hundredth of its longest (a needle: collapsing that edge removes it, where a cap, thin with no
     short edge, is left to the caller's check)."""
-    t = v[f]
-    e = np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2)  # edge k joins corners k and k+1
-    height = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1) / np.maximum(e.max(1), 1e-300)
+    e, height = _edges_heights(v[f])
     k = e.argmin(axis=1)
     needle = (height < tol) & (e.min(axis=1) < 0.01 * e.max(axis=1))
     rows = np.flatnonzero(needle)
@@ -100,15 +103,11 @@ def _flip_caps(v: np.ndarray, f: np.ndarray, tol: float) -> np.ndarray:
     leave one) and the face across that edge become the two faces on the other diagonal of their
     quad, when that diagonal is not an edge already and both new faces are thicker than tol."""
     f = f.copy()
-    t = v[f]
-    e = np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2)
-    thin = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1) < tol * e.max(axis=1)
-    for face in np.flatnonzero(thin):  # a few faces at most; each flip changes only its own pair
-        t = v[f[face]]
-        e = np.linalg.norm(t[[1, 2, 0]] - t, axis=1)
-        if np.linalg.norm(np.cross(t[1] - t[0], t[2] - t[0])) >= tol * e.max():
-            continue  # a flip before made it thick
-        k = int(e.argmax())
+    for face in np.flatnonzero(_edges_heights(v[f])[1] < tol):  # a few faces at most
+        e, height = _edges_heights(v[f[face]][None])
+        if height[0] >= tol:
+            continue  # a flip before made it thick (each flip changes only its own pair)
+        k = int(e[0].argmax())
         a, b, c = f[face, k], f[face, (k + 1) % 3], f[face, (k + 2) % 3]
         across = np.flatnonzero((f == a).any(1) & (f == b).any(1))
         across = across[across != face]
@@ -119,9 +118,7 @@ def _flip_caps(v: np.ndarray, f: np.ndarray, tol: float) -> np.ndarray:
         if ((f == c).any(1) & (f == d).any(1)).any():
             continue
         new = np.array([[a, d, c], [d, b, c]])
-        nt = v[new]
-        ne = np.linalg.norm(nt[:, [1, 2, 0]] - nt, axis=2).max(1)
-        if (np.linalg.norm(np.cross(nt[:, 1] - nt[:, 0], nt[:, 2] - nt[:, 0]), axis=1) < tol * ne).any():
+        if (_edges_heights(v[new])[1] < tol).any():
             continue
         f[face], f[g] = new
     return f

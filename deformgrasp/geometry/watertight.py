@@ -162,7 +162,9 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int, pitch: flo
     dv, df = _quadric(vertices, faces, max_faces)
     if len(df) <= max_faces * 1.05 and keeps(dv, df):
         return dv, df
-    out = _manifold_simplify(vertices, faces, max_faces, pitch, tolerances, keeps if volume_tol is not None else None)
+    if volume_tol is not None:  # the first simplification that keeps the volume, already checked
+        return _manifold_simplify(vertices, faces, max_faces, pitch, tolerances, keeps)
+    out = _manifold_simplify(vertices, faces, max_faces, pitch, tolerances)
     return out if out is not None and keeps(*out) else None
 
 
