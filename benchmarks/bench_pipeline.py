@@ -29,7 +29,9 @@ from __future__ import annotations
 
 import os
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+PRESET_ENV = {v for v in _THREAD_VARS if v not in os.environ}  # set here, not by the user
+for _v in _THREAD_VARS:
     os.environ.setdefault(_v, "1")  # one core per object, as in a pipeline worker
 
 import argparse

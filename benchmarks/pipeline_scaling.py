@@ -8,7 +8,8 @@ through the per-object stage chain in one process; core-seconds per stage, and w
 51,000 such models would cost.
 
 Workers: the pipeline (`deformgrasp.app.wiring.run_recipe`) on the benchmark sample with 1
-and 2 local workers, every chunk timed in its worker (start, end, process) through a
+and 2 local workers, each timed run in a fresh interpreter as `deformgrasp run` is (so both
+start their worker pool cold, and neither inherits this benchmark's thread limits), every chunk timed in its worker (start, end, process) through a
 wrapper the benchmark puts around the runner's `run_chunk`; per stage it prints wall
 time, the workers' busy share, and where the rest went: the parent's set-up before the
 first chunk starts, gaps between a worker's chunks, and the tail where one worker idles
@@ -19,6 +20,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -103,43 +105,57 @@ def _stage_times(timeline: list, marks: dict, workers: int) -> dict:
     return out
 
 
-def worker_scaling(a) -> None:
+def timed_run(out: str, workers: int, sample: int, stages: str, timeline: str) -> None:
+    """One timed pipeline run, in a fresh interpreter as `deformgrasp run` is: its worker pool starts
+    cold (a pool kept warm from the untimed ingest would hide the start-up from one run only)."""
     from deformgrasp.app.recipe import load_recipe
     from deformgrasp.app.wiring import run_recipe
     from deformgrasp.pipeline import runner
     from deformgrasp.pipeline.job import Selection
 
+    os.environ["DG_BENCH_TIMELINE"] = timeline
+    orig_stage, marks = runner.run_stage, {}
+
+    def stage_marked(*args, **kw):
+        t0 = time.time()
+        s = orig_stage(*args, **kw)
+        marks[args[3]] = (t0, time.time())
+        return s
+
+    runner.run_chunk, runner.run_stage = timed_run_chunk, stage_marked  # measurement only
+    t0 = time.perf_counter()
+    run_recipe(Path(out), load_recipe(), stages=stages.split(",") if stages else None, sel=Selection(limit=sample),
+               workers=workers)
+    wall = time.perf_counter() - t0
+    Path(timeline + ".run.json").write_text(json.dumps(dict(wall=wall, marks=marks)))
+
+
+def worker_scaling(a) -> None:
+    from bench_pipeline import PRESET_ENV
+
+    from deformgrasp.app.recipe import load_recipe
+    from deformgrasp.app.wiring import run_recipe
+    from deformgrasp.pipeline.job import Selection
+
     recipe = load_recipe()
-    stages = a.stages.split(",") if a.stages else None
     sel = Selection(limit=a.sample)
     base = Path(tempfile.mkdtemp(prefix="dg-bench-workers-"))
-    orig_chunk, orig_stage = runner.run_chunk, runner.run_stage
+    # The timed runs see the environment a user's `deformgrasp run` would: without the thread limits
+    # this benchmark sets for its one-object-at-a-time figures (the pool sets its workers' own).
+    env = {k: v for k, v in os.environ.items() if k not in PRESET_ENV}
     results = {}
     try:
-        runner.run_chunk = timed_run_chunk  # measurement only: the runner itself is unchanged
         for workers in (1, 2):
-            out = base / f"w{workers}"
-            os.environ["DG_BENCH_TIMELINE"] = str(base / f"timeline-{workers}.jsonl")
-            run_recipe(out, recipe, stages=["ingest"], sel=sel)
-            Path(os.environ["DG_BENCH_TIMELINE"]).unlink(missing_ok=True)
-            marks = {}
-
-            def stage_marked(*args, marks=marks, **kw):
-                t0 = time.time()
-                s = orig_stage(*args, **kw)
-                marks[args[3]] = (t0, time.time())
-                return s
-
-            runner.run_stage = stage_marked
-            t0 = time.perf_counter()
-            run_recipe(out, recipe, stages=stages, sel=sel, workers=workers)
-            wall = time.perf_counter() - t0
-            runner.run_stage = orig_stage
-            timeline = [json.loads(x) for x in Path(os.environ["DG_BENCH_TIMELINE"]).read_text().splitlines()]
+            out, timeline = base / f"w{workers}", str(base / f"timeline-{workers}.jsonl")
+            run_recipe(out, recipe, stages=["ingest"], sel=sel)  # untimed
+            subprocess.run([sys.executable, __file__, "--timed", str(out), str(workers), str(a.sample), a.stages,
+                            timeline], env=env, check=True)
+            run = json.loads(Path(timeline + ".run.json").read_text())
+            marks = {k: tuple(v) for k, v in run["marks"].items()}
+            events = [json.loads(x) for x in Path(timeline).read_text().splitlines()]
             staged = sum(m[1] - m[0] for m in marks.values())
-            results[workers] = (wall, _stage_times(timeline, marks, workers), wall - staged)
+            results[workers] = (run["wall"], _stage_times(events, marks, workers), run["wall"] - staged)
     finally:
-        runner.run_chunk, runner.run_stage = orig_chunk, orig_stage
         shutil.rmtree(base, ignore_errors=True)
     _print_workers(results, a.sample)
 
@@ -163,3 +179,9 @@ def _print_workers(results: dict, n: int) -> None:
           f"tails {lost['tail']:.1f} s, after the last chunk {lost['after']:.1f} s; "
           f"the chunks themselves take {busy_ratio:.2f}x their 1-worker time (two processes share the caches "
           f"and memory bandwidth, and on a shared machine each other's cores)")
+
+
+if __name__ == "__main__":  # the timed run's own interpreter (see worker_scaling)
+    if sys.argv[1:2] == ["--timed"]:
+        out, workers, sample, stages, timeline = sys.argv[2:7]
+        timed_run(out, int(workers), int(sample), stages, timeline)

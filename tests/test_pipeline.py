@@ -104,6 +104,25 @@ def test_worker_count_does_not_change_rows(tmp_path):
     assert_same_tables(tmp_path / "w1", tmp_path / "w2")
 
 
+def _thread_limits(_task):
+    return {v: os.environ.get(v) for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_local_workers_share_the_cores_among_their_thread_pools(monkeypatch, workers):
+    # Each worker's BLAS and OpenMP pools get cores // workers threads: with a pool per core in every
+    # worker, 2 workers on 2 cores spent 1.3x the CPU of 1 on the same chunks.
+    from joblib import cpu_count
+
+    from deformgrasp.pipeline.executors import Loky
+
+    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        monkeypatch.delenv(v, raising=False)
+    want = str(max(cpu_count() // workers, 1))
+    got = list(Loky(workers).map_unordered(_thread_limits, range(4)))
+    assert got == [dict.fromkeys(("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"), want)] * 4
+
+
 def test_dask_local_cluster_run_equals_local_run(tmp_path):
     from dask.distributed import LocalCluster
 

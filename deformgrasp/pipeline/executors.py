@@ -72,6 +72,20 @@ class InProcess(Executor):
         return Loky(1)
 
 
+def worker_env(workers: int) -> dict[str, str]:
+    """The environment of `workers` local workers: joblib's own rule for its loky backend (each
+    worker's OpenMP, OpenBLAS, MKL and numexpr pools get cores // workers threads, unless this
+    process's environment already sets them; TBB schedulers coordinate across processes).
+
+    Without it every worker starts a thread per core in each library: on 2 cores, 2 workers ran
+    the main job's chunks with 1.3x the CPU time of 1 worker (OpenBLAS threads spin while they
+    wait), and the 2 workers came out 1.28x one worker instead of 1.60x.
+    """
+    from joblib._parallel_backends import LokyBackend  # the rule Parallel(backend="loky") applies
+
+    return LokyBackend()._prepare_worker_env(n_jobs=workers)
+
+
 def _has_class_named(exc: BaseException, names: set[str]) -> bool:
     return bool({c.__name__ for c in type(exc).__mro__} & names)
 
@@ -93,7 +107,7 @@ class Loky(Executor):
 
         # joblib's own reusable pool (what Parallel(backend="loky") uses): one pool per process,
         # shared with any joblib code in it, kept between stages so workers start once
-        pool = get_memmapping_executor(self.slots, timeout=300)
+        pool = get_memmapping_executor(self.slots, timeout=300, env=worker_env(self.slots))
         with warnings.catch_warnings():
             # loky retires a worker whose memory grew 300 MB since it started (its leak guard) and
             # starts another; no task is lost, yet it warns "A worker stopped ... memory leak" on
