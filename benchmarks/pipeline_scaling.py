@@ -73,15 +73,36 @@ def face_scaling(counts, a) -> None:
 
 # ------------------------------------------------------------------------ workers
 
+def _cpu_seconds() -> float:
+    """CPU seconds of this process's threads and of its children, ended ones and the live CoACD
+    child (through psutil where installed: the child outlives the chunk, so rusage misses it)."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    total = me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+    try:
+        import psutil
+    except ImportError:
+        return total
+    for c in psutil.Process().children(recursive=True):
+        try:
+            t = c.cpu_times()
+            total += t.user + t.system
+        except psutil.Error:
+            pass
+    return total
+
+
 def timed_run_chunk(task):
     """The runner's run_chunk, its start and end recorded (wall clock, pid) in $DG_BENCH_TIMELINE."""
     from deformgrasp.pipeline import worker
 
-    t0 = time.time()
+    t0, c0 = time.time(), _cpu_seconds()
     res = worker.run_chunk(task)
-    t1 = time.time()
+    t1, c1 = time.time(), _cpu_seconds()
     with open(os.environ["DG_BENCH_TIMELINE"], "a") as fh:
-        fh.write(json.dumps(dict(stage=task.step.name, pid=os.getpid(), start=t0, end=t1, n=len(task.ids))) + "\n")
+        fh.write(json.dumps(dict(stage=task.step.name, pid=os.getpid(), start=t0, end=t1, cpu=c1 - c0,
+                                 n=len(task.ids))) + "\n")
     return res
 
 
@@ -94,13 +115,14 @@ def _stage_times(timeline: list, marks: dict, workers: int) -> dict:
             continue
         wall = s1 - s0
         busy = sum(e["end"] - e["start"] for e in ev)
+        cpu = sum(e.get("cpu", 0.0) for e in ev)
         by_pid = {}
         for e in ev:
             by_pid.setdefault(e["pid"], []).append(e)
         gaps = sum(b["start"] - a["end"] for es in by_pid.values() for a, b in zip(es, es[1:]))
         ends = sorted(es[-1]["end"] for es in by_pid.values())
         tail = (ends[-1] - ends[0]) if len(ends) > 1 else 0.0
-        out[stage] = dict(wall=wall, busy=busy, share=busy / (workers * wall), setup=ev[0]["start"] - s0,
+        out[stage] = dict(wall=wall, busy=busy, cores=cpu / max(busy, 1e-9), share=busy / (workers * wall), setup=ev[0]["start"] - s0,
                           gaps=gaps, tail=tail, after=s1 - ends[-1], chunks=len(ev), procs=len(by_pid))
     return out
 
@@ -165,13 +187,13 @@ def _print_workers(results: dict, n: int) -> None:
     print(f"\n{n} objects: 1 worker {w1:.1f} s, 2 workers {w2:.1f} s: {w1 / w2:.2f}x (target 1.8x)")
     print(f"outside the stages (plan, finalize: merge of chunk files): 1 worker {f1:.1f} s, 2 workers {f2:.1f} s")
     print(f"{'stage':12s} {'w1 wall':>8s} {'w2 wall':>8s} {'speedup':>8s} {'w2 busy':>8s} {'busy w2/w1':>10s} "
-          f"{'set-up':>7s} {'gaps':>6s} {'tail':>6s} {'after':>6s} {'chunks':>6s}")
+          f"{'w1 cores':>8s} {'w2 cores':>8s} {'set-up':>7s} {'gaps':>6s} {'tail':>6s} {'after':>6s} {'chunks':>6s}")
     for stage in s2:
         a, b = s1.get(stage), s2[stage]
         if not a:
             continue
         print(f"{stage:12s} {a['wall']:8.2f} {b['wall']:8.2f} {a['wall'] / b['wall']:8.2f} {b['share']:8.0%} "
-              f"{b['busy'] / a['busy']:10.2f} {b['setup']:7.2f} {b['gaps']:6.2f} {b['tail']:6.2f} {b['after']:6.2f} "
+              f"{b['busy'] / a['busy']:10.2f} {a['cores']:8.2f} {b['cores']:8.2f} {b['setup']:7.2f} {b['gaps']:6.2f} {b['tail']:6.2f} {b['after']:6.2f} "
               f"{b['chunks']:6d}")
     lost = {k: sum(s2[s][k] for s in s2) for k in ("setup", "gaps", "tail", "after")}
     busy_ratio = sum(s2[s]["busy"] for s in s2) / max(sum(s1[s]["busy"] for s in s2 if s in s1), 1e-9)

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .embree_threads import follow_thread_budget
+
 # Oblique unit directions, none along an axis or a diagonal, so rays rarely run along
 # the edges of axis-aligned or grid-built meshes. Tried in order for rays that fail.
 DIRECTIONS = np.array([[0.4395064455, 0.617598629942, 0.652231566745],
@@ -33,6 +35,7 @@ def intersector(mesh):
     """
     from trimesh.ray import ray_pyembree  # ImportError here means embreex is not installed
 
+    follow_thread_budget()
     r = mesh.ray if isinstance(getattr(mesh, "ray", None), ray_pyembree.RayMeshIntersector) else None
     return r if r is not None else ray_pyembree.RayMeshIntersector(mesh)
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.gc_pause import gc_paused
+from .embree_threads import follow_thread_budget
 
 try:  # Embree is a hard requirement: the pure-Python engine would take hours per object.
     from embreex import rtcore_scene as _rtcore_scene
@@ -59,6 +60,7 @@ def _embree_scene(vertices: np.ndarray, faces: np.ndarray):
     and Embree receives the identical buffer (tests compare both scenes hit for hit). Should a
     later embreex reject it, the plain call is used.
     """
+    follow_thread_budget()
     scene = _rtcore_scene.EmbreeScene()
     v64 = np.ascontiguousarray(vertices, dtype=np.float64)  # float64 scalars convert fastest
     try:
