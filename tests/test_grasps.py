@@ -1,6 +1,10 @@
 """The grasps stage and its geometry: contacts, force closure, RFC, collisions, rows."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pyarrow as pa
 import pytest
@@ -129,6 +133,35 @@ def test_fast_scene_build_gives_embree_the_same_triangles():
     assert (a["primID"] >= 0).sum() > 1000
     np.testing.assert_array_equal(a["primID"], b["primID"])
     np.testing.assert_array_equal(a["tfar"], b["tfar"])
+
+
+_EMBREE_THREADS = """
+import os, numpy as np, trimesh
+from deformgrasp.geometry import embree_threads, inside
+from deformgrasp.geometry.raycast import RayCaster
+m = trimesh.creation.icosphere(subdivisions=5)  # 20k faces: Embree builds its BVH in TBB tasks
+before = len(os.listdir("/proc/self/task"))
+pts = np.random.default_rng(0).uniform(-1.2, 1.2, (100_000, 3))
+for _ in range(3):
+    RayCaster(m.vertices, m.faces).first_hit(pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)))
+    inside.contains(m.copy(), pts)
+print(len(os.listdir("/proc/self/task")) - before, embree_threads.tbb_thread_limit())
+"""
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task") or (os.cpu_count() or 1) < 2,
+                    reason="counts a process's threads in /proc, on a machine with 2 or more cores")
+def test_embree_keeps_to_the_workers_thread_budget():
+    """A worker told OMP_NUM_THREADS=1 (Dask's nanny; loky with as many workers as cores) starts no
+    TBB threads for Embree: its pool, one thread per core by default, took the other worker's core.
+    Without a budget TBB keeps its default, which the same count sees start a thread."""
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    free = subprocess.run([sys.executable, "-c", _EMBREE_THREADS], env=env, capture_output=True, text=True,
+                          check=True).stdout.split()
+    held = subprocess.run([sys.executable, "-c", _EMBREE_THREADS], env=dict(env, OMP_NUM_THREADS="1",
+                          OPENBLAS_NUM_THREADS="1"), capture_output=True, text=True, check=True).stdout.split()
+    assert held == ["0", "1"]
+    assert int(free[0]) >= 1 and int(free[1]) == os.cpu_count()
 
 
 # --- the stage on real objects ------------------------------------------------------------------

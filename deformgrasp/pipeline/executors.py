@@ -75,7 +75,9 @@ class InProcess(Executor):
 def worker_env(workers: int) -> dict[str, str]:
     """The environment of `workers` local workers: joblib's own rule for its loky backend (each
     worker's OpenMP, OpenBLAS, MKL and numexpr pools get cores // workers threads, unless this
-    process's environment already sets them; TBB schedulers coordinate across processes).
+    process's environment already sets them. The stages hold any other pool, such as a TBB one,
+    to OMP_NUM_THREADS: joblib's ENABLE_IPC for TBB needs an IPC-enabled TBB, which the copies
+    wheels vendor are not).
 
     Without it every worker starts a thread per core in each library: on 2 cores, 2 workers ran
     the main job's chunks with 1.3x the CPU time of 1 worker (OpenBLAS threads spin while they
