@@ -13,7 +13,8 @@ start their worker pool cold, and neither inherits this benchmark's thread limit
 wrapper the benchmark puts around the runner's `run_chunk`; per stage it prints wall
 time, the workers' busy share, and where the rest went: the parent's set-up before the
 first chunk starts, gaps between a worker's chunks, and the tail where one worker idles
-while the other finishes the stage's last chunk.
+while the other finishes the wave's last chunk (stages that read none of each other's tables
+run as one wave; see `deformgrasp.pipeline.runner.waves`).
 """
 from __future__ import annotations
 
@@ -106,25 +107,30 @@ def timed_run_chunk(task):
     return res
 
 
-def _stage_times(timeline: list, marks: dict, workers: int) -> dict:
-    """Per stage: wall, busy share, set-up before the first chunk, gaps inside workers, idle tail."""
-    out = {}
-    for stage, (s0, s1) in marks.items():
-        ev = sorted((e for e in timeline if e["stage"] == stage), key=lambda e: e["start"])
+def _wave_times(timeline: list, marks: dict, workers: int) -> dict:
+    """Per wave (stages run side by side): wall, busy share, set-up before the first chunk, gaps
+    inside workers, idle tail; per stage: busy seconds and cores per busy worker."""
+    waves, stages = {}, {}
+    for label, (s0, s1) in marks.items():
+        names = label.split("+")
+        ev = sorted((e for e in timeline if e["stage"] in names), key=lambda e: e["start"])
         if not ev:
             continue
         wall = s1 - s0
         busy = sum(e["end"] - e["start"] for e in ev)
-        cpu = sum(e.get("cpu", 0.0) for e in ev)
         by_pid = {}
         for e in ev:
             by_pid.setdefault(e["pid"], []).append(e)
         gaps = sum(b["start"] - a["end"] for es in by_pid.values() for a, b in zip(es, es[1:]))
         ends = sorted(es[-1]["end"] for es in by_pid.values())
         tail = (ends[-1] - ends[0]) if len(ends) > 1 else 0.0
-        out[stage] = dict(wall=wall, busy=busy, cores=cpu / max(busy, 1e-9), share=busy / (workers * wall), setup=ev[0]["start"] - s0,
-                          gaps=gaps, tail=tail, after=s1 - ends[-1], chunks=len(ev), procs=len(by_pid))
-    return out
+        waves[label] = dict(wall=wall, busy=busy, share=busy / (workers * wall), setup=ev[0]["start"] - s0,
+                            gaps=gaps, tail=tail, after=s1 - ends[-1], chunks=len(ev), procs=len(by_pid))
+        for n in names:
+            es = [e for e in ev if e["stage"] == n]
+            b = sum(e["end"] - e["start"] for e in es)
+            stages[n] = dict(busy=b, cores=sum(e.get("cpu", 0.0) for e in es) / max(b, 1e-9), chunks=len(es))
+    return dict(waves=waves, stages=stages)
 
 
 def timed_run(out: str, workers: int, sample: int, stages: str, timeline: str) -> None:
@@ -136,15 +142,15 @@ def timed_run(out: str, workers: int, sample: int, stages: str, timeline: str) -
     from deformgrasp.pipeline.job import Selection
 
     os.environ["DG_BENCH_TIMELINE"] = timeline
-    orig_stage, marks = runner.run_stage, {}
+    orig_wave, marks = runner.run_wave, {}
 
-    def stage_marked(*args, **kw):
+    def wave_marked(*args, **kw):
         t0 = time.time()
-        s = orig_stage(*args, **kw)
-        marks[args[3]] = (t0, time.time())
+        s = orig_wave(*args, **kw)
+        marks["+".join(args[3])] = (t0, time.time())
         return s
 
-    runner.run_chunk, runner.run_stage = timed_run_chunk, stage_marked  # measurement only
+    runner.run_chunk, runner.run_wave = timed_run_chunk, wave_marked  # measurement only
     t0 = time.perf_counter()
     run_recipe(Path(out), load_recipe(), stages=stages.split(",") if stages else None, sel=Selection(limit=sample),
                workers=workers)
@@ -176,27 +182,36 @@ def worker_scaling(a) -> None:
             marks = {k: tuple(v) for k, v in run["marks"].items()}
             events = [json.loads(x) for x in Path(timeline).read_text().splitlines()]
             staged = sum(m[1] - m[0] for m in marks.values())
-            results[workers] = (run["wall"], _stage_times(events, marks, workers), run["wall"] - staged)
+            results[workers] = (run["wall"], _wave_times(events, marks, workers), run["wall"] - staged)
     finally:
         shutil.rmtree(base, ignore_errors=True)
     _print_workers(results, a.sample)
 
 
 def _print_workers(results: dict, n: int) -> None:
-    (w1, s1, f1), (w2, s2, f2) = results[1], results[2]
+    (w1, t1, f1), (w2, t2, f2) = results[1], results[2]
     print(f"\n{n} objects: 1 worker {w1:.1f} s, 2 workers {w2:.1f} s: {w1 / w2:.2f}x (target 1.8x)")
     print(f"outside the stages (plan, finalize: merge of chunk files): 1 worker {f1:.1f} s, 2 workers {f2:.1f} s")
-    print(f"{'stage':12s} {'w1 wall':>8s} {'w2 wall':>8s} {'speedup':>8s} {'w2 busy':>8s} {'busy w2/w1':>10s} "
-          f"{'w1 cores':>8s} {'w2 cores':>8s} {'set-up':>7s} {'gaps':>6s} {'tail':>6s} {'after':>6s} {'chunks':>6s}")
-    for stage in s2:
-        a, b = s1.get(stage), s2[stage]
+    print("per wave (stages that run side by side; 2 workers lose the set-up before the first chunk, gaps "
+          "between a worker's chunks summed over workers, the tail where one idles, and the time after the last chunk)")
+    print(f"{'wave':40s} {'w1 wall':>8s} {'w2 wall':>8s} {'speedup':>8s} {'w2 busy':>8s} "
+          f"{'set-up':>7s} {'gaps':>6s} {'tail':>6s} {'after':>6s} {'chunks':>6s}")
+    s1, s2 = t1["waves"], t2["waves"]
+    for wave in s2:
+        a, b = s1.get(wave), s2[wave]
         if not a:
             continue
-        print(f"{stage:12s} {a['wall']:8.2f} {b['wall']:8.2f} {a['wall'] / b['wall']:8.2f} {b['share']:8.0%} "
-              f"{b['busy'] / a['busy']:10.2f} {a['cores']:8.2f} {b['cores']:8.2f} {b['setup']:7.2f} {b['gaps']:6.2f} {b['tail']:6.2f} {b['after']:6.2f} "
-              f"{b['chunks']:6d}")
-    lost = {k: sum(s2[s][k] for s in s2) for k in ("setup", "gaps", "tail", "after")}
-    busy_ratio = sum(s2[s]["busy"] for s in s2) / max(sum(s1[s]["busy"] for s in s2 if s in s1), 1e-9)
+        print(f"{wave[:40]:40s} {a['wall']:8.2f} {b['wall']:8.2f} {a['wall'] / b['wall']:8.2f} {b['share']:8.0%} "
+              f"{b['setup']:7.2f} {b['gaps']:6.2f} {b['tail']:6.2f} {b['after']:6.2f} {b['chunks']:6d}")
+    print(f"\n{'stage':12s} {'w1 busy':>8s} {'w2 busy':>8s} {'busy w2/w1':>10s} {'w1 cores':>8s} {'w2 cores':>8s}")
+    for stage, b in t2["stages"].items():
+        a = t1["stages"].get(stage)
+        if a:
+            print(f"{stage:12s} {a['busy']:8.2f} {b['busy']:8.2f} {b['busy'] / max(a['busy'], 1e-9):10.2f} "
+                  f"{a['cores']:8.2f} {b['cores']:8.2f}")
+    lost = {k: sum(s2[w][k] for w in s2) for k in ("setup", "gaps", "tail", "after")}
+    busy_ratio = sum(b["busy"] for b in t2["stages"].values()) / max(
+        sum(t1["stages"][s]["busy"] for s in t2["stages"] if s in t1["stages"]), 1e-9)
     print(f"2 workers lose: set-up {lost['setup']:.1f} s, gaps {lost['gaps']:.1f} s (summed over workers), "
           f"tails {lost['tail']:.1f} s, after the last chunk {lost['after']:.1f} s; "
           f"the chunks themselves take {busy_ratio:.2f}x their 1-worker time (two processes share the caches "

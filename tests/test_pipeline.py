@@ -104,6 +104,42 @@ def test_worker_count_does_not_change_rows(tmp_path):
     assert_same_tables(tmp_path / "w1", tmp_path / "w2")
 
 
+def test_stages_run_in_waves_that_never_hold_a_stage_and_what_it_reads():
+    # The stages of one wave share the workers as one batch, so a stage there must read no table
+    # another stage of the same wave (or a later one) writes, for any selection of stages.
+    from itertools import combinations
+
+    from deformgrasp.app.wiring import job_of
+    from deformgrasp.pipeline.plan import make_plan
+    from deformgrasp.pipeline.runner import waves
+
+    plans = make_plan(job_of(load_recipe()))
+    order = list(plans)
+    assert waves(plans, order) == [["ingest"], ["watertight"],
+                                   ["voxels", "points", "render", "grasps", "parts", "collision"],
+                                   ["grasp_parts", "grasp_sim"]]
+    for k in range(1, len(order) + 1):
+        for selected in combinations(order, k):
+            ws = waves(plans, list(selected))
+            assert sorted(n for w in ws for n in w) == sorted(selected)
+            assert all(w == sorted(w, key=order.index) for w in ws)
+            wave_of = {n: i for i, w in enumerate(ws) for n in w}
+            writer = {plans[n].table: n for n in selected}
+            for n in selected:
+                for t in plans[n].reads:
+                    if t in writer:
+                        assert wave_of[writer[t]] < wave_of[n], (selected, n, t)
+
+
+def test_a_wave_on_two_workers_equals_its_stages_one_by_one(tmp_path):
+    recipe, sel = load_recipe(), Selection(limit=10)
+    stages = ["ingest", "watertight", "voxels", "points"]
+    run(tmp_path / "waves", recipe, stages=stages, sel=sel, workers=2, chunk_size=1)
+    for name in stages:
+        run(tmp_path / "one-by-one", recipe, stages=[name], sel=sel, workers=1)
+    assert_same_tables(tmp_path / "waves", tmp_path / "one-by-one")
+
+
 def _thread_limits(_task):
     return {v: os.environ.get(v) for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
 

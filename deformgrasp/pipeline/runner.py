@@ -137,12 +137,36 @@ def _ready(store: Store, plans: dict[str, StagePlan], plan: StagePlan, target: l
     return sorted(ready)
 
 
-def run_stage(store: Store, job: Job, plans: dict[str, StagePlan], name: str, sel: Selection, *,
-              executor: Executor = InProcess(), fail_fast: bool = False, on_progress: Progress | None = None,
-              chunk_size: int | None = None) -> StageSummary:
+def waves(plans: dict[str, StagePlan], selected: list[str]) -> list[list[str]]:
+    """The selected stages in waves: a stage joins the wave after the last one holding a stage whose
+    table it reads (tables of stages not selected are taken as they are stored), in job order within
+    a wave. The stages of one wave read none of each other's tables, so their chunks go to the
+    workers as one batch: a worker that finishes one stage's last chunk takes another stage's, where
+    a barrier per stage left it idle while the slowest chunk of each stage ran. On the default job
+    that is 4 waves (ingest | watertight | the six stages that read only meshes | grasp_parts and
+    grasp_sim) instead of 10 barriers."""
+    level: dict[str, int] = {}
+    writer = {plans[n].table: n for n in selected}
+    for name in selected:
+        ups = [level[writer[t]] for t in plans[name].reads if t in writer and writer[t] in level]
+        level[name] = 1 + max(ups) if ups else 0
+    return [[n for n in selected if level[n] == k] for k in sorted(set(level.values()))]
+
+
+@dataclass
+class _StageWork:
+    """One stage's share of a wave: what it has left and how to cut that into chunk tasks."""
+    plan: StagePlan
+    summ: StageSummary
+    pending: list[str]
+    tasks_for: Callable[[list[str], int], list[ChunkTask]]
+    size: int
+
+
+def _stage_work(store: Store, job: Job, plans: dict[str, StagePlan], name: str, sel: Selection,
+                executor: Executor, chunk_size: int | None) -> _StageWork:
     config, plan = job.get(name), plans[name]
     summ = StageSummary(stage=name)
-    t0 = time.perf_counter()
     input_hashes = {t: plan_of_table(plans, t).param_hash for t in plan.reads}
     candidates: dict[str, dict] = {}
     if config.root:
@@ -163,59 +187,90 @@ def run_stage(store: Store, job: Job, plans: dict[str, StagePlan], name: str, se
         pending.sort(key=lambda i: (-faces.get(i, 0), i))
     summ.target = len(target) + summ.upstream_failed + summ.upstream_missing
     summ.skipped = len(done_before)
+    size = chunk_size or job.settings.chunk_size
+    # Per-object times are heavy-tailed (an open mesh takes 100x a closed one), so several
+    # workers need many more chunks than workers to stay balanced: at least 8 each.
+    if executor.parallel and pending:
+        size = max(1, min(size, len(pending) // (executor.slots * 8)))
+
+    def tasks_for(ids: list[str], per: int) -> list[ChunkTask]:
+        return [ChunkTask(out=str(store.root), step=config.step, params=config.params, param_hash=plan.param_hash,
+                          ids=c, seed=job.seed, source_root=str(job.source_root), root_table=root_plan(plans).table,
+                          input_hashes=input_hashes, candidates=tuple(candidates[i] for i in c) if candidates else (),
+                          timeout_s=job.settings.timeout_s) for c in _chunks(ids, per)]
+
+    return _StageWork(plan, summ, pending, tasks_for, size)
+
+
+def run_wave(store: Store, job: Job, plans: dict[str, StagePlan], names: list[str], sel: Selection, *,
+             executor: Executor = InProcess(), fail_fast: bool = False, on_progress: Progress | None = None,
+             chunk_size: int | None = None) -> list[StageSummary]:
+    """Run stages that read none of each other's tables (see `waves`) as one batch of chunks. A
+    stage's `seconds` run from the wave's start to its last chunk, so those of one wave overlap."""
+    t0 = time.perf_counter()
+    works = [_stage_work(store, job, plans, n, sel, executor, chunk_size) for n in names]
     if on_progress:
-        on_progress(name, 0, len(pending))
-    if pending:
-        size = chunk_size or job.settings.chunk_size
-        # Per-object times are heavy-tailed (an open mesh takes 100x a closed one), so several
-        # workers need many more chunks than workers to stay balanced: at least 8 each.
-        if executor.parallel:
-            size = max(1, min(size, len(pending) // (executor.slots * 8)))
-
-        def tasks_for(ids: list[str], per: int) -> list[ChunkTask]:
-            return [ChunkTask(out=str(store.root), step=config.step, params=config.params, param_hash=plan.param_hash,
-                              ids=c, seed=job.seed, source_root=str(job.source_root), root_table=root_plan(plans).table,
-                              input_hashes=input_hashes, candidates=tuple(candidates[i] for i in c) if candidates else (),
-                              timeout_s=job.settings.timeout_s) for c in _chunks(ids, per)]
-
-        _dispatch(store, plan, pending, tasks_for, size, executor, summ, fail_fast, on_progress, job.settings.timeout_s)
-    summ.seconds = time.perf_counter() - t0
-    return summ
+        for w in works:
+            on_progress(w.plan.name, 0, len(w.pending))
+    _dispatch(store, [w for w in works if w.pending], executor, fail_fast, on_progress, job.settings.timeout_s, t0)
+    for w in works:
+        if not w.pending:
+            w.summ.seconds = time.perf_counter() - t0
+    return [w.summ for w in works]
 
 
-def _dispatch(store: Store, plan: StagePlan, pending: list[str], tasks_for, size: int, executor: Executor,
-              summ: StageSummary, fail_fast: bool, on_progress: Progress | None, timeout_s: float) -> None:
-    """Run the pending objects' chunks; after a worker death, what is left goes on, and the objects
-    that were in flight are retried alone, so a second death names its object."""
+def run_stage(store: Store, job: Job, plans: dict[str, StagePlan], name: str, sel: Selection, *,
+              executor: Executor = InProcess(), fail_fast: bool = False, on_progress: Progress | None = None,
+              chunk_size: int | None = None) -> StageSummary:
+    """Run one stage (its input tables must be stored)."""
+    return run_wave(store, job, plans, [name], sel, executor=executor, fail_fast=fail_fast,
+                    on_progress=on_progress, chunk_size=chunk_size)[0]
+
+
+def _dispatch(store: Store, works: list[_StageWork], executor: Executor, fail_fast: bool,
+              on_progress: Progress | None, timeout_s: float, t0: float) -> None:
+    """Run the pending objects' chunks of a wave's stages; after a worker death, what is left goes on,
+    and the objects that were in flight are retried alone, so a second death names its object."""
+    by_stage = {w.plan.name: w for w in works}
     restarts = 0
-    todo = pending
-    while todo:
+    todo = {w.plan.name: w.pending for w in works}
+
+    def account(res: ChunkResult) -> None:
+        w = by_stage[res.stage]
+        _account(w.summ, res, on_progress)
+        w.summ.seconds = time.perf_counter() - t0
+
+    while any(todo.values()):
         try:
-            for res in executor.map_unordered(run_chunk, tasks_for(todo, size)):
-                _account(summ, res, on_progress)
+            tasks = [t for w in works for t in w.tasks_for(todo[w.plan.name], w.size)]
+            for res in executor.map_unordered(run_chunk, tasks):
+                account(res)
                 if fail_fast and res.failed:
                     oid, err, msg = res.failed[0]
-                    raise FailFast(f"{plan.name} failed on {oid}: {err}: {msg}")
+                    raise FailFast(f"{res.stage} failed on {oid}: {err}: {msg}")
             break
         except WorkerDied as e:  # a native crash or an OOM kill: find what is left and go on
             if restarts >= MAX_POOL_RESTARTS:
                 raise
             restarts += 1
-            # This process is alive and saw the death: the objects whose workers are gone are suspects.
-            suspects = sorted(set(record_deaths(store, plan.name, timeout_s)) & set(_left(store, plan, pending)))
-            log.warning("%s: a worker died (%s); suspects %s", plan.name, e, ", ".join(suspects) or "none")
-            # Run each suspect alone, so a second death names its object and no innocent neighbour
-            # is blamed; the worker records an object as a crash once it has CRASH_LIMIT deaths.
+            log.warning("a worker died (%s) in the wave of %s", e, ", ".join(by_stage))
             alone = executor.isolated()
-            for oid in suspects:
-                for _ in range(CRASH_LIMIT):
-                    try:
-                        for res in alone.map_unordered(run_chunk, tasks_for([oid], 1)):
-                            _account(summ, res, on_progress)
-                        break
-                    except WorkerDied:
-                        record_deaths(store, plan.name, timeout_s)
-            todo = _left(store, plan, pending)
+            for w in works:
+                # This process is alive and saw the death: the objects whose workers are gone are suspects.
+                suspects = sorted(set(record_deaths(store, w.plan.name, timeout_s)) & set(_left(store, w.plan, w.pending)))
+                if suspects:
+                    log.warning("%s: suspects %s", w.plan.name, ", ".join(suspects))
+                # Run each suspect alone, so a second death names its object and no innocent neighbour
+                # is blamed; the worker records an object as a crash once it has CRASH_LIMIT deaths.
+                for oid in suspects:
+                    for _ in range(CRASH_LIMIT):
+                        try:
+                            for res in alone.map_unordered(run_chunk, w.tasks_for([oid], 1)):
+                                account(res)
+                            break
+                        except WorkerDied:
+                            record_deaths(store, w.plan.name, timeout_s)
+            todo = {w.plan.name: _left(store, w.plan, w.pending) for w in works}
 
 
 def _left(store: Store, plan: StagePlan, pending: list[str]) -> list[str]:
@@ -269,9 +324,11 @@ def run(out, job: Job, *, stages: list[str] | None = None, sel: Selection = Sele
         raise KeyError(f"--force names unknown stage {sorted(bad_force)[0]!r}; stages are: {', '.join(order)}")
     _prepare(store, job, plans, selected, sel, set(force), retry_failed)
     summary = RunSummary()
-    for name in selected:
-        summary.stages.append(run_stage(store, job, plans, name, sel, executor=executor, fail_fast=fail_fast,
-                                        on_progress=on_progress, chunk_size=chunk_size))
+    for wave in waves(plans, selected):
+        summary.stages += run_wave(store, job, plans, wave, sel, executor=executor, fail_fast=fail_fast,
+                                   on_progress=on_progress, chunk_size=chunk_size)
+    order_of = {n: i for i, n in enumerate(selected)}
+    summary.stages.sort(key=lambda s: order_of[s.stage])
     if finalize and mark_shard_done(store, plans, selected, sel):
         summary.finalized = do_finalize(store, job, plans)
     return summary
