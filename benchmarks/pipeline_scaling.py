@@ -107,6 +107,23 @@ def timed_run_chunk(task):
     return res
 
 
+def _host_cpu_times() -> list[int] | None:
+    """The machine's CPU time counters (the `cpu` line of /proc/stat), or None off Linux."""
+    try:
+        return [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    except OSError:
+        return None
+
+
+def _steal_share(before, after) -> float | None:
+    """The share of the cores' time a VM's host took back between two readings (steal is field 8):
+    on a shared VM it moves wall times by more than the change being measured."""
+    if not before or not after:
+        return None
+    d = [b - a for a, b in zip(before, after)]
+    return d[7] / max(sum(d), 1)
+
+
 def _wave_times(timeline: list, marks: dict, workers: int) -> dict:
     """Per wave (stages run side by side): wall, busy share, set-up before the first chunk, gaps
     inside workers, idle tail; per stage: busy seconds and cores per busy worker."""
@@ -171,13 +188,15 @@ def worker_scaling(a) -> None:
     # The timed runs see the environment a user's `deformgrasp run` would: without the thread limits
     # this benchmark sets for its one-object-at-a-time figures (the pool sets its workers' own).
     env = {k: v for k, v in os.environ.items() if k not in PRESET_ENV}
-    results = {}
+    results, steal = {}, {}
     try:
         for workers in (1, 2):
             out, timeline = base / f"w{workers}", str(base / f"timeline-{workers}.jsonl")
             run_recipe(out, recipe, stages=["ingest"], sel=sel)  # untimed
+            cpu0 = _host_cpu_times()
             subprocess.run([sys.executable, __file__, "--timed", str(out), str(workers), str(a.sample), a.stages,
                             timeline], env=env, check=True)
+            steal[workers] = _steal_share(cpu0, _host_cpu_times())
             run = json.loads(Path(timeline + ".run.json").read_text())
             marks = {k: tuple(v) for k, v in run["marks"].items()}
             events = [json.loads(x) for x in Path(timeline).read_text().splitlines()]
@@ -186,6 +205,9 @@ def worker_scaling(a) -> None:
     finally:
         shutil.rmtree(base, ignore_errors=True)
     _print_workers(results, a.sample)
+    if steal.get(1) is not None:
+        print(f"the VM's host took {steal[1]:.1%} of the cores' time during the 1-worker run and {steal[2]:.1%} during "
+              f"the 2-worker run (steal, /proc/stat): where they differ, so does the ratio")
 
 
 def _print_workers(results: dict, n: int) -> None:
