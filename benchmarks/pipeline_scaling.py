@@ -146,7 +146,7 @@ def _wave_times(timeline: list, marks: dict, workers: int) -> dict:
         for n in names:
             es = [e for e in ev if e["stage"] == n]
             b = sum(e["end"] - e["start"] for e in es)
-            stages[n] = dict(busy=b, cores=sum(e.get("cpu", 0.0) for e in es) / max(b, 1e-9), chunks=len(es))
+            stages[n] = dict(busy=b, cores=sum(e.get("cpu", 0.0) for e in es) / max(b, 1e-9))
     return dict(waves=waves, stages=stages)
 
 

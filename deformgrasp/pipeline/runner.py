@@ -121,13 +121,16 @@ def _root_rows(store: Store, plans: dict[str, StagePlan]) -> list[dict]:
     return uniq
 
 
-def _ready(store: Store, plans: dict[str, StagePlan], plan: StagePlan, target: list[str],
-           summ: StageSummary) -> list[str]:
-    """The targets every table the step reads has rows for; counts the others in `summ`."""
+def _ready(store: Store, plans: dict[str, StagePlan], plan: StagePlan, target: list[str], summ: StageSummary,
+           listed: dict[str, tuple[set[str], set[str]]]) -> list[str]:
+    """The targets every table the step reads has rows for; counts the others in `summ`. `listed`
+    keeps each upstream stage's done ids, so the stages of one wave list a table once."""
     ready = set(target)
     for t in plan.reads:
         up = plan_of_table(plans, t)
-        up_have, up_failed = store.done_ids(t, up.name, up.param_hash)
+        if up.name not in listed:
+            listed[up.name] = store.done_ids(t, up.name, up.param_hash)
+        up_have, up_failed = listed[up.name]
         summ.upstream_failed += len(ready & up_failed)
         missing = ready - up_have - up_failed
         if missing:
@@ -148,7 +151,7 @@ def waves(plans: dict[str, StagePlan], selected: list[str]) -> list[list[str]]:
     level: dict[str, int] = {}
     writer = {plans[n].table: n for n in selected}
     for name in selected:
-        ups = [level[writer[t]] for t in plans[name].reads if t in writer and writer[t] in level]
+        ups = [level[writer[t]] for t in plans[name].reads if t in writer]
         level[name] = 1 + max(ups) if ups else 0
     return [[n for n in selected if level[n] == k] for k in sorted(set(level.values()))]
 
@@ -164,7 +167,8 @@ class _StageWork:
 
 
 def _stage_work(store: Store, job: Job, plans: dict[str, StagePlan], name: str, sel: Selection,
-                executor: Executor, chunk_size: int | None) -> _StageWork:
+                executor: Executor, chunk_size: int | None, rows: list[dict],
+                listed: dict[str, tuple[set[str], set[str]]]) -> _StageWork:
     config, plan = job.get(name), plans[name]
     summ = StageSummary(stage=name)
     input_hashes = {t: plan_of_table(plans, t).param_hash for t in plan.reads}
@@ -174,8 +178,7 @@ def _stage_work(store: Store, job: Job, plans: dict[str, StagePlan], name: str, 
         target = sorted(candidates)
         faces: dict[str, int] = {}
     else:
-        rows = _root_rows(store, plans)
-        target = _ready(store, plans, plan, [r["object_id"] for r in sel.pick(rows)], summ)
+        target = _ready(store, plans, plan, [r["object_id"] for r in sel.pick(rows)], summ, listed)
         faces = {r["object_id"]: r.get("num_faces") or 0 for r in rows}
 
     have, failed = store.done_ids(plan.table, name, plan.param_hash)
@@ -208,7 +211,11 @@ def run_wave(store: Store, job: Job, plans: dict[str, StagePlan], names: list[st
     """Run stages that read none of each other's tables (see `waves`) as one batch of chunks. A
     stage's `seconds` run from the wave's start to its last chunk, so those of one wave overlap."""
     t0 = time.perf_counter()
-    works = [_stage_work(store, job, plans, n, sel, executor, chunk_size) for n in names]
+    # The stages of a wave read the same upstream tables (six of them read `meshes`): read those and
+    # the root table once, not once per stage, while the workers wait for the first chunk.
+    rows = [] if all(job.get(n).root for n in names) else _root_rows(store, plans)
+    listed: dict[str, tuple[set[str], set[str]]] = {}
+    works = [_stage_work(store, job, plans, n, sel, executor, chunk_size, rows, listed) for n in names]
     if on_progress:
         for w in works:
             on_progress(w.plan.name, 0, len(w.pending))
@@ -217,14 +224,6 @@ def run_wave(store: Store, job: Job, plans: dict[str, StagePlan], names: list[st
         if not w.pending:
             w.summ.seconds = time.perf_counter() - t0
     return [w.summ for w in works]
-
-
-def run_stage(store: Store, job: Job, plans: dict[str, StagePlan], name: str, sel: Selection, *,
-              executor: Executor = InProcess(), fail_fast: bool = False, on_progress: Progress | None = None,
-              chunk_size: int | None = None) -> StageSummary:
-    """Run one stage (its input tables must be stored)."""
-    return run_wave(store, job, plans, [name], sel, executor=executor, fail_fast=fail_fast,
-                    on_progress=on_progress, chunk_size=chunk_size)[0]
 
 
 def _dispatch(store: Store, works: list[_StageWork], executor: Executor, fail_fast: bool,
