@@ -106,7 +106,10 @@ def test_worker_count_does_not_change_rows(tmp_path):
 
 def test_stages_run_in_waves_that_never_hold_a_stage_and_what_it_reads():
     # The stages of one wave share the workers as one batch, so a stage there must read no table
-    # another stage of the same wave (or a later one) writes, for any selection of stages.
+    # another stage of the same wave (or a later one) writes, for any selection of stages; and each
+    # stage runs in the earliest wave it can (it reads a table of the wave just before its own).
+    # Both follow from the registry's reads, so a new stage needs no change here; the default
+    # job's waves as docs/running.md states them are tests/test_docs_stages.py's.
     from itertools import combinations
 
     from deformgrasp.app.wiring import job_of
@@ -115,20 +118,18 @@ def test_stages_run_in_waves_that_never_hold_a_stage_and_what_it_reads():
 
     plans = make_plan(job_of(load_recipe()))
     order = list(plans)
-    assert waves(plans, order) == [["ingest"], ["watertight"],
-                                   ["voxels", "points", "render", "grasps", "parts", "collision"],
-                                   ["grasp_parts", "grasp_sim"]]
+    assert len(waves(plans, order)) < len(order)  # some stages do share a wave on the default job
     for k in range(1, len(order) + 1):
         for selected in combinations(order, k):
             ws = waves(plans, list(selected))
             assert sorted(n for w in ws for n in w) == sorted(selected)
-            assert all(w == sorted(w, key=order.index) for w in ws)
+            assert all(w and w == sorted(w, key=order.index) for w in ws)
             wave_of = {n: i for i, w in enumerate(ws) for n in w}
             writer = {plans[n].table: n for n in selected}
             for n in selected:
-                for t in plans[n].reads:
-                    if t in writer:
-                        assert wave_of[writer[t]] < wave_of[n], (selected, n, t)
+                ups = [wave_of[writer[t]] for t in plans[n].reads if t in writer]
+                assert all(u < wave_of[n] for u in ups), (selected, n)
+                assert wave_of[n] == (max(ups) + 1 if ups else 0), (selected, n)  # no earlier wave would do
 
 
 def test_a_wave_on_two_workers_equals_its_stages_one_by_one(tmp_path):
