@@ -111,7 +111,8 @@ def test_import_then_export_of_acronyms_mug_gives_the_same_transforms_and_labels
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("acronym") / "ds"
-    run_recipe(out, load_recipe(), stages=["ingest", "watertight", "grasps", "collision", "grasp_sim"],
+    small = ["grasps.num_grasps=10", "grasps.num_candidates=40", "grasp_sim.top_k=3", "grasp_sim.num_spread=3"]
+    run_recipe(out, load_recipe(overrides=small), stages=["ingest", "watertight", "grasps", "collision", "grasp_sim"],
                sel=Selection(limit=2))
     return out
 
@@ -160,13 +161,15 @@ def test_export_writes_one_acronym_file_per_object_that_acronyms_loader_reads(sm
     with h5py.File(every / f"{ids[0]}.h5", "r") as h:
         labels = h["grasps/qualities/flex/object_in_gripper"][()]
     assert len(labels) == len(d.rows("grasps", ids[0]))
-    assert (labels == acronym.NOT_TRIED).sum() == len(labels) - len(d.rows("grasp_sim", ids[0]))
+    tried = len(d.rows("grasp_sim", ids[0]))
+    assert 0 < tried < len(labels) and (labels == acronym.NOT_TRIED).sum() == len(labels) - tried
 
 
 @pytest.mark.slow
 def test_export_and_import_refuse_what_they_cannot_run_with_in_one_sentence(small_dataset, tmp_path):
     bare = tmp_path / "bare"
-    run_recipe(bare, load_recipe(), stages=["ingest", "watertight", "grasps"], sel=Selection(limit=1))
+    run_recipe(bare, load_recipe(overrides=["grasps.num_grasps=10", "grasps.num_candidates=40"]),
+               stages=["ingest", "watertight", "grasps"], sel=Selection(limit=1))
     p = cli("export", "--format", "acronym", "--out", bare, "--to", tmp_path / "x", check=False)
     assert p.returncode == 2 and "no grasp_sim table" in p.stderr and "Traceback" not in p.stderr
     junk = tmp_path / "junk.h5"

@@ -8,7 +8,6 @@ from typing import List, Optional
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 import typer
 
@@ -55,46 +54,53 @@ def export(format: Format = typer.Option(..., "--format", help="acronym: ACRONYM
         fail(f"{out} has no grasp_sim table, so no grasp has a physics label; run the grasp_sim stage "
              "or pass --grasps all")
     params = stored_recipe(out, None, None).stages.grasp_sim
-    g_table = ds.to_table("grasps", columns=["object_id", "grasp_id", "pose", *acronym.SCORES])
-    ids = sorted(set(g_table.column("object_id").to_pylist()))
+    g = _columns(ds.to_table("grasps", columns=["object_id", "grasp_id", "pose", *acronym.SCORES]))
     if object_ids:
-        unknown = sorted(set(object_ids) - set(ids))
+        unknown = sorted(set(object_ids) - set(g["object_id"].tolist()))
         if unknown:
             fail(f"{out} has no grasps for {', '.join(unknown)}")
-        ids = sorted(set(object_ids))
+    wanted = set(object_ids or g["object_id"].tolist())
+    rows_of: dict[str, list[int]] = {}
+    for i, oid in enumerate(g["object_id"].tolist()):
+        rows_of.setdefault(oid, []).append(i)
     sim = {}
     if "grasp_sim" in ds:
         cols = ["object_id", "grasp_id", "outcome", *acronym.MOTIONS]
         s = _columns(ds.to_table("grasp_sim", columns=cols))
-        for i, key in enumerate(zip(s["object_id"], s["grasp_id"])):
+        for i, key in enumerate(zip(s["object_id"].tolist(), s["grasp_id"].tolist())):
             sim[key] = {c: s[c][i] for c in cols[2:]}
     (to / "meshes").mkdir(parents=True, exist_ok=True)
-    written = 0
-    for oid in ids:
-        g = _columns(g_table.filter(pads.field("object_id") == oid))
-        keys = list(zip([oid] * len(g["grasp_id"]), g["grasp_id"].tolist()))
-        keep = np.array([k in sim for k in keys]) if grasps is Which.simulated else np.ones(len(keys), bool)
-        if not keep.any():
-            continue
-        g = {c: np.asarray(v)[keep] for c, v in g.items()}
-        keys = [k for k, y in zip(keys, keep) if y]
-        labels = np.array([int(sim[k]["outcome"] == "held") if k in sim else acronym.NOT_TRIED for k in keys])
-        motions = {c: np.array([float(sim[k][c]) if k in sim else np.nan for k in keys])
-                   for c in acronym.MOTIONS}
-        motions["outcome"] = np.array([sim[k]["outcome"] if k in sim else "not_tried" for k in keys],
-                                      dtype=object)
-        mesh = ds.rows("meshes", oid, columns=["object_id", "vertices", "faces", "volume"])
-        if not mesh:
-            continue
-        m = mesh[0]
-        rel = f"meshes/{oid}.obj"
-        acronym.write_obj(to / rel, m["vertices"], m["faces"])
-        acronym.write_object_file(
-            to / f"{oid}.h5", grasps=g, outcomes=labels, vertices=m["vertices"], faces=m["faces"],
-            volume=m["volume"], density=params.density, friction=params.friction, mesh_file=rel,
-            sim=motions, attrs={"object_id": oid, "labels_simulated_with": params.gripper,
-                                "written_by": "deformgrasp export --format acronym"})
-        written += 1
+    written, untried = 0, []
+    # one pass over the meshes table (its vertices are most of a dataset's bytes besides renders)
+    for batch in ds["meshes"].to_batches(columns=["object_id", "vertices", "faces", "volume"], batch_size=64):
+        meshes = _columns(pa.Table.from_batches([batch]))
+        for j, oid in enumerate(meshes["object_id"].tolist()):
+            if oid not in wanted or oid not in rows_of:
+                continue
+            idx = np.asarray(rows_of[oid])
+            keys = [(oid, k) for k in g["grasp_id"][idx].tolist()]
+            keep = np.array([k in sim for k in keys]) if grasps is Which.simulated else np.ones(len(keys), bool)
+            if not keep.any():
+                untried.append(oid)
+                continue
+            idx, keys = idx[keep], [k for k, y in zip(keys, keep) if y]
+            og = {c: np.asarray(v)[idx] for c, v in g.items()}
+            labels = np.array([int(sim[k]["outcome"] == "held") if k in sim else acronym.NOT_TRIED for k in keys])
+            motions = {c: np.array([float(sim[k][c]) if k in sim else np.nan for k in keys])
+                       for c in acronym.MOTIONS}
+            motions["outcome"] = np.array([sim[k]["outcome"] if k in sim else "not_tried" for k in keys],
+                                          dtype=object)
+            v, f, volume = meshes["vertices"][j], meshes["faces"][j], float(meshes["volume"][j])
+            rel = f"meshes/{oid}.obj"
+            acronym.write_obj(to / rel, v, f)
+            acronym.write_object_file(
+                to / f"{oid}.h5", grasps=og, outcomes=labels, vertices=v, faces=f, volume=volume,
+                density=params.density, friction=params.friction, mesh_file=rel, sim=motions,
+                attrs={"object_id": oid, "labels_simulated_with": params.gripper,
+                       "written_by": "deformgrasp export --format acronym"})
+            written += 1
+    if untried:
+        out_console.print(f"left out {len(untried)} objects with no grasp_sim trial (--grasps all writes them)")
     out_console.print(f"wrote {written} ACRONYM files to {to} (meshes in {to / 'meshes'})")
 
 
