@@ -12,7 +12,6 @@ import pyarrow.parquet as pq
 import typer
 
 from ..core.errors import BadInput
-from ..exchange import acronym
 from ..meshio.geometry import load_mesh
 from ..reader import open_dataset
 from ..schemas import TABLES
@@ -30,6 +29,18 @@ class Which(str, Enum):
     all = "all"
 
 
+def _acronym():
+    """The format module, imported when a command runs: it loads pybullet (physics.grippers), which
+    every other command would otherwise pay for at start."""
+    from ..exchange import acronym
+
+    try:
+        acronym.h5py_module()
+    except ModuleNotFoundError as e:
+        fail(str(e))
+    return acronym
+
+
 def _columns(table: pa.Table) -> dict:
     return {c: to_numpy(table.column(c)) for c in table.column_names}
 
@@ -45,6 +56,7 @@ def export(format: Format = typer.Option(..., "--format", help="acronym: ACRONYM
            object_ids: Optional[List[str]] = typer.Option(None, "--object", help="only this object (repeatable)")):
     """Write each object's grasps as one ACRONYM h5 file: Franka hand transforms, the physics label as
     object_in_gripper, this project's scores, and the watertight mesh in metres beside it."""
+    acronym = _acronym()
     need_folder(out)
     ds = open_dataset(out)
     for t in ("grasps", "meshes"):
@@ -114,6 +126,7 @@ def import_grasps(file: Path = typer.Argument(..., help="the grasp file (ACRONYM
                   object_id: Optional[str] = typer.Option(None, "--object-id", help="default: acronym-FILE's stem")):
     """Read an ACRONYM file into grasps-table rows (poses in this project's grasp frame, contacts on the
     mesh) and write them as Parquet, with ACRONYM's label as an extra object_in_gripper column."""
+    acronym = _acronym()
     for p in (file, mesh):
         if not p.is_file():
             fail(f"no file at {p}")

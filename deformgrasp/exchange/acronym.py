@@ -51,7 +51,7 @@ MOTIONS = {"close_linear_motion": "object_motion_during_closing_linear",
            "shake_angular_motion": "object_motion_during_shaking_angular"}
 
 
-def _h5py():
+def h5py_module():
     try:
         import h5py
     except ModuleNotFoundError:
@@ -89,7 +89,7 @@ def write_object_file(path: Path, *, grasps: dict, outcomes: np.ndarray | None, 
     vertices, faces, volume : the watertight mesh (metres, object frame) and its volume (m^3)
     sim      : grasp_sim column -> (N,) float, NaN where not tried (the MOTIONS keys, `outcome`)
     """
-    h5py = _h5py()
+    h5py = h5py_module()
     n = len(grasps["pose"])
     labels = np.full(n, NOT_TRIED, np.int64) if outcomes is None else np.asarray(outcomes, np.int64)
     mp = mass_properties(vertices, faces, density, volume=volume)
@@ -120,7 +120,7 @@ def write_object_file(path: Path, *, grasps: dict, outcomes: np.ndarray | None, 
 def read_object_file(path: Path) -> dict:
     """An ACRONYM file's arrays: transforms (N, 4, 4), object_in_gripper (N,) (or None), scale,
     friction, opening (m, both fingers), mesh_file (as stored)."""
-    h5py = _h5py()
+    h5py = h5py_module()
     with h5py.File(path, "r") as h:
         if "grasps/transforms" not in h:
             raise ValueError(f"{Path(path).name} has no grasps/transforms: not an ACRONYM grasp file")
