@@ -178,3 +178,13 @@ def test_export_and_import_refuse_what_they_cannot_run_with_in_one_sentence(smal
     trimesh.creation.box((0.05, 0.05, 0.05)).export(mesh)
     p = cli("import-grasps", "--format", "acronym", junk, mesh, "--to", tmp_path / "g.parquet", check=False)
     assert p.returncode == 2 and "not a readable ACRONYM h5 file" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_without_h5py_the_commands_name_the_extra_in_one_sentence(tmp_path):
+    shadow = tmp_path / "no-h5py"
+    shadow.mkdir()
+    (shadow / "h5py.py").write_text("raise ModuleNotFoundError(\"No module named 'h5py'\", name='h5py')\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(shadow), os.environ.get("PYTHONPATH", "")])}
+    p = subprocess.run([*CLI, "import-grasps", "--format", "acronym", "x.h5", "x.obj"], capture_output=True,
+                       text=True, env=env, cwd=tmp_path)
+    assert p.returncode == 2 and "deformgrasp[export]" in p.stderr and "Traceback" not in p.stderr
