@@ -404,15 +404,6 @@ def test_dexnet_cone_sampling_favours_the_normal_over_uniform():
     assert np.mean(cos_d) > np.mean(cos_u)
 
 
-def test_draw_grasps_writes_a_png(tmp_path, duck_rows):
-    from deformgrasp.viz.grasps import draw_grasps
-
-    mesh, rows = duck_rows
-    table = rows_to_table(get("grasps"), rows)
-    out = draw_grasps(mesh.vertices, mesh.faces, table, tmp_path / "duck.png", top=10)
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
 def test_rotate_is_scipys_rotation_and_broadcasts():
     """The RFC's Rodrigues rotation (written out for speed) equals scipy's, in float64 and float32,
     with rotations and vectors broadcast either way, and several vectors turned at once."""

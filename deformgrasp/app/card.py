@@ -3,7 +3,8 @@ the errors, two pictures, how to load it, and what to cite.
 
 Made at finalize (the engine calls `card_body`); the column docs, units and frames come from
 `schemas/`, the counts and versions from the realized manifest, so the card never drifts from
-the data. The pictures (`card/views.png`, `card/grasps.png`) are written beside the card.
+the data. The pictures (`card/views.png`, `card/grasps.png`) are written beside the card;
+`grasp_pictures` draws the grasp sheet for the card and for `deformgrasp show` alike.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from ..pipeline.store import part_split
 from ..reader import open_dataset
 from ..schemas import TABLES
 from ..schemas.docs import table_markdown
-from ..viz.grasps import draw_grasps
+from ..viz.grasps import draw_grasp_sheet, gripper_of
 from ..viz.views import contact_sheet
 
 PAPER = """@inproceedings{kurenkov2017grasp,
@@ -80,27 +81,48 @@ def _about(m: dict) -> str:
         *[f"| `{t}` | {d['rows']} | {len(d['files'])} |" for t, d in tables.items()]])
 
 
+def grasp_pictures(ds, object_id: str, path: Path, top: int = 7, failures: int = 4, overview: int = 10,
+                   colours: int | None = None) -> Path | None:
+    """Write the grasp contact sheet of one object of an open dataset (viz.grasps.draw_grasp_sheet):
+    its watertight mesh, its grasps, their grasp_sim trials where that table is there, and the
+    dataset's gripper. None when the object has no meshes row or no grasps."""
+    if "meshes" not in ds or "grasps" not in ds:
+        return None
+    mesh = ds.rows("meshes", object_id, columns=["vertices", "faces"])
+    grasps = ds.to_table("grasps", filter=pads.field("object_id") == object_id)
+    if not mesh or grasps.num_rows == 0:
+        return None
+    sim = ds.to_table("grasp_sim", filter=pads.field("object_id") == object_id) if "grasp_sim" in ds else None
+    model = gripper_of(sim, (ds.manifest or {}).get("recipe") or {})
+    out, _ = draw_grasp_sheet(mesh[0]["vertices"], mesh[0]["faces"], grasps, model, path, sim=sim,
+                              title=object_id, top=top, failures=failures, overview=overview, colours=colours)
+    return out
+
+
 def _pictures(root: Path) -> str:
-    """A contact sheet and a grasp picture of the first object that has both, written to card/."""
+    """A contact sheet of views and the grasp sheet of one object, written to card/: the first
+    object with renders and grasps, else the first with grasps (no views then)."""
     try:
         ds = open_dataset(root)
     except (FileNotFoundError, OSError):
         return ""
-    if "renders" not in ds or "meshes" not in ds or "grasps" not in ds:
+    if "meshes" not in ds or "grasps" not in ds:
         return ""
-    ids = sorted(set(ds.to_table("renders", columns=["object_id"]).column(0).to_pylist())
-                 & set(ds.to_table("grasps", columns=["object_id"]).column(0).to_pylist()))
+    with_grasps = set(ds.to_table("grasps", columns=["object_id"]).column(0).to_pylist())
+    with_views = set(ds.to_table("renders", columns=["object_id"]).column(0).to_pylist()) if "renders" in ds else set()
+    ids = sorted(with_grasps & with_views) or sorted(with_grasps)
     if not ids:
         return ""
     oid, out = ids[0], root / "card"
     out.mkdir(exist_ok=True)
-    contact_sheet(ds.rows("renders", oid)[:8], out / "views.png")
-    mesh = ds.rows("meshes", oid)[0]
-    draw_grasps(mesh["vertices"], mesh["faces"], ds.to_table("grasps", filter=pads.field("object_id") == oid),
-                out / "grasps.png", top=20)
-    return "\n".join([f"## One object: `{oid}`", "",
-                      "![its views: RGB, depth (near is bright) and mask](card/views.png)", "",
-                      "![its 20 best grasps, coloured by rfc](card/grasps.png)"])
+    lines = [f"## One object: `{oid}`", ""]
+    if oid in with_views:
+        contact_sheet(ds.rows("renders", oid)[:8], out / "views.png")
+        lines += ["![its views: RGB, depth (near is bright) and mask](card/views.png)", ""]
+    if grasp_pictures(ds, oid, out / "grasps.png") is not None:
+        lines += ["![its grasps with the gripper at each pose, coloured by the grasp_sim outcome: all of them "
+                  "thinned, the best by score, and failures; white dots are the contacts](card/grasps.png)"]
+    return "\n".join(lines)
 
 
 def _loading(m: dict) -> str:

@@ -4,7 +4,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import List, Optional
 
-import pyarrow.dataset as pads
 import typer
 from rich.table import Table
 
@@ -13,8 +12,8 @@ from ..schemas import TABLES
 from ..schemas.docs import schema_markdown, shape_text
 from ..stages import REGISTRY
 from ..viz import calibration
-from ..viz.grasps import draw_grasps
 from ..viz.views import contact_sheet
+from .card import grasp_pictures
 from .console import app, fail, out_console, recipe_or_fail
 from .recipe import recipe_yaml
 
@@ -76,24 +75,19 @@ def recipe(config: Optional[Path] = CONFIG, set_: Optional[List[str]] = SET,
 def show(object_id: str = typer.Argument(..., help="object id (see the objects table)"),
          out: Path = typer.Option(Path("dataset"), "--out", "-o", help="output folder"),
          to: Path = typer.Option(Path("show"), "--to", help="folder for the pictures"),
-         top: int = typer.Option(20, help="grasps to draw, best rfc first")):
-    """Write pictures of one object: its grasps coloured by rfc, and a contact sheet of its renders."""
+         top: int = typer.Option(7, help="panels of the best grasps by score (quality, else rfc)"),
+         failures: int = typer.Option(4, help="panels of grasps that did not hold in grasp_sim"),
+         overview: int = typer.Option(10, help="grasps in the overview panel, spread out")):
+    """Write pictures of one object: its grasps with the gripper at each pose, coloured by the
+    grasp_sim outcome (a panel per grasp, and an overview), and a contact sheet of its renders."""
     ds = open_dataset(out)
     to.mkdir(parents=True, exist_ok=True)
-    made = []
-    if "meshes" in ds and "grasps" in ds:
-        mesh = ds.rows("meshes", object_id)
-        grasps = ds.to_table("grasps", filter=pads.field("object_id") == object_id)
-        if mesh:
-            path = to / f"{object_id}-grasps.png"
-            draw_grasps(mesh[0]["vertices"], mesh[0]["faces"], grasps, path, top=top)
-            made.append(path)
+    made = [grasp_pictures(ds, object_id, to / f"{object_id}-grasps.png", top, failures, overview)]
     if "renders" in ds:
         rows = ds.rows("renders", object_id)
         if rows:
-            path = to / f"{object_id}-views.png"
-            contact_sheet(rows, path)
-            made.append(path)
+            made.append(contact_sheet(rows, to / f"{object_id}-views.png"))
+    made = [p for p in made if p is not None]
     if not made:
         fail(f"nothing to show for {object_id!r} in {out} (no meshes+grasps or renders rows for it)")
     for p in made:

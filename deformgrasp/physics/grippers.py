@@ -145,6 +145,40 @@ def gripper_model(name: str, jaw: ParallelJaw = ParallelJaw()) -> GripperModel:
     raise ValueError(f"unknown gripper {name!r}; grippers are: parallel_jaw, panda")
 
 
+def _shape_surface(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
+    """A shape's surface in its link frame: (vertices (n, 3) float64, faces (m, 3) int64).
+    Meshes use pybullet_data's visual mesh beside the collision one when there is one (the same
+    link frame, the hand as drawn by its maker; the collision meshes are coarser stand-ins)."""
+    import trimesh
+
+    kw = dict(shape.kwargs)
+    if kw["shapeType"] == pb.GEOM_BOX:
+        m = trimesh.creation.box(extents=2 * np.asarray(kw["halfExtents"], np.float64))
+    else:
+        path = Path(kw["fileName"])
+        visual = path.parent.parent / "visual" / path.name
+        m = trimesh.load(visual if visual.is_file() else path, force="mesh")
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(pb.getMatrixFromQuaternion(shape.orientation)).reshape(3, 3)
+    T[:3, 3] = shape.position
+    v = np.asarray(m.vertices, np.float64) @ T[:3, :3].T + T[:3, 3]
+    return v, np.asarray(m.faces, np.int64)
+
+
+def gripper_surfaces(model: GripperModel, opening: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The gripper's surfaces in its base frame with the fingers `opening` apart (clipped to
+    [0, max_opening]), for pictures: [palm, finger a, finger b], each (vertices (n, 3), faces (m, 3)).
+
+    Each finger sits where its prismatic joint puts it after closing q = (max_opening - opening) / 2
+    from fully open, as in a trial (GripperBody.set_closed)."""
+    q = (model.max_opening - float(np.clip(opening, 0.0, model.max_opening))) / 2
+    out = [_shape_surface(model.palm)]
+    for shape, origin, axis in zip(model.finger_shape, model.finger_origin, model.finger_axis):
+        v, f = _shape_surface(shape)
+        out.append((v + np.asarray(origin) + q * np.asarray(axis), f))
+    return out
+
+
 def base_pose(pose: np.ndarray, model: GripperModel) -> np.ndarray:
     """Gripper base frames in the object frame for grasp poses.
 

@@ -1,123 +1,412 @@
-"""Draw an object's best grasps as line-drawn parallel-jaw grippers on its mesh (paper Figure 1).
+"""Grasp pictures: the shaded object and the gripper's own mesh at each grasp pose, coloured by
+what the grasp did in physics, as one contact sheet.
 
-Owns: `draw_grasps`, a PNG of the mesh (light, translucent) with the top grasps as
-grippers closed to their width, coloured by rfc, with a colour bar. Matplotlib's Agg
-backend, so it needs no display. Does not own: which grasps exist (the `grasps` table).
+Owns: choosing the grasps to show (the top N by the dataset's score, a few failures, an overview
+of all of them thinned to a spread-out few), each panel's camera (facing the contacts: it looks
+across the closing axis, from the palm's side, so both jaws and both contacts show), rendering
+with the project's pybullet renderer (render.bullet: TinyRenderer, or EGL on a GPU node), the
+outcome colours and legend, the contact marks and the captions. Does not own which grasps exist
+(`grasps`), their trials (`grasp_sim`), the gripper models (physics.grippers) or reading tables
+(the app passes rows in).
+
+Colours: the gripper of a panel is drawn in its grasp's `grasp_sim` outcome colour (OUTCOME_RGB;
+grey where the grasp was not tried); the object is a pale, nearly colourless grey, so that
+saturated pixels are gripper pixels (what the tests check). Contacts are white dots ringed in
+black where visible, hollow black rings where something hides them.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import pyarrow as pa
+from PIL import Image, ImageDraw, ImageFont
 
-from ..geometry.gripper import ParallelJaw
+from ..geometry import camera
+from ..geometry.raycast import RayCaster
+from ..meshio.parts import VisualPart, parts_from_arrays
+from ..physics.grippers import GripperModel, gripper_surfaces
+from ..render.bullet import ZBUF_HIT, Lighting, Scene
 from ..schemas.arrow import to_numpy
 
-_COLUMNS = ("pose", "width", "rfc", "contact_a", "contact_b")
+# grasp_sim's outcomes (schemas/grasp_sim.py), in legend order; None = no trial
+OUTCOME_RGB = {
+    "held": (40, 160, 60),
+    "slipped": (240, 140, 20),
+    "pushed_out": (150, 70, 200),
+    "initial_collision": (215, 40, 40),
+    "no_contact": (40, 110, 220),
+    None: (110, 110, 110),
+}
+OBJECT_RGB = (205, 202, 196)
+BACKGROUND_RGB = (255, 255, 255)
+PANEL = 256  # pixels a side: TinyRenderer at this size costs ~10-30 ms a panel
+FOV_DEG = 35.0
+PAD_GAP = 0.002  # m each side: fingers drawn this far outside the contacts, so the contacts show
+CAPTION_H = 34
+LEGEND_H = 28
 
 
-def _as_arrays(grasps: Any) -> dict[str, np.ndarray]:
-    """A grasps pa.Table, a list of row dicts or a dict of arrays -> dict of stacked arrays."""
-    try:
-        if isinstance(grasps, pa.Table):
-            return {c: np.asarray(to_numpy(grasps.column(c))) for c in _COLUMNS}
-    except ImportError:  # pragma: no cover
-        pass
-    if isinstance(grasps, (list, tuple)):
-        return {c: np.stack([np.asarray(r[c]) for r in grasps]) for c in _COLUMNS}
-    return {c: np.asarray(grasps[c]) for c in _COLUMNS}
+@dataclass
+class Panel:
+    """One rendered panel: the picture, its camera (OpenCV K and object-to-camera T), and what it shows.
 
-
-def gripper_lines(pose: np.ndarray, width: np.ndarray,
-                  gripper: ParallelJaw = ParallelJaw()) -> np.ndarray:
-    """Line segments of closed grippers: two fingers, the palm bar and a stem.
-
-    pose : (n, 4, 4) float, width : (n,) float
-    returns : (n, 4, 2, 3) float segments in the object frame
+    grippers : per grasp shown, its surfaces [(vertices (n, 3) object frame, faces)], as drawn
     """
-    w = np.asarray(width, dtype=np.float64)[:, None]
-    tip, root = gripper.tip_past_center, gripper.tip_past_center - gripper.finger_length
-    zero = np.zeros_like(w)
-    pts = np.stack([  # (n, 8, 3) in the gripper frame
-        np.hstack([-w / 2, zero, zero + tip]), np.hstack([-w / 2, zero, zero + root]),
-        np.hstack([w / 2, zero, zero + tip]), np.hstack([w / 2, zero, zero + root]),
-        np.hstack([-w / 2, zero, zero + root]), np.hstack([w / 2, zero, zero + root]),
-        np.hstack([zero, zero, zero + root]),
-        np.hstack([zero, zero, zero + root - gripper.finger_length / 2]),
-    ], axis=1)
-    P = np.asarray(pose, dtype=np.float64)
-    world = np.einsum("nij,nkj->nki", P[:, :3, :3], pts) + P[:, None, :3, 3]
-    return world.reshape(-1, 4, 2, 3)
+
+    image: np.ndarray  # (H, W, 3) uint8, contact marks included
+    K: np.ndarray
+    T: np.ndarray
+    grasp_ids: list
+    outcomes: list
+    grippers: list = field(default_factory=list)
+    caption: tuple = ()
 
 
-def draw_grasps(vertices: np.ndarray, faces: np.ndarray, grasps: Any, path: str | Path,
-                top: int = 20, gripper: ParallelJaw = ParallelJaw(), title: str | None = None,
-                max_faces: int = 6000) -> Path:
-    """Write a PNG of the mesh with its `top` best grasps.
+def _col(t: pa.Table, name: str) -> np.ndarray:
+    return np.asarray(to_numpy(t.column(name)))
 
-    vertices : (V, 3) float, faces : (F, 3) int   the object's mesh (object frame, metres)
-    grasps : grasps rows: a pa.Table, a list of row dicts or a dict of arrays, with at least
-             pose, width, rfc, contact_a, contact_b
-    path : output PNG; returns it
-    """
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+def grasp_arrays(grasps: pa.Table) -> dict[str, np.ndarray]:
+    """The grasps columns pictures use, as numpy: grasp_id, pose, width, contact_a, contact_b,
+    rfc, and quality / robust_success where the table has them."""
+    out = {c: _col(grasps, c) for c in ("grasp_id", "pose", "width", "contact_a", "contact_b", "rfc")}
+    for c in ("quality", "robust_success"):
+        if c in grasps.column_names:
+            out[c] = _col(grasps, c)
+    return out
 
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    # matplotlib draws polygons one by one: decimate big meshes, for the picture only.
-    if len(f) > max_faces:
-        try:
-            import fast_simplification
 
-            v, f = fast_simplification.simplify(v.astype(np.float32), f.astype(np.int32),
-                                                1 - max_faces / len(f))
-        except Exception:
-            f = f[np.linspace(0, len(f) - 1, max_faces).astype(int)]
-    g = _as_arrays(grasps)
-    order = np.argsort(-g["rfc"], kind="stable")[:top][::-1]  # best drawn last, on top
+def score_name(g: dict) -> str:
+    """The dataset's score: `quality` where the grasps have it, else `rfc`."""
+    return "quality" if "quality" in g else "rfc"
 
-    fig = plt.figure(figsize=(7, 6), dpi=120)
-    ax = fig.add_subplot(projection="3d")
+
+def sim_lookup(sim: pa.Table | None) -> tuple[dict, dict]:
+    """{grasp_id: outcome} and {grasp_id: robust_success} (empty when absent) from grasp_sim rows."""
+    if sim is None or sim.num_rows == 0:
+        return {}, {}
+    ids = sim.column("grasp_id").to_pylist()
+    outcome = dict(zip(ids, sim.column("outcome").to_pylist()))
+    robust = {}
+    if "robust_success" in sim.column_names:
+        robust = dict(zip(ids, sim.column("robust_success").to_pylist()))
+    return outcome, robust
+
+
+def spread(points: np.ndarray, k: int, first: int = 0) -> np.ndarray:
+    """Indices of k rows of `points` (n, d) far apart (farthest-point order, from row `first`)."""
+    n = len(points)
+    if k <= 0:
+        return np.zeros(0, int)
+    if n <= k:
+        return np.arange(n)
+    chosen = [first]
+    d = np.linalg.norm(points - points[first], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(d))
+        chosen.append(i)
+        d = np.minimum(d, np.linalg.norm(points - points[i], axis=1))
+    return np.array(chosen)
+
+
+def choose(g: dict, outcome: dict, top: int, failures: int, overview: int) -> dict[str, np.ndarray]:
+    """Row indices for each part of the sheet: `top` by score, then up to `failures` grasps whose
+    trial did not hold (the best-scored of each failure kind in turn, not already in `top`), and
+    `overview` grasps spread over where their palms are (tried ones first, the best first)."""
+    score = g[score_name(g)]
+    order = np.lexsort((g["grasp_id"], -score))
+    best = order[:top]
+    kinds: dict[str, list] = {}
+    for i in order:
+        o = outcome.get(int(g["grasp_id"][i]))
+        if o is not None and o != "held" and i not in best:
+            kinds.setdefault(o, []).append(i)
+    failed: list = []
+    while len(failed) < failures and any(kinds.values()):
+        for o in [k for k in OUTCOME_RGB if k in kinds]:
+            if kinds[o] and len(failed) < failures:
+                failed.append(kinds[o].pop(0))
+    # the palm sits behind the centre along the approach: spreading palms spreads the grippers.
+    # Tried grasps first (the overview is about outcomes), untried ones fill up what is left.
+    size = float(np.ptp(g["pose"][:, :3, 3], axis=0).max()) + 1e-9
+    palms = g["pose"][:, :3, 3] - size * g["pose"][:, :3, 2]
+    tried = np.array([int(g["grasp_id"][i]) in outcome for i in order], bool)
+    view = []
+    for group in (order[tried], order[~tried]):
+        if len(group) and len(view) < overview:
+            view += group[spread(palms[group], overview - len(view))].tolist()
+    view = np.array(view, int)
+    return {"top": best, "failures": np.array(failed, int), "overview": view}
+
+
+def gripper_in_object(model: GripperModel, pose: np.ndarray, width: float) -> list:
+    """The gripper's surfaces in the object frame for one grasp, fingers just outside the contacts."""
+    base = np.asarray(pose, np.float64) @ model.base_in_grasp
+    return [(v @ base[:3, :3].T + base[:3, 3], f)
+            for v, f in gripper_surfaces(model, float(width) + 2 * PAD_GAP)]
+
+
+def _flat_part(v: np.ndarray, f: np.ndarray, rgb) -> VisualPart:
+    """Faceted part (one normal per face): boxes and the hand read better flat than smoothed."""
     tri = v[f]
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
-    # Lambert shading from one light so the shape reads without hiding the grippers.
-    light = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
-    shade = 0.55 + 0.45 * np.clip(nrm @ light, 0, 1)
-    face_rgba = np.column_stack([0.80 * shade, 0.82 * shade, 0.86 * shade, np.full(len(f), 0.45)])
-    ax.add_collection3d(Poly3DCollection(tri, facecolors=face_rgba, edgecolor="none"))
-    cmap, norm = plt.get_cmap("viridis"), matplotlib.colors.Normalize(0.0, 1.0)
-    if len(order):
-        segs = gripper_lines(g["pose"][order], g["width"][order], gripper)
-        colors = np.repeat(cmap(norm(g["rfc"][order])), 4, axis=0)
-        ax.add_collection3d(Line3DCollection(segs.reshape(-1, 2, 3), colors=colors, linewidths=1.6))
-        c = np.concatenate([g["contact_a"][order], g["contact_b"][order]])
-        ax.scatter(*c.T, c=np.tile(g["rfc"][order], 2), cmap=cmap, norm=norm, s=10,
-                   depthshade=False)
-        pts = np.concatenate([v, segs.reshape(-1, 3)])
-    else:
-        pts = v
-    lo, hi = pts.min(0), pts.max(0)
-    mid, half = (lo + hi) / 2, (hi - lo).max() / 2
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    ax.tick_params(labelsize=6)
-    sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
-    fig.colorbar(sm, ax=ax, shrink=0.6, label="robust force closure")
-    ax.set_title(title or f"top {len(order)} grasps by rfc")
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+    return VisualPart(tri.reshape(-1, 3), np.arange(3 * len(f), dtype=np.int32).reshape(-1, 3),
+                      np.repeat(n, 3, axis=0), None, None, tuple(c / 255 for c in rgb) + (1.0,))
+
+
+def view_directions(pose: np.ndarray) -> list[np.ndarray]:
+    """Candidate directions from the grasp centre toward the camera, best first: across the closing
+    axis (grasp y, either side), raised toward the palm (-z) by 30, 55 or 10 degrees, then the same
+    turned 35 degrees about the approach toward either jaw. Looking across the closing axis shows
+    both jaws side by side with the contacts between them; the turned ones look past a wall that
+    continues along y (a mug's rim grasped across its wall)."""
+    x, y, z = pose[:3, 0], pose[:3, 1], pose[:3, 2]
+    out = []
+    for turn in (0.0, 35.0, -35.0):
+        t = np.radians(turn)
+        for e in (30.0, 55.0, 10.0):
+            for s in (1.0, -1.0):
+                across = s * (np.cos(t) * y + np.sin(t) * x)
+                out.append(np.cos(np.radians(e)) * across - np.sin(np.radians(e)) * z)
+    return out
+
+
+def facing_view(object_vf: tuple, gripper: list, pose: np.ndarray, contacts: np.ndarray,
+                diag: float) -> np.ndarray:
+    """The candidate direction from which the object and the gripper hide the fewest contacts (rays
+    from each contact, started just off the surface, toward the camera); the first such one."""
+    parts = [object_vf] + list(gripper)
+    offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
+    v = np.concatenate([p[0] for p in parts]).astype(np.float32)
+    f = np.concatenate([p[1] + o for p, o in zip(parts, offsets)]).astype(np.int32)
+    caster = RayCaster(v, f)
+    dirs = view_directions(pose)
+    hidden = [int(caster.any_hit(contacts + 1e-3 * diag * d, np.tile(d, (len(contacts), 1)),
+                                 max_dist=3.0 * diag).sum()) for d in dirs]
+    return dirs[int(np.argmin(hidden))]
+
+
+def fit_camera(points: np.ndarray, direction: np.ndarray, up: np.ndarray, size: int,
+               margin: float = 0.06) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """(K, T, near, far) of a camera looking along -direction that frames `points` (n, 3) tightly
+    in a size x size image: a look-at from 3 radii away, then K's focal length and principal point
+    set so the projected points fill the image with `margin` on each side."""
+    centre = (points.min(0) + points.max(0)) / 2
+    radius = float(np.linalg.norm(points - centre, axis=1).max()) + 1e-6
+    d = direction / np.linalg.norm(direction)
+    u = up - np.dot(up, d) * d
+    if np.linalg.norm(u) < 1e-6:
+        u = np.cross(d, np.eye(3)[np.argmin(np.abs(d))])
+    T = camera.look_at(centre + 3.0 * radius * d, centre, u)
+    pc = points @ T[:3, :3].T + T[:3, 3]
+    xy = pc[:, :2] / pc[:, 2:3]
+    lo, hi = xy.min(0), xy.max(0)
+    f = (1 - 2 * margin) * size / max(float((hi - lo).max()), 1e-9)
+    mid = (lo + hi) / 2
+    K = np.array([[f, 0.0, (size - 1) / 2 - f * mid[0]], [0.0, f, (size - 1) / 2 - f * mid[1]], [0, 0, 1.0]])
+    return K, T, max(float(pc[:, 2].min()) - 0.05 * radius, 1e-3), float(pc[:, 2].max()) + 0.05 * radius
+
+
+def _mark_contacts(img: Image.Image, uv: np.ndarray, visible: np.ndarray, r: int = 4) -> None:
+    d = ImageDraw.Draw(img)
+    for (u, v), vis in zip(uv, visible):
+        box = (u - r, v - r, u + r, v + r)
+        if vis:
+            d.ellipse(box, fill=(255, 255, 255), outline=(0, 0, 0), width=2)
+        else:
+            d.ellipse(box, outline=(0, 0, 0), width=2)
+
+
+def framed(object_vertices: np.ndarray, surfaces: list) -> np.ndarray:
+    """The points a grasp's panel is framed on: the object and the fingers. The palm is left out,
+    so a hand much bigger than the object (the Panda's on a duck) is cut at the panel's top edge
+    and the fingers and the contacts stay big enough to read."""
+    return np.concatenate([object_vertices] + [v for v, _ in surfaces[1:]])
+
+
+def render_panel(object_parts: list, grippers: list, colours: list, contacts: np.ndarray,
+                 direction: np.ndarray, up: np.ndarray, size: int = PANEL, renderer: str = "auto",
+                 frame: np.ndarray | None = None) -> Panel:
+    """The object and each gripper (its surfaces, object frame) in its colour, seen along
+    -direction, with the contacts (n, 3) marked; framed on `frame` (n, 3) points (None: all drawn).
+    Returns the Panel (grasp ids and captions left to the caller)."""
+    parts = list(object_parts)
+    for surfaces, rgb in zip(grippers, colours):
+        parts += [_flat_part(v, f, rgb) for v, f in surfaces]
+    pts = np.concatenate([p.vertices for p in parts]) if frame is None else frame
+    K, T, near, far = fit_camera(pts, direction, up, size, margin=0.06 if frame is None else 0.12)
+    # clip planes for everything drawn, not only what the frame holds
+    allz = np.concatenate([p.vertices for p in parts]) @ T[2, :3] + T[2, 3]
+    near, far = max(min(near, float(allz.min()) - 1e-3), 1e-3), max(far, float(allz.max()) + 1e-3)
+    cam_dir = T[2, :3]  # the optical axis in the object frame
+    # lit from over the camera's shoulder: every surface facing it is bright
+    light = Lighting(direction=tuple(-cam_dir + 0.5 * np.asarray(up) / max(np.linalg.norm(up), 1e-9)),
+                     ambient=0.55, diffuse=0.5, specular=0.0, distance=2.0 * far)
+    scene = Scene(parts, renderer=renderer)
+    rgba, zbuf = scene.render(K, T, size, size, near, far, light)
+    hit = zbuf < ZBUF_HIT
+    rgb = np.where(hit[..., None], rgba[..., :3], np.uint8(BACKGROUND_RGB)).astype(np.uint8)
+    img = Image.fromarray(rgb)
+    if len(contacts):
+        uv, z = camera.project(contacts, K, T)
+        px = np.clip(np.round(uv).astype(int), 0, size - 1)
+        depth = np.where(hit, camera.linear_depth(zbuf, near, far), np.inf)[px[:, 1], px[:, 0]]
+        # a contact is visible when nothing is drawn in front of it (3 mm or 2% of the depth)
+        _mark_contacts(img, uv, z <= depth + np.maximum(0.003, 0.02 * z))
+    return Panel(np.asarray(img), K, T, [], [], list(grippers))
+
+
+def _fmt(x) -> str:
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "n/a"
+    if isinstance(x, (bool, np.bool_)):
+        return "yes" if x else "no"
+    return f"{float(x):.2f}"
+
+
+def grasp_panels(vertices: np.ndarray, faces: np.ndarray, grasps: pa.Table, model: GripperModel,
+                 sim: pa.Table | None = None, top: int = 7, failures: int = 4, overview: int = 10,
+                 size: int = PANEL, renderer: str = "auto") -> list[Panel]:
+    """The sheet's panels: the overview (all grasps, thinned to `overview` spread out), then the
+    `top` best by score, then up to `failures` grasps that did not hold in grasp_sim."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    g = grasp_arrays(grasps)
+    outcome, robust = sim_lookup(sim)
+    if "robust_success" in g and not robust:
+        robust = dict(zip(g["grasp_id"].tolist(), g["robust_success"].tolist()))
+    score = score_name(g)
+    pick = choose(g, outcome, top, failures, overview)
+    object_parts = parts_from_arrays(v, f, tuple(c / 255 for c in OBJECT_RGB) + (1.0,))
+    diag = float(np.linalg.norm(np.ptp(v, axis=0)))
+    up_object = np.array([0.0, 0.0, 1.0])
+
+    def gid(i):
+        return int(g["grasp_id"][i])
+
+    def grip(i):
+        return gripper_in_object(model, g["pose"][i], g["width"][i])
+
+    panels = []
+    idx = pick["overview"]
+    if len(idx):
+        cols = [OUTCOME_RGB.get(outcome.get(gid(i)), OUTCOME_RGB[None]) for i in idx]
+        contacts = np.concatenate([g["contact_a"][idx], g["contact_b"][idx]])
+        # the overview looks at the object from where the most palms are (the grippers' side)
+        toward = np.mean(g["pose"][idx][:, :3, 2], axis=0)
+        d = -toward if np.linalg.norm(toward) > 0.3 else np.array([1.0, -1.2, 0.9])
+        d = d / np.linalg.norm(d) + np.array([0.0, 0.0, 0.35])
+        # fingers only: a few dozen whole hands would hide one another and the object
+        p = render_panel(object_parts, [grip(i)[1:] for i in idx], cols, contacts, d, up_object, size, renderer)
+        p.grasp_ids, p.outcomes = [gid(i) for i in idx], [outcome.get(gid(i)) for i in idx]
+        p.caption = (f"{len(idx)} of {len(g['grasp_id'])} grasps, spread out (fingers)",
+                     f"held {sum(o == 'held' for o in p.outcomes)}, tried {sum(o is not None for o in p.outcomes)}")
+        panels.append(p)
+    for kind in ("top", "failures"):
+        for rank, i in enumerate(pick[kind]):
+            pose = g["pose"][i]
+            contacts = np.stack([g["contact_a"][i], g["contact_b"][i]])
+            surfaces = grip(i)
+            d = facing_view((v, f), surfaces, pose, contacts, diag)
+            o = outcome.get(gid(i))
+            p = render_panel(object_parts, [surfaces], [OUTCOME_RGB.get(o, OUTCOME_RGB[None])], contacts, d,
+                             -pose[:3, 2], size, renderer, frame=framed(v, surfaces))
+            p.grasp_ids, p.outcomes = [gid(i)], [o]
+            head = f"#{rank + 1} by {score}" if kind == "top" else "failure"
+            line2 = f"{score} {_fmt(g[score][i])}"
+            if score != "rfc":
+                line2 += f"  rfc {_fmt(g['rfc'][i])}"
+            if robust:
+                line2 += f"  robust {_fmt(robust.get(gid(i)))}"
+            p.caption = (f"{head}: grasp {gid(i)}, {o or 'not tried'}", line2)
+            panels.append(p)
+    return panels
+
+
+def _font(px: int):
+    try:
+        return ImageFont.load_default(size=px)
+    except TypeError:  # Pillow < 10.1: the bitmap font, one size
+        return ImageFont.load_default()
+
+
+def _legend(width: int, title: str) -> Image.Image:
+    img = Image.new("RGB", (width, LEGEND_H), BACKGROUND_RGB)
+    d, font = ImageDraw.Draw(img), _font(13)
+    d.text((6, 7), title, fill=(0, 0, 0), font=font)
+    x = 6 + int(d.textlength(title, font=font)) + 16
+    for o, rgb in OUTCOME_RGB.items():
+        name = o.replace("_", " ") if o else "not tried"
+        d.rectangle((x, 8, x + 12, 20), fill=rgb, outline=(0, 0, 0))
+        d.text((x + 16, 7), name, fill=(0, 0, 0), font=font)
+        x += 16 + int(d.textlength(name, font=font)) + 14
+    d.ellipse((x, 9, x + 10, 19), fill=(255, 255, 255), outline=(0, 0, 0), width=2)
+    d.text((x + 14, 7), "contact", fill=(0, 0, 0), font=font)
+    return img
+
+
+def sheet_image(panels: Sequence[Panel], title: str, columns: int = 4) -> Image.Image:
+    """The panels in a grid, each with its caption under it, under a title and the colour legend."""
+    size = panels[0].image.shape[0]
+    ncol = min(columns, len(panels))
+    nrow = -(-len(panels) // ncol)
+    pad = 4
+    width = max(ncol * (size + pad) + pad, 820)
+    sheet = Image.new("RGB", (width, LEGEND_H + nrow * (size + CAPTION_H + pad) + pad), BACKGROUND_RGB)
+    sheet.paste(_legend(width, title), (0, 0))
+    d, font = ImageDraw.Draw(sheet), _font(11)
+    for k, p in enumerate(panels):
+        r, c = divmod(k, ncol)
+        x, y = pad + c * (size + pad), LEGEND_H + pad + r * (size + CAPTION_H + pad)
+        sheet.paste(Image.fromarray(p.image), (x, y))
+        d.rectangle((x, y, x + size - 1, y + size - 1), outline=(190, 190, 190))
+        for j, line in enumerate(p.caption):
+            d.text((x + 3, y + size + 2 + 15 * j), line, fill=(0, 0, 0), font=font)
+    return sheet
+
+
+def draw_grasp_sheet(vertices: np.ndarray, faces: np.ndarray, grasps: pa.Table, model: GripperModel,
+                     path: str | Path, sim: pa.Table | None = None, title: str = "", top: int = 7,
+                     failures: int = 4, overview: int = 10, size: int = PANEL, columns: int = 4,
+                     colours: int | None = None, renderer: str = "auto") -> tuple[Path, list[Panel]]:
+    """Write the contact sheet of one object's grasps as a PNG; returns (path, its panels).
+
+    vertices (V, 3), faces (F, 3): the watertight mesh (meshes row), object frame, metres
+    grasps: the object's grasps rows; sim: its grasp_sim rows, or None (every grasp grey)
+    model: the gripper to draw (physics.grippers.gripper_model)
+    colours: quantise to this many palette colours (smaller files, e.g. for docs), None: RGB
+    """
+    if grasps.num_rows == 0:
+        raise ValueError("draw_grasp_sheet: the object has no grasps")
+    panels = grasp_panels(vertices, faces, grasps, model, sim, top, failures, overview, size, renderer)
+    img = sheet_image(panels, title or f"{model.name.replace('_', ' ')} gripper", columns)
+    if colours:
+        img = img.quantize(colours, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    img.save(out, format="PNG", optimize=True)
+    return out, panels
+
+
+def gripper_of(sim: pa.Table | None, recipe: dict[str, Any]) -> GripperModel:
+    """The gripper a dataset's grasps are pictured with: grasp_sim's (its `gripper` column), else
+    the recipe's grasp_sim.gripper when that stage ran, else the grasps stage's parallel jaw, with
+    the grasps stage's sizes from the recipe (`recipe` = the manifest's recipe; {} = defaults)."""
+    from ..geometry.gripper import ParallelJaw
+    from ..physics.grippers import gripper_model
+
+    stages = (recipe or {}).get("stages") or {}
+    name = "parallel_jaw"
+    if sim is not None and sim.num_rows and "gripper" in sim.column_names:
+        name = sim.column("gripper")[0].as_py()
+    sizes = {k: v for k, v in (stages.get("grasps") or {}).items()
+             if k in ParallelJaw.__dataclass_fields__}
+    return gripper_model(name, ParallelJaw(**sizes))
+
+
+__all__ = ["OUTCOME_RGB", "Panel", "draw_grasp_sheet", "grasp_panels", "gripper_of", "gripper_in_object",
+           "render_panel", "choose", "spread"]
