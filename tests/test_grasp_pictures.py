@@ -88,14 +88,22 @@ def test_gripper_surfaces_put_the_pads_at_the_opening(name):
             np.testing.assert_allclose(pts.max(0), hi, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["parallel_jaw", "panda"])
-def test_gripper_pixels_sit_where_its_mesh_projects(name):
+@pytest.mark.parametrize("name, renderer", [("parallel_jaw", "tiny"), ("panda", "tiny"), ("panda", "egl")])
+def test_gripper_pixels_sit_where_its_mesh_projects(name, renderer):
     """Each grasp panel's held-coloured pixels lie on the gripper's projected triangles (with the
-    panel's own K and extrinsics) and cover most of them; each contact is marked where it projects."""
+    panel's own K and extrinsics) and cover most of them; each contact is marked where it projects.
+    EGL (a GPU node's renderer) where it can render, as the render stage's tests do."""
+    if renderer == "egl":
+        from deformgrasp.render.bullet import client
+
+        try:
+            client("egl")
+        except RuntimeError as e:
+            pytest.skip(f"EGL cannot render here: {e}")
     grasps = box_grasps(2)
     panels = grasp_panels(BOX.vertices, BOX.faces, grasps, gripper_model(name),
                           sim_rows({0: "held", 1: "held"}, name), top=2, failures=0, overview=0,
-                          size=192, renderer="tiny")
+                          size=192, renderer=renderer)
     assert [p.grasp_ids for p in panels] == [[0], [1]]
     for p in panels:
         drawn = coloured(p.image, OUTCOME_RGB["held"])
@@ -150,3 +158,7 @@ def test_quality_ranks_when_the_grasps_have_it(tmp_path):
                           top=3, failures=2, overview=0, size=96, renderer="tiny")
     assert [p.grasp_ids[0] for p in panels] == [1, 2, 0]
     assert panels[0].caption[1] == "quality 0.90  rfc 0.70"
+    grasps = grasps.append_column("collision_free", pa.array([True, False, True]))
+    panels = grasp_panels(BOX.vertices, BOX.faces, grasps, gripper_model("parallel_jaw"), None,
+                          top=2, failures=0, overview=0, size=96, renderer="tiny")
+    assert panels[0].caption[1].endswith("approach collides") and panels[1].caption[1].endswith("collision-free")

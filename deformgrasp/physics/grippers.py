@@ -28,6 +28,7 @@ the URDF's <mimic>).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -145,10 +146,12 @@ def gripper_model(name: str, jaw: ParallelJaw = ParallelJaw()) -> GripperModel:
     raise ValueError(f"unknown gripper {name!r}; grippers are: parallel_jaw, panda")
 
 
+@lru_cache(maxsize=16)
 def _shape_surface(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
-    """A shape's surface in its link frame: (vertices (n, 3) float64, faces (m, 3) int64).
-    Meshes use pybullet_data's visual mesh beside the collision one when there is one (the same
-    link frame, the hand as drawn by its maker; the collision meshes are coarser stand-ins)."""
+    """A shape's surface in its link frame: (vertices (n, 3) float64, faces (m, 3) int64), read-only
+    (loaded once per process: reading the hand's OBJ costs ~0.2 s). Meshes use pybullet_data's visual
+    mesh beside the collision one when there is one (the same link frame, the hand as drawn by its
+    maker; the collision meshes are coarser stand-ins)."""
     import trimesh
 
     kw = dict(shape.kwargs)
@@ -162,7 +165,9 @@ def _shape_surface(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
     T[:3, :3] = np.asarray(pb.getMatrixFromQuaternion(shape.orientation)).reshape(3, 3)
     T[:3, 3] = shape.position
     v = np.asarray(m.vertices, np.float64) @ T[:3, :3].T + T[:3, 3]
-    return v, np.asarray(m.faces, np.int64)
+    f = np.array(m.faces, np.int64)
+    v.flags.writeable = f.flags.writeable = False
+    return v, f
 
 
 def gripper_surfaces(model: GripperModel, opening: float) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -71,9 +71,9 @@ def _col(t: pa.Table, name: str) -> np.ndarray:
 
 def grasp_arrays(grasps: pa.Table) -> dict[str, np.ndarray]:
     """The grasps columns pictures use, as numpy: grasp_id, pose, width, contact_a, contact_b,
-    rfc, and quality / robust_success where the table has them."""
+    rfc, and quality / robust_success / collision_free where the table has them."""
     out = {c: _col(grasps, c) for c in ("grasp_id", "pose", "width", "contact_a", "contact_b", "rfc")}
-    for c in ("quality", "robust_success"):
+    for c in ("quality", "robust_success", "collision_free"):
         if c in grasps.column_names:
             out[c] = _col(grasps, c)
     return out
@@ -160,7 +160,7 @@ def _flat_part(v: np.ndarray, f: np.ndarray, rgb) -> VisualPart:
 
 def view_directions(pose: np.ndarray) -> list[np.ndarray]:
     """Candidate directions from the grasp centre toward the camera, best first: across the closing
-    axis (grasp y, either side), raised toward the palm (-z) by 30, 55 or 10 degrees, then the same
+    axis (grasp y, either side), raised toward the palm (-z) by 30, 10 or 55 degrees, then the same
     turned 35 degrees about the approach toward either jaw. Looking across the closing axis shows
     both jaws side by side with the contacts between them; the turned ones look past a wall that
     continues along y (a mug's rim grasped across its wall)."""
@@ -168,7 +168,7 @@ def view_directions(pose: np.ndarray) -> list[np.ndarray]:
     out = []
     for turn in (0.0, 35.0, -35.0):
         t = np.radians(turn)
-        for e in (30.0, 55.0, 10.0):
+        for e in (30.0, 10.0, 55.0):
             for s in (1.0, -1.0):
                 across = s * (np.cos(t) * y + np.sin(t) * x)
                 out.append(np.cos(np.radians(e)) * across - np.sin(np.radians(e)) * z)
@@ -322,6 +322,8 @@ def grasp_panels(vertices: np.ndarray, faces: np.ndarray, grasps: pa.Table, mode
                 line2 += f"  rfc {_fmt(g['rfc'][i])}"
             if robust:
                 line2 += f"  robust {_fmt(robust.get(gid(i)))}"
+            if "collision_free" in g:  # the grasps stage's swept test of the open parallel jaw
+                line2 += "  collision-free" if g["collision_free"][i] else "  approach collides"
             p.caption = (f"{head}: grasp {gid(i)}, {o or 'not tried'}", line2)
             panels.append(p)
     return panels
