@@ -143,8 +143,8 @@ def test_panel_colours_follow_the_outcomes_and_captions_the_scores(tmp_path):
             assert grey.sum() > 300
         else:
             assert max(counts, key=counts.get) == o and counts[o] > 300, counts
-        assert "rfc" in p.caption[1] and "robust" in p.caption[1]
-    assert "robust 0.80" in rest[0].caption[1] and "robust n/a" in rest[2].caption[1]
+        assert "rfc" in p.caption[1] and "robust_success" in p.caption[1]
+    assert "robust_success 0.80" in rest[0].caption[1] and "robust_success n/a" in rest[2].caption[1]
     assert rest[3].caption[0].startswith("failure") and "no_contact" in rest[3].caption[0]
     # every outcome of the overview shows in its colour
     for o in ("held", "slipped", "no_contact"):
@@ -157,8 +157,8 @@ def test_quality_ranks_when_the_grasps_have_it(tmp_path):
     panels = grasp_panels(BOX.vertices, BOX.faces, grasps, gripper_model("parallel_jaw"), None,
                           top=3, failures=2, overview=0, size=96, renderer="tiny")
     assert [p.grasp_ids[0] for p in panels] == [1, 2, 0]
-    assert panels[0].caption[1] == "quality 0.90  rfc 0.70"
+    assert panels[0].caption[1] == "quality 0.90, rfc 0.70"
     grasps = grasps.append_column("collision_free", pa.array([True, False, True]))
     panels = grasp_panels(BOX.vertices, BOX.faces, grasps, gripper_model("parallel_jaw"), None,
                           top=2, failures=0, overview=0, size=96, renderer="tiny")
-    assert panels[0].caption[1].endswith("approach collides") and panels[1].caption[1].endswith("collision-free")
+    assert panels[0].caption[1].endswith(", not collision_free") and panels[1].caption[1].endswith(", collision_free")

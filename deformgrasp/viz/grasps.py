@@ -319,11 +319,11 @@ def grasp_panels(vertices: np.ndarray, faces: np.ndarray, grasps: pa.Table, mode
             head = f"#{rank + 1} by {score}" if kind == "top" else "failure"
             line2 = f"{score} {_fmt(g[score][i])}"
             if score != "rfc":
-                line2 += f"  rfc {_fmt(g['rfc'][i])}"
+                line2 += f", rfc {_fmt(g['rfc'][i])}"
             if robust:
-                line2 += f"  robust {_fmt(robust.get(gid(i)))}"
-            if "collision_free" in g:  # the grasps stage's swept test of the open parallel jaw
-                line2 += "  collision-free" if g["collision_free"][i] else "  approach collides"
+                line2 += f", robust_success {_fmt(robust.get(gid(i)))}"
+            if "collision_free" in g:  # the grasps stage's swept test of its open parallel jaw, by name
+                line2 += ", collision_free" if g["collision_free"][i] else ", not collision_free"
             p.caption = (f"{head}: grasp {gid(i)}, {o or 'not tried'}", line2)
             panels.append(p)
     return panels
