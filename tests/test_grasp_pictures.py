@@ -162,3 +162,16 @@ def test_quality_ranks_when_the_grasps_have_it(tmp_path):
     panels = grasp_panels(BOX.vertices, BOX.faces, grasps, gripper_model("parallel_jaw"), None,
                           top=2, failures=0, overview=0, size=96, renderer="tiny")
     assert panels[0].caption[1].endswith(", not collision_free") and panels[1].caption[1].endswith(", collision_free")
+
+
+def test_the_picture_uses_the_datasets_gripper():
+    """grasp_sim's gripper where the object was tried (with grasp_sim's jaw sizes), else the grasps
+    stage's parallel jaw with the recipe's sizes."""
+    from deformgrasp.viz.grasps import gripper_of
+
+    recipe = {"stages": {"grasps": {"max_width": 0.07, "num_grasps": 5}, "grasp_sim": {"max_width": 0.06}}}
+    assert gripper_of(sim_rows({0: "held"}, "panda"), recipe).name == "panda"
+    assert gripper_of(sim_rows({0: "held"}, "parallel_jaw"), recipe).max_opening == pytest.approx(0.06)
+    jaw = gripper_of(None, recipe)
+    assert jaw.name == "parallel_jaw" and jaw.max_opening == pytest.approx(0.07)
+    assert gripper_of(None, {}).max_opening == pytest.approx(ParallelJaw().max_width)

@@ -25,9 +25,10 @@ import pyarrow as pa
 from PIL import Image, ImageDraw, ImageFont
 
 from ..geometry import camera
+from ..geometry.gripper import ParallelJaw
 from ..geometry.raycast import RayCaster
 from ..meshio.parts import VisualPart, parts_from_arrays
-from ..physics.grippers import GripperModel, gripper_surfaces
+from ..physics.grippers import GripperModel, gripper_model, gripper_surfaces
 from ..render.bullet import ZBUF_HIT, Lighting, Scene
 from ..schemas.arrow import to_numpy
 
@@ -42,7 +43,7 @@ OUTCOME_RGB = {
 }
 OBJECT_RGB = (205, 202, 196)
 BACKGROUND_RGB = (255, 255, 255)
-PANEL = 256  # pixels a side: TinyRenderer at this size costs ~10-30 ms a panel
+PANEL = 256  # pixels a side: TinyRenderer's getCameraImage ~35 ms a panel here, with the Panda's 7k-face hand
 FOV_DEG = 35.0
 PAD_GAP = 0.002  # m each side: fingers drawn this far outside the contacts, so the contacts show
 CAPTION_H = 34
@@ -395,20 +396,12 @@ def draw_grasp_sheet(vertices: np.ndarray, faces: np.ndarray, grasps: pa.Table, 
 
 
 def gripper_of(sim: pa.Table | None, recipe: dict[str, Any]) -> GripperModel:
-    """The gripper a dataset's grasps are pictured with: grasp_sim's (its `gripper` column), else
-    the recipe's grasp_sim.gripper when that stage ran, else the grasps stage's parallel jaw, with
-    the grasps stage's sizes from the recipe (`recipe` = the manifest's recipe; {} = defaults)."""
-    from ..geometry.gripper import ParallelJaw
-    from ..physics.grippers import gripper_model
-
+    """The gripper a dataset's grasps are pictured with: the one their grasp_sim trials used (its
+    `gripper` column, with grasp_sim's jaw sizes), else the grasps stage's parallel jaw with the
+    grasps stage's sizes (`recipe` = the realized manifest's recipe; {} = the defaults)."""
     stages = (recipe or {}).get("stages") or {}
-    name = "parallel_jaw"
+    name, sizes_from = "parallel_jaw", "grasps"
     if sim is not None and sim.num_rows and "gripper" in sim.column_names:
-        name = sim.column("gripper")[0].as_py()
-    sizes = {k: v for k, v in (stages.get("grasps") or {}).items()
-             if k in ParallelJaw.__dataclass_fields__}
+        name, sizes_from = sim.column("gripper")[0].as_py(), "grasp_sim"
+    sizes = {k: v for k, v in (stages.get(sizes_from) or {}).items() if k in ParallelJaw.__dataclass_fields__}
     return gripper_model(name, ParallelJaw(**sizes))
-
-
-__all__ = ["OUTCOME_RGB", "Panel", "draw_grasp_sheet", "grasp_panels", "gripper_of", "gripper_in_object",
-           "render_panel", "choose", "spread"]
