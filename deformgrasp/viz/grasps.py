@@ -349,6 +349,9 @@ def _legend(width: int, title: str) -> Image.Image:
         x += 16 + int(d.textlength(name, font=font)) + 14
     d.ellipse((x, 9, x + 10, 19), fill=(255, 255, 255), outline=(0, 0, 0), width=2)
     d.text((x + 14, 7), "contact", fill=(0, 0, 0), font=font)
+    x += 14 + int(d.textlength("contact", font=font)) + 14
+    d.ellipse((x, 9, x + 10, 19), outline=(0, 0, 0), width=2)
+    d.text((x + 14, 7), "hidden contact", fill=(0, 0, 0), font=font)
     return img
 
 
@@ -358,7 +361,7 @@ def sheet_image(panels: Sequence[Panel], title: str, columns: int = 4) -> Image.
     ncol = min(columns, len(panels))
     nrow = -(-len(panels) // ncol)
     pad = 4
-    width = max(ncol * (size + pad) + pad, 820)
+    width = max(ncol * (size + pad) + pad, 920)  # the legend's width
     sheet = Image.new("RGB", (width, LEGEND_H + nrow * (size + CAPTION_H + pad) + pad), BACKGROUND_RGB)
     sheet.paste(_legend(width, title), (0, 0))
     d, font = ImageDraw.Draw(sheet), _font(11)
