@@ -347,11 +347,11 @@ def _legend(width: int, title: str) -> Image.Image:
         d.rectangle((x, 8, x + 12, 20), fill=rgb, outline=(0, 0, 0))
         d.text((x + 16, 7), name, fill=(0, 0, 0), font=font)
         x += 16 + int(d.textlength(name, font=font)) + 14
-    d.ellipse((x, 9, x + 10, 19), fill=(255, 255, 255), outline=(0, 0, 0), width=2)
-    d.text((x + 14, 7), "contact", fill=(0, 0, 0), font=font)
-    x += 14 + int(d.textlength("contact", font=font)) + 14
-    d.ellipse((x, 9, x + 10, 19), outline=(0, 0, 0), width=2)
-    d.text((x + 14, 7), "hidden contact", fill=(0, 0, 0), font=font)
+    for name, fill in (("contact", (255, 255, 255)), ("hidden contact", None)):
+        d.rectangle((x - 3, 6, x + 13, 22), fill=OBJECT_RGB)  # on the object's grey, as in the panels
+        d.ellipse((x, 9, x + 10, 19), fill=fill, outline=(0, 0, 0), width=2)
+        d.text((x + 17, 7), name, fill=(0, 0, 0), font=font)
+        x += 17 + int(d.textlength(name, font=font)) + 14
     return img
 
 
