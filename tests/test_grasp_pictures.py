@@ -175,3 +175,29 @@ def test_the_picture_uses_the_datasets_gripper():
     jaw = gripper_of(None, recipe)
     assert jaw.name == "parallel_jaw" and jaw.max_opening == pytest.approx(0.07)
     assert gripper_of(None, {}).max_opening == pytest.approx(ParallelJaw().max_width)
+
+
+def test_the_view_faces_the_contacts_and_marks_them_visible():
+    """A sphere grasped across x, approached along z, with a wall on its +y side: the panel looks
+    from -y, where nothing hides the contacts, and marks both as visible (white centres)."""
+    from deformgrasp.viz.grasps import facing_view, gripper_in_object
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.02)
+    wall = trimesh.creation.box(extents=(0.1, 0.005, 0.1))
+    wall.apply_translation((0, 0.0325, 0))
+    both = trimesh.util.concatenate([sphere, wall])
+    pose = grasp_pose(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), np.array([[0, 0, 1.0]]))[0]
+    contacts = np.array([[-0.02, 0, 0], [0.02, 0, 0]])
+    model = gripper_model("parallel_jaw")
+    for mesh, side in ((sphere, 1.0), (both, -1.0)):  # unblocked: the first candidate, from +y
+        d = facing_view((mesh.vertices, mesh.faces), gripper_in_object(model, pose, 0.04), pose, contacts, 0.1)
+        assert np.sign(d[1]) == side and d[2] < 0, d  # across the closing axis, from the palm's side
+    g = pa.table({"object_id": ["s"], "grasp_id": pa.array([0], i64), "pose": to_arrow([pose], mat4),
+                  "width": pa.array([0.04], f64), "contact_a": to_arrow([contacts[0].astype(np.float32)], vec3),
+                  "contact_b": to_arrow([contacts[1].astype(np.float32)], vec3), "rfc": pa.array([0.5], f64)})
+    (p,) = grasp_panels(both.vertices, both.faces, g, model, None, top=1, failures=0, overview=0,
+                        size=192, renderer="tiny")
+    assert p.T[2, 1] > 0  # the optical axis points toward +y: the camera is on the -y side
+    uv, _ = camera.project(contacts, p.K, p.T)
+    for u, v in np.round(uv).astype(int):
+        assert (p.image[v, u] == 255).all() and (p.image[v - 5:v + 6, u - 5:u + 6] < 60).all(-1).sum() >= 12

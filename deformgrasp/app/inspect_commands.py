@@ -75,11 +75,13 @@ def recipe(config: Optional[Path] = CONFIG, set_: Optional[List[str]] = SET,
 def show(object_id: str = typer.Argument(..., help="object id (see the objects table)"),
          out: Path = typer.Option(Path("dataset"), "--out", "-o", help="output folder"),
          to: Path = typer.Option(Path("show"), "--to", help="folder for the pictures"),
-         top: int = typer.Option(7, help="panels of the best grasps by score (quality, else rfc)"),
-         failures: int = typer.Option(4, help="panels of grasps that did not hold in grasp_sim"),
-         overview: int = typer.Option(10, help="grasps in the overview panel, spread out")):
+         top: int = typer.Option(7, min=0, help="panels of the best grasps by score (quality, else rfc)"),
+         failures: int = typer.Option(4, min=0, help="panels of grasps that did not hold in grasp_sim"),
+         overview: int = typer.Option(10, min=0, help="grasps in the overview panel, spread out")):
     """Write pictures of one object: its grasps with the gripper at each pose, coloured by the
     grasp_sim outcome (a panel per grasp, and an overview), and a contact sheet of its renders."""
+    if top + failures + overview == 0:
+        fail("--top, --failures and --overview are all 0: there is no grasp panel to draw")
     ds = open_dataset(out)
     to.mkdir(parents=True, exist_ok=True)
     made = [grasp_pictures(ds, object_id, to / f"{object_id}-grasps.png", top, failures, overview)]
