@@ -28,6 +28,7 @@ the URDF's <mimic>).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -143,6 +144,44 @@ def gripper_model(name: str, jaw: ParallelJaw = ParallelJaw()) -> GripperModel:
     if name == "panda":
         return panda()
     raise ValueError(f"unknown gripper {name!r}; grippers are: parallel_jaw, panda")
+
+
+@lru_cache(maxsize=16)
+def _shape_surface(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
+    """A shape's surface in its link frame: (vertices (n, 3) float64, faces (m, 3) int64), read-only
+    (loaded once per process: reading the hand's OBJ costs ~0.2 s). Meshes use pybullet_data's visual
+    mesh beside the collision one when there is one (the same link frame, the hand as drawn by its
+    maker; the collision meshes are coarser stand-ins)."""
+    import trimesh
+
+    kw = dict(shape.kwargs)
+    if kw["shapeType"] == pb.GEOM_BOX:
+        m = trimesh.creation.box(extents=2 * np.asarray(kw["halfExtents"], np.float64))
+    else:
+        path = Path(kw["fileName"])
+        visual = path.parent.parent / "visual" / path.name
+        m = trimesh.load(visual if visual.is_file() else path, force="mesh")
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(pb.getMatrixFromQuaternion(shape.orientation)).reshape(3, 3)
+    T[:3, 3] = shape.position
+    v = np.asarray(m.vertices, np.float64) @ T[:3, :3].T + T[:3, 3]
+    f = np.array(m.faces, np.int64)
+    v.flags.writeable = f.flags.writeable = False
+    return v, f
+
+
+def gripper_surfaces(model: GripperModel, opening: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The gripper's surfaces in its base frame with the fingers `opening` apart (clipped to
+    [0, max_opening]), for pictures: [palm, finger a, finger b], each (vertices (n, 3), faces (m, 3)).
+
+    Each finger sits where its prismatic joint puts it after closing q = (max_opening - opening) / 2
+    from fully open, as in a trial (GripperBody.set_closed)."""
+    q = (model.max_opening - float(np.clip(opening, 0.0, model.max_opening))) / 2
+    out = [_shape_surface(model.palm)]
+    for shape, origin, axis in zip(model.finger_shape, model.finger_origin, model.finger_axis):
+        v, f = _shape_surface(shape)
+        out.append((v + np.asarray(origin) + q * np.asarray(axis), f))
+    return out
 
 
 def base_pose(pose: np.ndarray, model: GripperModel) -> np.ndarray:
