@@ -51,7 +51,12 @@ def stored_recipe(out: Path, config, sets):
 
 def need_folder(out: Path) -> None:
     if not out.is_dir():
-        fail(f"no output folder at {out}")
+        fail(f"no output folder at {out}" if not out.exists() else f"{out} is not a folder")
+
+
+def cannot_write(path: Path, e: OSError):
+    """One line for an output place the command cannot write (read-only, a file where a folder goes...)."""
+    fail(f"cannot write to {path}: {e.strerror or e}" + (f" ({e.filename})" if e.filename and str(e.filename) != str(path) else ""))
 
 
 class Bars:

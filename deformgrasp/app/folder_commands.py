@@ -70,6 +70,7 @@ def finalize(out: Path = OUT, config: Optional[Path] = CONFIG, set_: Optional[Li
 def errors(out: Path = OUT, stage_name: Optional[str] = typer.Option(None, "--stage", help="only this stage"),
            limit: int = typer.Option(50, help="rows to show")):
     """Show the errors table: which objects failed, where, and why."""
+    need_folder(out)
     ds = open_dataset(out)
     if "errors" not in ds:
         out_console.print("no errors")

@@ -15,7 +15,7 @@ from ..stages import REGISTRY
 from ..viz import calibration
 from ..viz.grasps import draw_grasps
 from ..viz.views import contact_sheet
-from .console import app, fail, out_console, recipe_or_fail
+from .console import app, cannot_write, fail, need_folder, out_console, recipe_or_fail
 from .recipe import recipe_yaml
 
 CONFIG = typer.Option(None, "--config", help="recipe file (default: the built-in recipe)")
@@ -67,8 +67,11 @@ def recipe(config: Optional[Path] = CONFIG, set_: Optional[List[str]] = SET,
     if out is None:
         print(text, end="")
         return
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+    except OSError as e:
+        cannot_write(out, e)
     out_console.print(f"wrote {out}")
 
 
@@ -78,8 +81,12 @@ def show(object_id: str = typer.Argument(..., help="object id (see the objects t
          to: Path = typer.Option(Path("show"), "--to", help="folder for the pictures"),
          top: int = typer.Option(20, help="grasps to draw, best rfc first")):
     """Write pictures of one object: its grasps coloured by rfc, and a contact sheet of its renders."""
+    need_folder(out)
     ds = open_dataset(out)
-    to.mkdir(parents=True, exist_ok=True)
+    try:
+        to.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        cannot_write(to, e)
     made = []
     if "meshes" in ds and "grasps" in ds:
         mesh = ds.rows("meshes", object_id)
@@ -110,7 +117,10 @@ def report(out: Path = typer.Option(Path("dataset"), "--out", "-o", help="output
     except (FileNotFoundError, ValueError, KeyError) as e:
         fail(str(e).strip("'\""))
     out_console.print(calibration.format_report(rep), highlight=False, markup=False)
-    to.mkdir(parents=True, exist_ok=True)
+    try:
+        to.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        cannot_write(to, e)
     for p in (calibration.draw_calibration(rep, to / "calibration.png"),
               calibration.draw_outcomes(rep, to / "outcomes.png")):
         out_console.print(str(p))

@@ -16,9 +16,10 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
+from pydantic import BaseModel, Field, ValidationError, create_model, model_validator
 
 from ..stages import REGISTRY
+from ..stages.base import PARAMS_CONFIG
 
 
 class RecipeError(ValueError):
@@ -26,7 +27,7 @@ class RecipeError(ValueError):
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = PARAMS_CONFIG  # unknown keys and NaN/infinite floats are errors, as in every stage
 
 
 class Splits(Strict):
@@ -50,7 +51,7 @@ class RunSettings(Strict):
 
 def _stages_model():
     fields = {s.name: (s.params, Field(default_factory=s.params)) for s in REGISTRY}
-    return create_model("StageParams", __config__=ConfigDict(extra="forbid", frozen=True), **fields)
+    return create_model("StageParams", __config__=PARAMS_CONFIG, **fields)
 
 
 # The parallel jaw is one gripper: the grasps stage samples and checks collisions with it, and the
@@ -96,7 +97,7 @@ def recipe_model():
 def _one_line(err: ValidationError, origin: str) -> str:
     e = err.errors()[0]
     loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
-    msg = e["msg"]
+    msg = e["msg"].removeprefix("Value error, ")  # pydantic's prefix for a validator's own sentence
     if e["type"] == "extra_forbidden":
         msg = "unknown key"
     got = e.get("input")

@@ -22,7 +22,7 @@ from ..pipeline.plan import RunRefused
 from ..pipeline.runner import FailFast, RunSummary
 from ..pipeline.store import atomic_write_text
 from ..sources import SourceError
-from .console import Bars, app, console, fail, recipe_or_fail
+from .console import Bars, app, cannot_write, console, fail, recipe_or_fail
 from .wiring import run_recipe
 
 
@@ -109,15 +109,22 @@ def stage(name: str = typer.Argument(..., help="stage name (see `deformgrasp sta
 def execute(stages: Optional[List[str]], o: RunOptions) -> None:
     """What `run` and `stage` do: resolve the recipe, source and executor, run, print the summary."""
     recipe = recipe_or_fail(o.config, o.set_, source=o.source, categories=list(o.category) if o.category else None)
+    # Counts below 1 mean nothing: --limit -1 took all but the last object, --limit 0 and --chunk-size -1
+    # "finalized" an empty dataset.
+    for flag, value in (("--workers", o.workers), ("--limit", o.limit), ("--chunk-size", o.chunk_size),
+                        ("--num-shards", o.num_shards)):
+        if value is not None and value < 1:
+            fail(f"{flag} must be at least 1, got {value}")
     if not 0 <= o.shard_index < o.num_shards:
         fail(f"--shard-index {o.shard_index} is outside 0..{o.num_shards - 1} (--num-shards {o.num_shards})")
-    if o.workers < 1:
-        fail("--workers must be at least 1")
     sel = Selection(categories=tuple(recipe.categories), limit=o.limit if o.limit is not None else recipe.limit,
                     shard_index=o.shard_index, num_shards=o.num_shards)
-    o.out.mkdir(parents=True, exist_ok=True)
-    logfile = log_to(o.out, "run", o.verbose)
-    atomic_write_text(o.out / ".deformgrasp" / "recipe.json", json.dumps(recipe.model_dump(mode="json"), indent=2))
+    try:
+        o.out.mkdir(parents=True, exist_ok=True)
+        logfile = log_to(o.out, "run", o.verbose)
+        atomic_write_text(o.out / ".deformgrasp" / "recipe.json", json.dumps(recipe.model_dump(mode="json"), indent=2))
+    except OSError as e:
+        cannot_write(o.out, e)
     try:
         with Bars(o.progress and sys.stderr.isatty() or o.progress is True) as bars:
             summary = run_recipe(o.out, recipe, stages=stages, sel=sel, workers=o.workers, backend=o.backend,

@@ -25,15 +25,22 @@ from ..core.errors import BadInput
 from ..core.hashing import object_seed  # the one seeding rule
 from ..schemas import arrow as A
 
-__all__ = ["BadInput", "ObjectInput", "Params", "Stage", "run_one"]
+__all__ = ["BadInput", "ObjectInput", "PARAMS_CONFIG", "Params", "Stage", "run_one"]
 
 log = logging.getLogger("deformgrasp.stage")
 
 
-class Params(BaseModel):
-    """Base for stage parameters: unknown keys are an error, so a typo cannot pass silently."""
+# Every model of the recipe shares these: an unknown key is an error (a typo cannot pass silently),
+# and no float, alone or inside a list, tuple or mapping, may be NaN or infinite (`.inf` as a time
+# limit overflowed every object; NaN light drew every view black). A parameter for which infinity
+# means something must say so and take another spelling (e.g. -1 for "no cap").
+PARAMS_CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+
+class Params(BaseModel):
+    """Base for stage parameters: unknown keys and non-finite floats are errors (`PARAMS_CONFIG`)."""
+
+    model_config = PARAMS_CONFIG
 
 
 @dataclass

@@ -24,7 +24,7 @@ the full watertight mesh.
 from __future__ import annotations
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from ..geometry.closed_union import HAIR_GAP, convex_parts
 from ..geometry.convex import CoacdFailed, coverage, decompose, limit_vertices, merge_parts, rehull
@@ -46,7 +46,7 @@ class CollisionParams(Params):
     # at those, CoACD alone took 5-25 s per bundled object here, more than every other stage together.
     input_faces: int = Field(2000, ge=100, description="decimate the watertight mesh to this many faces for CoACD")
     threshold: float = Field(0.08, gt=0, le=1, description="CoACD concavity threshold (smaller: more, tighter hulls)")
-    max_convex_hull: int = Field(16, description="cap on hull count after merging; -1: no cap")
+    max_convex_hull: int = Field(16, ge=-1, description="cap on hull count after merging; -1: no cap")
     resolution: int = Field(500, ge=100, description="CoACD surface sampling resolution")
     mcts_nodes: int = Field(8, ge=1, description="CoACD MCTS child nodes")
     mcts_iterations: int = Field(30, ge=1, description="CoACD MCTS iterations")
@@ -63,6 +63,13 @@ class CollisionParams(Params):
     merge_free_volume: float = Field(0.01, ge=0, description="below the cap, still merge two parts when that adds "
                                      "less empty volume than this share of the parts' volume")
     box_resolution: int = Field(24, ge=4, description="voxels along the longest side for the voxel-box fallback")
+
+    @field_validator("max_convex_hull")
+    @classmethod
+    def _some_hulls(cls, v: int) -> int:
+        if v == 0:
+            raise ValueError("max_convex_hull must be -1 (no cap) or at least 1, got 0")
+        return v
 
 
 def collision(obj: ObjectInput, params: CollisionParams) -> list[dict]:

@@ -21,7 +21,7 @@ mask are set to background_rgb (white), so the renderer's own clear colour never
 """
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -34,6 +34,8 @@ from ..render.bullet import Lighting, Scene
 from ..render.views import plan_views, render_views
 from .base import BadInput, ObjectInput, Params, Stage
 
+Byte = Annotated[int, Field(ge=0, le=255)]
+Unit = Annotated[float, Field(ge=0, le=1)]
 R2N2_FOV_DEG = float(np.degrees(2 * np.arctan(16.0 / 35.0)))  # 49.134: 32 mm sensor, 35 mm lens
 
 
@@ -64,13 +66,13 @@ class RenderParams(Params):
     renderer: Literal["auto", "tiny", "egl"] = Field("auto", description="tiny: CPU TinyRenderer; egl: GPU plugin; "
                                                      "auto: egl when it is present and renders, else tiny")
     textures: bool = Field(True, description="render the source's materials/textures (False: plain grey)")
-    background_rgb: tuple[int, int, int] = Field((255, 255, 255), description="RGB of pixels outside the mask")
+    background_rgb: tuple[Byte, Byte, Byte] = Field((255, 255, 255), description="RGB of pixels outside the mask")
     light_direction: tuple[float, float, float] = Field((-0.4, -0.8, -1.0), description="direction TOWARDS the "
                                                         "light, in light_frame (camera: OpenCV x right, y down, "
                                                         "z forward; default above-left, behind the camera)")
     light_frame: Literal["camera", "world"] = Field("camera", description="frame of light_direction; camera keeps "
                                                     "every view lit alike, world = object frame")
-    light_color: tuple[float, float, float] = Field((1.0, 1.0, 1.0), description="light RGB in [0, 1]")
+    light_color: tuple[Unit, Unit, Unit] = Field((1.0, 1.0, 1.0), description="light RGB in [0, 1]")
     ambient: float = Field(0.6, ge=0, description="ambient coefficient (pybullet default 0.6)")
     diffuse: float = Field(0.35, ge=0, description="diffuse coefficient (pybullet default 0.35)")
     specular: float = Field(0.05, ge=0, description="specular coefficient (pybullet default 0.05)")

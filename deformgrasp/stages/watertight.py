@@ -16,7 +16,7 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, PositiveFloat
 
 from ..geometry.load_safe import load_problems, weld_and_split
 from ..geometry.watertight import MeshInputError, make_watertight, surface_fidelity
@@ -33,7 +33,7 @@ class WatertightParams(Params):
     half_thickness: float = Field(0.25, ge=0, le=0.5, description="cells kept between result and source; sheets get twice it thick")
     size_mode: Literal["auto", "rules", "source"] = Field("auto", description="rules: size_rules/default_min_side; "
                                                           "source: objects.source_scale; auto: source for parametric, else rules")
-    size_rules: dict[str, float] = Field(default_factory=lambda: {"remote": 0.20, "remote_control": 0.20, "mug": 0.12,
+    size_rules: dict[str, PositiveFloat] = Field(default_factory=lambda: {"remote": 0.20, "remote_control": 0.20, "mug": 0.12,
                                                                  "knife": 0.25, "hammer": 0.30},
                                          description="category -> longest bbox side in metres")
     default_min_side: float = Field(0.04, gt=0, description="smallest bbox side in metres for categories without a rule "
