@@ -27,6 +27,8 @@ stages:
     size_mode: auto  # rules: size_rules/default_min_side; source: objects.source_scale; auto: source for parametric, else rules
     size_rules: {hammer: 0.3, knife: 0.25, mug: 0.12, remote: 0.2, remote_control: 0.2}  # category -> longest bbox side in metres
     default_min_side: 0.04  # smallest bbox side in metres for categories without a rule (Dex-Net obj_target_scale)
+    max_longest_side: 0.3  # categories without a rule: the longest bbox side in metres is at most this, so a thin object is not blown up by default_min_side
+    min_thickness: 0.01  # a source thinner than this share of its longest side (along its principal axes) is refused: a sheet has no volume; 0 keeps them
     fidelity_samples: 20000  # surface samples per direction for the fidelity figures
   voxels:  # solid + surface occupancy grids of the watertight mesh (32^3 by default)
     resolutions: [32]  # grid sizes n (n^3 voxels), one row each; 32 as in 3D-R2N2 and DeformNet

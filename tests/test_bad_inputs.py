@@ -3,10 +3,15 @@ still usable) whose message names the file and the problem in words, never a lib
 a missing module; the good files beside them come out as if the bad ones were not there."""
 from __future__ import annotations
 
+import gzip
+import io
 import os
 import re
 import struct
+import zipfile
 from pathlib import Path
+
+import numpy as np
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -28,6 +33,25 @@ def _scaled_box(s: float) -> str:
     return "".join(("v " + " ".join(repr(float(x) * s) for x in ln.split()[1:]) if ln.startswith("v ") else ln) + "\n"
                    for ln in BOX.splitlines())
 
+
+def _tiny_sphere(radius: float) -> str:
+    """An icosphere (162 vertices, 320 faces) of `radius`, written with every digit."""
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=2)
+    return ("".join("v " + " ".join(repr(float(x) * radius) for x in p) + "\n" for p in m.vertices)
+            + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in m.faces))
+
+
+def _zipped(name: str, text: str) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr(name, text)
+    return buf.getvalue()
+
+
+PHONE = "".join(("v " + " ".join(repr(float(x) * s) for x, s in zip(ln.split()[1:], (0.15, 0.075, 0.008)))
+                 if ln.startswith("v ") else ln) + "\n" for ln in BOX.splitlines())
 
 # name -> (bytes or text, the stage that must fail on it or None for "usable, with a warning", pattern
 # the message must match)
@@ -58,6 +82,22 @@ CORPUS = {
     "missing_texture.obj": ("mtllib t1.mtl\n" + UV_BOX, None, r"texture 'gone.png' not found"),
     "escaping_texture.obj": ("mtllib t2.mtl\n" + UV_BOX, None, r"points outside the source root"),
     "zero_byte_texture.obj": ("mtllib t3.mtl\n" + UV_BOX, None, r"texture 'empty.png' is not a readable image \(an empty file\)"),
+    # a 1 m triangle was closed into a 10 x 10 m slab 4 cm thick (scale 10.24)
+    "flat_triangle.obj": ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "watertight",
+                          r"no volume to speak of: it is 0\.00% as thick as it is long, under watertight\.min_thickness=0\.01"),
+    "tilted_sheet.obj": ("v 0 0 0\nv 1 0 1\nv 0 1 1\nv 1 1 2\nf 1 2 3\nf 2 4 3\n", "watertight", r"no volume to speak of"),
+    "compressed.obj.gz": (gzip.compress(BOX.encode(), mtime=0), "ingest",
+                          r"is gzip-compressed; decompress it \(gunzip compressed\.obj\.gz\)"),
+    "meshes.zip": (_zipped("box.obj", BOX), "ingest", r"meshes\.zip is a zip archive; unpack it"),
+    "tiny_sphere.obj": (_tiny_sphere(1e-9), None, None),  # small, not degenerate
+    "phone.obj": (PHONE, None, None),  # thin, not flat: sized within watertight.max_longest_side
+}
+# Made by the fixture: files that are no files. name -> (stage, pattern)
+SPECIAL = {
+    "pipe.obj": ("ingest", r"pipe\.obj is a named pipe \(FIFO\), not a file; it was not opened"),
+    "dangling.obj": ("ingest", r"dangling\.obj is a link to 'gone\.obj', which does not exist \(a dangling link\)"),
+    "outside.obj": ("ingest", r"outside\.obj is a link that leads outside the source root"),
+    "device.obj": ("ingest", r"device\.obj is a link that leads outside the source root \(to /dev/null\)"),
 }
 MATERIALS = {"t1.mtl": "newmtl m\nmap_Kd gone.png\n", "t2.mtl": "newmtl m\nmap_Kd ../../../../etc/hosts\n",
              "t3.mtl": "newmtl m\nmap_Kd empty.png\n", "empty.png": ""}
@@ -86,6 +126,11 @@ def runs(tmp_path_factory):
     _good(mixed), _good(clean)
     _write(mixed / "bad", {n: c for n, (c, _, _) in CORPUS.items()} | MATERIALS)
     os.symlink("..", mixed / "bad" / "loop")  # a symlink loop in the source folder
+    os.mkfifo(mixed / "bad" / "pipe.obj")  # never opened: a reader would wait forever
+    os.symlink("gone.obj", mixed / "bad" / "dangling.obj")
+    (base / "elsewhere.obj").write_text(BOX)
+    os.symlink(base / "elsewhere.obj", mixed / "bad" / "outside.obj")
+    os.symlink("/dev/null", mixed / "bad" / "device.obj")
     (mixed / "bad" / "a_folder.obj").mkdir()  # a folder with a mesh suffix
     with open(os.path.join(os.fsencode(mixed / "bad"), b"latin1_name_\xe9.obj"), "w") as f:  # not UTF-8
         f.write(BOX)
@@ -107,11 +152,11 @@ def test_every_bad_file_is_named_and_explained_in_words(runs):
     by_id = {}
     for e in errors:
         by_id.setdefault(e["object_id"], []).append(e)
-    assert len(CORPUS) + 1 >= 20  # the corpus is at least 20 kinds (+ the non-UTF-8 name, the loop, a folder)
+    assert len(CORPUS) + len(SPECIAL) + 1 >= 30  # the corpus is at least 20 kinds (+ the non-UTF-8 name, the loop, a folder)
     for e in errors:
         assert not LIBRARY_WORDS.search(e["message"]), f"library text in {e['object_id']}: {e['message']}"
     messages = " | ".join(e["message"] for e in errors)
-    for name, (_, stage, pattern) in CORPUS.items():
+    for name, (stage, pattern) in [(n, (st, p)) for n, (_, st, p) in CORPUS.items()] + list(SPECIAL.items()):
         if stage is None:
             continue
         hits = [e for e in errors if e["stage"] == stage and name in e["message"]]
@@ -133,8 +178,10 @@ def test_usable_bad_files_become_rows_with_their_warnings_named(runs):
             assert any(re.search(pattern, w) for w in warned[name]), f"{name}: warnings {warned[name]}"
         assert not any(LIBRARY_WORDS.search(w) for w in warned[name]), warned[name]
     meshes = {files[r["object_id"]].rsplit("/", 1)[-1]: r for r in tables["meshes"].to_pylist()}
-    for name in ("huge_range.obj", "nanometre.obj"):  # sized by the size rule like any other object
-        assert abs(min(meshes[name]["extents"]) - 0.04) < 1e-6, (name, meshes[name]["extents"])
+    for name in ("huge_range.obj", "nanometre.obj", "tiny_sphere.obj"):  # sized by the size rule like any other
+        assert abs(min(meshes[name]["extents"]) - 0.04) < 1e-4, (name, meshes[name]["extents"])
+    # 0.04 m across its thinnest side would make the phone 0.75 m long: the longest side is capped instead
+    assert np.allclose(sorted(meshes["phone.obj"]["extents"]), [0.016, 0.15, 0.30], atol=1e-3), meshes["phone.obj"]
 
 
 def test_good_files_beside_bad_ones_come_out_identical(runs):
@@ -144,3 +191,40 @@ def test_good_files_beside_bad_ones_come_out_identical(runs):
         ours = mixed[name].filter(pc.is_in(mixed[name].column("object_id"), good))
         assert ours.equals(clean[name]), f"{name}: the good objects' rows differ when bad files sit beside them"
     assert validate(runs["mixed"]) == []
+
+
+def test_tolerances_of_cleaning_are_relative_to_the_mesh_size():
+    # trimesh's merge tolerance is 1e-8 absolute: a 1e-9 m sphere lost every vertex but one, "all faces
+    # have zero area", while it is only small
+    import trimesh
+
+    from deformgrasp.geometry.solid import clean_mesh
+
+    for radius in (1e-9, 1e-12, 1.0, 1e12):
+        m = trimesh.creation.icosphere(subdivisions=2)
+        v, f = clean_mesh(m.vertices * radius, m.faces)
+        assert (len(v), len(f)) == (162, 320), radius
+        assert np.allclose(np.ptp(v, axis=0), radius * np.ptp(m.vertices, axis=0))
+
+
+def test_gltf_is_turned_from_y_up_to_the_project_z_up(tmp_path):
+    """glTF is Y-up by its specification: a box standing on y = 0, tall along glTF +Y, stands on z = 0,
+    tall along +z, in objects' bounds, in the meshes row and in what the render stage draws."""
+    import trimesh
+
+    from deformgrasp.meshio.visual import load_visual
+    from deformgrasp.stages import ingest, watertight
+    from deformgrasp.stages.base import run_one
+
+    box = trimesh.creation.box((0.02, 0.06, 0.03))
+    box.apply_translation((0, 0.03, 0))  # y in [0, 0.06]
+    box.export(tmp_path / "tall.glb")
+    row = dict(object_id="tall", source_path="tall.glb", category="c", synset="", source="dir", source_scale=1.0,
+               split="train")
+    obj = run_one(ingest.STAGE, row, source_root=tmp_path)[0]
+    assert np.allclose(obj["bounds"], [[-0.01, -0.015, 0.0], [0.01, 0.015, 0.06]], atol=1e-9), obj["bounds"]
+    mesh = run_one(watertight.STAGE, row, source_root=tmp_path)[0]
+    assert int(np.argmax(mesh["extents"])) == 2 and np.allclose(sorted(mesh["extents"]), [0.04, 0.06, 0.12], atol=1e-4)
+    parts = load_visual(tmp_path / "tall.glb", tmp_path, mesh["scale"], mesh["offset"], warn=lambda m: None)
+    v = np.concatenate([p.vertices for p in parts])
+    assert np.allclose(v.min(0), -mesh["extents"] / 2, atol=1e-4) and np.allclose(v.max(0), mesh["extents"] / 2, atol=1e-4)

@@ -8,7 +8,7 @@ import trimesh
 
 from deformgrasp.geometry.solid import check_volume
 from deformgrasp.stages import run_one
-from deformgrasp.stages.watertight import LOAD_TOL_M, STAGE
+from deformgrasp.stages.watertight import LOAD_TOL_M, STAGE, WatertightParams
 
 
 def assert_loads_closed(row: dict, name: str) -> None:
@@ -25,10 +25,10 @@ def assert_loads_closed(row: dict, name: str) -> None:
     assert not check_volume(merged.vertices, merged.faces), f"{name}: {check_volume(merged.vertices, merged.faces)}"
 
 
-def watertight_row(tmp_path, mesh: trimesh.Trimesh, name: str, category: str = "thing") -> dict:
+def watertight_row(tmp_path, mesh: trimesh.Trimesh, name: str, category: str = "thing", **params) -> dict:
     mesh.export(tmp_path / f"{name}.obj")
     (row,) = run_one(STAGE, dict(object_id=name, category=category, source="dir", source_path=f"{name}.obj",
-                                 source_scale=1.0), source_root=tmp_path)
+                                 source_scale=1.0), source_root=tmp_path, params=WatertightParams(**params))
     return row
 
 
@@ -53,15 +53,18 @@ STRESS = {
 
 @pytest.mark.parametrize("name", sorted(STRESS))
 def test_stress_shapes_stay_closed_when_loaded(tmp_path, name):
-    assert_loads_closed(watertight_row(tmp_path, STRESS[name](), name), name)
+    # min_thickness 0: the sheet, refused by default as flat, is closed here to test that path
+    assert_loads_closed(watertight_row(tmp_path, STRESS[name](), name, min_thickness=0), name)
 
 
 def test_every_usable_fixture_stays_closed_when_loaded(tmp_path, fixtures_dir):
     from deformgrasp.core.errors import BadInput
 
-    # Refused, with their reason: a file with no mesh, and a soup of 100 loose triangles whose flood
-    # fill at the lowest resolution is closed only as stored (two vertices at one point once merged)
-    refused = {"empty.obj": "no triangle mesh", "soup.stl": "would not stay closed"}
+    # Refused, with their reason: a file with no mesh, a soup of 100 loose triangles whose flood
+    # fill at the lowest resolution is closed only as stored (two vertices at one point once merged);
+    # and two flat ones, which have no volume (watertight.min_thickness)
+    refused = {"empty.obj": "no triangle mesh", "soup.stl": "would not stay closed",
+               "plane.ply": "no volume to speak of", "notenoughindices.obj": "no volume to speak of"}
     done = 0
     for path in sorted(fixtures_dir.iterdir()):
         if path.suffix.lower() not in (".obj", ".stl", ".ply", ".glb"):

@@ -26,6 +26,9 @@ from .console import Bars, app, cannot_write, console, fail, recipe_or_fail
 from .wiring import run_recipe
 
 
+SHOWN_FAILURES = 20  # failed objects the summary names; the log names all
+
+
 @dataclass(frozen=True)
 class RunOptions:
     out: Path
@@ -155,4 +158,11 @@ def _print_summary(summary: RunSummary, o: RunOptions, logfile: Path) -> None:
     console.print(f"summary: done={done} failed={summary.failed} skipped={skipped}; {fin}; out={o.out}; log={logfile}",
                   highlight=False)
     if summary.failed:
+        # Named here too, so that an input refused without being read (a pipe, a link leading out of
+        # the source, x.obj.gz) is seen in the summary, not only counted.
+        failures = [(s.stage, oid, msg) for s in summary.stages for oid, msg in s.failures]
+        for stage_name, oid, msg in failures[:SHOWN_FAILURES]:
+            console.print(f"  {stage_name}: {oid}: {msg}", highlight=False, markup=False, soft_wrap=True)
+        if len(failures) > SHOWN_FAILURES:
+            console.print(f"  ... and {len(failures) - SHOWN_FAILURES} more (all in the log)", highlight=False)
         console.print(f"failed objects are rows of the errors table: deformgrasp errors --out {o.out}", highlight=False)

@@ -83,7 +83,13 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, max_input_faces: int | N
     f = f.astype(np.int64)
     if f.min() < 0 or f.max() >= len(v):
         raise MeshInputError(f"face indices outside 0..{len(v) - 1}")
-    v, f = _tidy(v, f, winding)
+    # trimesh's merge and degenerate-face tolerances are absolute (1e-8): on a mesh 1e-9 across every
+    # vertex merged and "all faces have zero area". Cleaning at about unit size makes them relative;
+    # a power of two scales exactly, so the kept vertices come back with their own coordinates.
+    size = float(np.ptp(v, axis=0).max()) if len(v) else 0.0
+    unit = 2.0 ** -round(np.log2(size)) if size > 0 else 1.0
+    v, f = _tidy(v * unit, f, winding)
+    v = v / unit
     if len(f) == 0:
         raise MeshInputError(f"all {len(faces)} faces have zero area")
     if not np.ptp(v, axis=0).max() > 0:

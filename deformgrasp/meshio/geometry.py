@@ -2,7 +2,8 @@
 
 Owns the loading that ingest, watertight and parts share (trimesh, no processing, so vertex
 and face order are the file's), and the rule for what cannot become an object: an unreadable
-file, a point cloud, a file with no triangles, NaN coordinates. Each is a `BadInput` whose
+file, a point cloud, a file with no triangles, NaN coordinates. glTF files, Y-up by their
+specification, come out Z-up like every other format (`z_up`). Each is a `BadInput` whose
 message names the file and the problem in words (`diagnose`), never a reader's exception.
 """
 from __future__ import annotations
@@ -35,6 +36,19 @@ def _trimesh_load(path: Path, process: bool):
         text = text_of(path.read_bytes()).encode()
         return trimesh.load(file_obj=io.BytesIO(text), file_type=path.suffix.lower()[1:], process=process,
                             resolver=trimesh.resolvers.FilePathResolver(str(path.parent)))
+
+
+GLTF_SUFFIXES = (".glb", ".gltf")
+
+
+def z_up(path: Path, xyz: np.ndarray) -> np.ndarray:
+    """(n, 3) points or normals of the file at `path` in the project's Z-up frame. glTF is Y-up by its
+    specification, so its (x, y, z) becomes (x, -z, y): +90 degrees about x, exact (a permutation
+    and a sign), winding kept. Every other format is taken as Z-up, as it is."""
+    xyz = np.asarray(xyz, np.float64)
+    if Path(path).suffix.lower() not in GLTF_SUFFIXES:
+        return xyz
+    return np.stack([xyz[:, 0], -xyz[:, 2], xyz[:, 1]], axis=1)
 
 
 def load_mesh(path, process: bool = False):
@@ -72,4 +86,6 @@ def load_mesh(path, process: bool = False):
     if not np.isfinite(loaded.vertices).all():
         bad = int((~np.isfinite(loaded.vertices).all(axis=1)).sum())
         raise BadInput(f"{path.name} has NaN or infinite vertex coordinates ({bad} of {len(loaded.vertices)} vertices)")
+    if path.suffix.lower() in GLTF_SUFFIXES:
+        loaded = trimesh.Trimesh(z_up(path, loaded.vertices), loaded.faces, process=False)
     return loaded

@@ -20,6 +20,7 @@ import numpy as np
 
 from . import obj as obj_reader
 from .diagnose import explain
+from .geometry import z_up
 from .materials import drawn_rgba, read_beside, rgb_texture, safe_resolver
 from .parts import DEFAULT_RGBA, MAX_SHAPE_INDICES, MAX_SHAPE_VERTICES, VisualPart, split_part
 
@@ -83,8 +84,8 @@ def load_visual(path: Path, root: Path, scale: float, offset: np.ndarray, warn: 
         if img is not None and (uv is None or len(uv) != len(g.vertices)):
             warn(f"a textured part of {path.name} has no per-vertex UVs: rendered without its texture")
             img, uv = None, None
-        v = np.asarray(g.vertices, np.float64) * float(scale) + offset
-        part = VisualPart(v, np.asarray(g.faces, np.int32), np.asarray(g.vertex_normals, np.float64),
+        v = z_up(path, g.vertices) * float(scale) + offset  # glTF is Y-up; the object frame is Z-up
+        part = VisualPart(v, np.asarray(g.faces, np.int32), z_up(path, g.vertex_normals),
                           None if uv is None else np.asarray(uv, np.float64), img, rgba)
         parts.extend(split_part(part, max_vertices, max_indices))
     if colours_averaged:

@@ -48,6 +48,7 @@ class StageSummary:
     upstream_failed: int = 0
     upstream_missing: int = 0
     seconds: float = 0.0
+    failures: list[tuple[str, str]] = field(default_factory=list)  # (object id, message) of those failed now
 
 
 @dataclass
@@ -280,6 +281,9 @@ def _left(store: Store, plan: StagePlan, pending: list[str]) -> list[str]:
 def _account(summ: StageSummary, res: ChunkResult, on_progress) -> None:
     summ.done += len(res.done)
     summ.failed += len(res.failed)
+    for oid, _, message in res.failed:  # in this process's log too: a worker's own log may go nowhere
+        summ.failures.append((oid, message))
+        log.warning("%s: %s failed: %s", summ.stage, oid, message)
     if on_progress:
         on_progress(summ.stage, len(res.done) + len(res.failed), -1)
 

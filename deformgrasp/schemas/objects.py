@@ -20,6 +20,6 @@ SCHEMA = TableSchema(
         column("source_scale", f64, "scale the source itself declares (a URDF mesh scale), 1.0 if none"),
         column("num_vertices", i64, "vertex count of the source mesh as loaded"),
         column("num_faces", i64, "face count of the source mesh as loaded"),
-        column("bounds", pa.list_(pa.list_(f64, 3), 2), "source-frame axis-aligned bounds [[min xyz], [max xyz]]", "source units"),
+        column("bounds", pa.list_(pa.list_(f64, 3), 2), "source-frame axis-aligned bounds [[min xyz], [max xyz]] (glTF: turned Z-up)", "source units"),
     ],
 )

@@ -9,9 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import bundled, directory, parametric, shapenet
-from .base import MESH_SUFFIXES, Source, SourceError, slug
+from .base import MESH_SUFFIXES, Source, SourceError, refusal, slug
 
-__all__ = ["MESH_SUFFIXES", "Source", "SourceError", "slug", "resolve", "candidates", "canonical_categories",
+__all__ = ["MESH_SUFFIXES", "Source", "SourceError", "refusal", "slug", "resolve", "candidates", "canonical_categories",
            "select_categories"]
 
 

@@ -8,6 +8,7 @@ relative to the model folder and never outside the source root.
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -52,7 +53,8 @@ def candidates(root: Path) -> list[dict]:
         for model in sorted(p for p in syn.iterdir() if p.is_dir()):
             v2 = model / "models" / "model_normalized.obj"
             v1 = model / "model.obj"
-            mesh = v2 if v2.is_file() else v1 if v1.is_file() else None
+            # lexists: a dangling or escaping link is listed, and ingest refuses it by name
+            mesh = v2 if os.path.lexists(v2) else v1 if os.path.lexists(v1) else None
             if mesh is None:
                 continue
             aliases = names.get(syn.name, [syn.name])

@@ -173,6 +173,7 @@ def _hull_volume(v: np.ndarray, f: np.ndarray) -> float:
 # v3: merge_free_volume 0.001 -> 0.01 (fewer hulls: the source's convex parts were kept apart for 0.1% gains);
 #     a merge below the cap may not make a hull over max_ch_vertex corners (its simplification lost coverage);
 #     CoACD's decimated input keeps the mesh's volume within 10% (a folded thin wall took 65 s, covered 73%).
+# v4: the source parts are cleaned with tolerances relative to the mesh's size (a 1e-9 m source lost every face).
 STAGE = Stage(name="collision", table="collision", reads=("meshes",), params=CollisionParams, process=collision,
-              version=3, doc="convex decomposition for physics and URDF: the source's convex parts when the mesh "
+              version=4, doc="convex decomposition for physics and URDF: the source's convex parts when the mesh "
               "is their union, else CoACD (child process, time-limited); merged greedily to the hull cap")

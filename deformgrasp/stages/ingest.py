@@ -13,7 +13,7 @@ from pydantic import Field
 
 from ..core.hashing import file_sha256, unit_interval
 from ..meshio.geometry import load_mesh
-from ..sources import candidates, resolve, select_categories
+from ..sources import candidates, refusal, resolve, select_categories
 from .base import BadInput, ObjectInput, Params, Stage
 
 
@@ -43,6 +43,9 @@ def ingest(obj: ObjectInput, params: IngestParams) -> list[dict]:
     except UnicodeEncodeError:  # a file name of bytes that are not UTF-8: Parquet strings cannot hold it
         raise BadInput(f"file name {ascii(rel)} is not valid UTF-8; rename the file") from None
     path = obj.source_file
+    why = refusal(path, obj.source_root)
+    if why:
+        raise BadInput(why)
     if not path.is_file():
         raise BadInput(f"source file missing: {obj.object['source_path']}")
     size_mb = os.path.getsize(path) / 2**20
@@ -58,6 +61,8 @@ def ingest(obj: ObjectInput, params: IngestParams) -> list[dict]:
                  num_faces=len(mesh.faces), bounds=mesh.bounds.astype(float).tolist())]
 
 
-STAGE = Stage(name="ingest", table="objects", reads=(), params=IngestParams, process=ingest,
+# v2: glTF bounds are Z-up (meshio.geometry.z_up); links, pipes, devices, compressed files and archives
+#     are listed and refused by name (sources.refusal).
+STAGE = Stage(name="ingest", table="objects", reads=(), params=IngestParams, process=ingest, version=2,
               enumerate=enumerate_objects, recipe_keys=("source", "splits"),
               doc="list the source's objects, hash and load each file, assign splits")

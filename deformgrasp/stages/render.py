@@ -194,5 +194,6 @@ def _images(object_id: str, view: int, pngs: dict) -> dict:
 
 # version 5: the PNG columns became Image structs {bytes, path}, deflated by zlib (deterministic; ISA-L
 # was not across processes); the pixels are those of version 4
-STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=5,
+# version 6: glTF sources are drawn Z-up (their specification's Y-up turned at load), as their meshes rows are
+STAGE = Stage(name="render", table="renders", reads=("meshes",), params=RenderParams, process=render, version=6,
               doc="multi-view RGB/depth/mask renders of the textured source mesh, exact OpenCV cameras")

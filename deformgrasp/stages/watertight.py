@@ -6,7 +6,12 @@ Glue only: loads `obj.source_file` itself (so it is safe without ingest's checks
 Size rule (size_mode `rules`): a category in `size_rules` gets that longest bbox side in
 metres; any other object gets its smallest bbox side set to `default_min_side` (0.04 m,
 Dex-Net's `obj_target_scale`), so it fits the default 0.05 m gripper across at least one
-direction. `source` keeps the source's own scale (objects.source_scale: a URDF mesh scale,
+direction, unless that makes its longest side over `max_longest_side` (0.30 m): a thin object
+(a phone, a plate) gets that longest side instead, not ten times its size.
+Flat inputs: a source thinner than `min_thickness` (1%) of its longest side, measured along its
+principal axes (so a tilted sheet counts), has no volume to close, voxelize or grasp; it is
+refused in words instead of being closed into a slab and sized up (a 1 m triangle became a
+10 x 10 m sheet 4 cm thick). `source` keeps the source's own scale (objects.source_scale: a URDF mesh scale,
 or 1 for sources already in metres); `auto` (default) is `source` for the parametric
 families, which are generated in metres with sizes that vary on purpose, else `rules`.
 Frame: object = source * scale + offset, origin at the bbox centre of the watertight mesh.
@@ -38,6 +43,10 @@ class WatertightParams(Params):
                                          description="category -> longest bbox side in metres")
     default_min_side: float = Field(0.04, gt=0, description="smallest bbox side in metres for categories without a rule "
                                     "(Dex-Net obj_target_scale)")
+    max_longest_side: float = Field(0.30, gt=0, description="categories without a rule: the longest bbox side in metres "
+                                    "is at most this, so a thin object is not blown up by default_min_side")
+    min_thickness: float = Field(0.01, ge=0, lt=1, description="a source thinner than this share of its longest side "
+                                 "(along its principal axes) is refused: a sheet has no volume; 0 keeps them")
     fidelity_samples: int = Field(20000, ge=100, description="surface samples per direction for the fidelity figures")
 
 
@@ -48,7 +57,31 @@ def metric_scale(extents: np.ndarray, category: str, source: str, source_scale: 
         return float(source_scale)
     if category in params.size_rules:
         return float(params.size_rules[category]) / float(np.max(extents))
-    return float(params.default_min_side) / float(max(np.min(extents), 1e-12 * np.max(extents)))
+    to_min_side = float(params.default_min_side) / float(max(np.min(extents), 1e-12 * np.max(extents)))
+    return min(to_min_side, float(params.max_longest_side) / float(np.max(extents)))
+
+
+def thickness_share(vertices: np.ndarray, faces: np.ndarray) -> float | None:
+    """The mesh's extent along its thinnest principal axis over that along its longest (0: flat), or
+    None when its faces have no area at all (collinear or coincident points: `clean_mesh` says so)."""
+    f = np.asarray(faces)
+    used = np.unique(f)
+    x = np.asarray(vertices, np.float64) - np.asarray(vertices, np.float64)[used].mean(axis=0)
+    x = x / max(float(np.abs(x[used]).max()), 1e-300)  # unit size: nothing under- or overflows
+    tri = x[f]
+    if not np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).any():
+        return None
+    _, axes = np.linalg.eigh(x[used].T @ x[used])
+    extent = np.ptp(x[used] @ axes, axis=0)
+    return float(extent.min() / extent.max())
+
+
+def refuse_flat(name: str, vertices: np.ndarray, faces: np.ndarray, params: WatertightParams) -> None:
+    share = thickness_share(vertices, faces)
+    if share is not None and share < params.min_thickness:
+        raise BadInput(f"{name} has no volume to speak of: it is {share:.2%} as thick as it is long, under "
+                       f"watertight.min_thickness={params.min_thickness:g}; a sheet or a single face cannot be made "
+                       f"a solid to voxelize or grasp")
 
 
 # A meshes row's vertices are at least this far apart and each face at least this high (metres), so
@@ -101,6 +134,8 @@ def watertight(obj: ObjectInput, params: WatertightParams) -> list[dict]:
     if path.stat().st_size == 0:
         raise BadInput(f"{path.name} is an empty file")
     src = load_mesh(path)
+    if len(src.faces) <= params.max_input_faces:  # over it, make_watertight refuses it for its size
+        refuse_flat(path.name, src.vertices, src.faces, params)
     try:
         v, f, info, scale, verts, offset = closed_for_every_loader(src, obj, params)
     except MeshInputError as e:
@@ -119,6 +154,8 @@ def watertight(obj: ObjectInput, params: WatertightParams) -> list[dict]:
 # v3: every row stays closed under trimesh's default load (LOAD_TOL_M); the work is done at unit size.
 # v4: the fidelity figures use exact distances (libigl), not the k-d tree's upper bounds; a cap face (thin,
 #     no short edge) is flipped away instead of refusing the object (the 975-face open cup).
-STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=4,
+# v5: a flat source (under min_thickness) is refused; without a category rule the longest side is capped at
+#     max_longest_side; glTF sources are turned from Y-up to Z-up at load.
+STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=5,
               doc="close every source mesh into a manifold solid (kept, unioned, or flood fill at 128^3), "
                   "size it in metres, centre it")
