@@ -228,3 +228,22 @@ def test_gltf_is_turned_from_y_up_to_the_project_z_up(tmp_path):
     parts = load_visual(tmp_path / "tall.glb", tmp_path, mesh["scale"], mesh["offset"], warn=lambda m: None)
     v = np.concatenate([p.vertices for p in parts])
     assert np.allclose(v.min(0), -mesh["extents"] / 2, atol=1e-4) and np.allclose(v.max(0), mesh["extents"] / 2, atol=1e-4)
+
+
+def test_inputs_that_are_no_mesh_files_are_counted_and_named_in_the_summary_and_the_log(tmp_path):
+    from typer.testing import CliRunner
+
+    from deformgrasp.app.cli import app
+
+    src = tmp_path / "src"
+    _write(src, {"box.obj": BOX, "box.obj.gz": gzip.compress(BOX.encode(), mtime=0), "notes.txt": "not a mesh"})
+    os.mkfifo(src / "pipe.obj")
+    out = tmp_path / "ds"
+    res = CliRunner().invoke(app, ["run", "--source", f"dir:{src}", "--stages", "ingest", "--out", str(out),
+                                   "--no-progress"])
+    assert res.exit_code == 0 and res.exception is None and "Traceback" not in res.output, res.output
+    text = " ".join(res.output.split())
+    assert "failed=2" in text and "box.obj.gz is gzip-compressed" in text and "pipe.obj is a named pipe" in text, text
+    log = " ".join(p.read_text() for p in (out / "logs").glob("run-*.log"))
+    assert "box.obj.gz is gzip-compressed" in log and "pipe.obj is a named pipe" in log, log
+    assert read_tables(out)["objects"].num_rows == 1  # the box; notes.txt is no candidate at all

@@ -31,11 +31,14 @@ FEW = RenderParams(num_views=6)
 def meshes_table(source: Path, object_id: str) -> tuple[pa.Table, trimesh.Trimesh]:
     """A `meshes` row as the watertight stage would write it (here: the source mesh itself), and
     that mesh in the object frame: longest side SIZE, origin at the bbox centre."""
+    from deformgrasp.meshio.geometry import z_up
+
     m = trimesh.load(str(source), force="mesh", process=False)
-    lo, hi = m.bounds
+    src = z_up(source, m.vertices)  # as every loader of the project reads it (glTF is Y-up)
+    lo, hi = src.min(axis=0), src.max(axis=0)
     scale = SIZE / float((hi - lo).max())
     offset = -(lo + hi) / 2 * scale
-    v = (m.vertices * scale + offset).astype(np.float32)
+    v = (src * scale + offset).astype(np.float32)
     t = pa.table(dict(object_id=pa.array([object_id]),
                       vertices=pa.array([v.tolist()], pa.list_(pa.list_(pa.float32(), 3))),
                       faces=pa.array([m.faces.astype(np.int32).tolist()], pa.list_(pa.list_(pa.int32(), 3))),
