@@ -87,7 +87,7 @@ def clean_mesh(vertices: np.ndarray, faces: np.ndarray, max_input_faces: int | N
     # vertex merged and "all faces have zero area". Cleaning at about unit size makes them relative;
     # a power of two scales exactly, so the kept vertices come back with their own coordinates.
     size = float(np.ptp(v, axis=0).max()) if len(v) else 0.0
-    unit = 2.0 ** -round(np.log2(size)) if size > 0 else 1.0
+    unit = 2.0 ** -min(max(round(np.log2(size)), -1000), 1000) if size > 0 else 1.0
     v, f = _tidy(v * unit, f, winding)
     v = v / unit
     if len(f) == 0:

@@ -7,13 +7,14 @@ Size rule (size_mode `rules`): a category in `size_rules` gets that longest bbox
 metres; any other object gets its smallest bbox side set to `default_min_side` (0.04 m,
 Dex-Net's `obj_target_scale`), so it fits the default 0.05 m gripper across at least one
 direction, unless that makes its longest side over `max_longest_side` (0.30 m): a thin object
-(a phone, a plate) gets that longest side instead, not ten times its size.
+(a phone, a plate) gets that longest side instead, not ten times its size. `source` keeps the
+source's own scale (objects.source_scale: a URDF mesh scale, or 1 for sources already in
+metres); `auto` (default) is `source` for the parametric families, which are generated in
+metres with sizes that vary on purpose, else `rules`.
 Flat inputs: a source thinner than `min_thickness` (1%) of its longest side, measured along its
 principal axes (so a tilted sheet counts), has no volume to close, voxelize or grasp; it is
 refused in words instead of being closed into a slab and sized up (a 1 m triangle became a
-10 x 10 m sheet 4 cm thick). `source` keeps the source's own scale (objects.source_scale: a URDF mesh scale,
-or 1 for sources already in metres); `auto` (default) is `source` for the parametric
-families, which are generated in metres with sizes that vary on purpose, else `rules`.
+10 x 10 m sheet 4 cm thick).
 Frame: object = source * scale + offset, origin at the bbox centre of the watertight mesh.
 """
 from __future__ import annotations
