@@ -110,6 +110,38 @@ def test_every_float_parameter_refuses_nan_and_infinity_naming_its_key(bad):
     assert not accepted, f"accepted: {accepted}"
 
 
+def _int_fields(model: type[BaseModel], data: dict, prefix: str = ""):
+    for name, info in model.model_fields.items():
+        ann = info.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            yield from _int_fields(ann, data[name], f"{prefix}{name}.")
+        elif "int" in repr(ann) and "float" not in repr(ann):
+            yield f"{prefix}{name}", data[name]
+
+
+# The integers for which a negative value means something: any seed; -1 hull cap is "no cap".
+NEGATIVE_MEANS = {"seed": None, "stages.collision.max_convex_hull": -1}
+
+
+def test_every_count_refuses_negative_values_naming_its_key():
+    fields = list(_int_fields(recipe_model(), recipe_model()().model_dump(mode="json")))
+    assert len(fields) > 30
+    accepted = []
+    for key, default in fields:
+        for bad in (-1, -2):
+            if key in NEGATIVE_MEANS and NEGATIVE_MEANS[key] in (None, bad):
+                continue
+            value = yaml.safe_dump(_poisoned(default, bad), default_flow_style=True).strip()
+            value = value[:-3].strip() if value.endswith("...") else value
+            try:
+                load_recipe(overrides=[f"{key}={value}"])
+            except RecipeError as e:
+                assert key in str(e), (key, str(e))
+            else:
+                accepted.append(f"{key}={value}")
+    assert not accepted, f"accepted: {accepted}"
+
+
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc (Linux)")
 def test_an_output_folder_that_cannot_be_written_is_one_sentence(tmp_path, source):
     # The tests may run as root, whom chmod does not stop: /proc refuses everyone, and a file stands

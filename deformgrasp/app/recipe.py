@@ -60,7 +60,7 @@ JAW_SIZES = ("max_width", "finger_thickness", "finger_width", "finger_length", "
 
 
 class _RecipeBase(Strict):
-    version: int = Field(1, description="recipe format version")
+    version: int = Field(1, ge=1, le=1, description="recipe format version")
     name: str = Field("default", description="a name for the dataset")
     seed: int = Field(0, description="every random choice is seeded from (seed, stage, object id)")
     source: str = Field("bundled", description="bundled (pybullet_data's objects, no download), shapenet:PATH, "
