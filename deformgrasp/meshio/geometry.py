@@ -87,5 +87,5 @@ def load_mesh(path, process: bool = False):
         bad = int((~np.isfinite(loaded.vertices).all(axis=1)).sum())
         raise BadInput(f"{path.name} has NaN or infinite vertex coordinates ({bad} of {len(loaded.vertices)} vertices)")
     if path.suffix.lower() in GLTF_SUFFIXES:
-        loaded = trimesh.Trimesh(z_up(path, loaded.vertices), loaded.faces, process=False)
+        loaded = trimesh.Trimesh(z_up(path, loaded.vertices), loaded.faces, process=process)
     return loaded
