@@ -14,7 +14,7 @@ from ..stages import REGISTRY
 from ..viz import calibration
 from ..viz.views import contact_sheet
 from .card import grasp_pictures
-from .console import app, fail, out_console, recipe_or_fail
+from .console import app, cannot_write, fail, need_folder, out_console, recipe_or_fail
 from .recipe import recipe_yaml
 
 CONFIG = typer.Option(None, "--config", help="recipe file (default: the built-in recipe)")
@@ -66,8 +66,11 @@ def recipe(config: Optional[Path] = CONFIG, set_: Optional[List[str]] = SET,
     if out is None:
         print(text, end="")
         return
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+    except OSError as e:
+        cannot_write(out, e)
     out_console.print(f"wrote {out}")
 
 
@@ -82,8 +85,12 @@ def show(object_id: str = typer.Argument(..., help="object id (see the objects t
     grasp_sim outcome (a panel per grasp, and an overview), and a contact sheet of its renders."""
     if top + failures + overview == 0:
         fail("--top, --failures and --overview are all 0: there is no grasp panel to draw")
+    need_folder(out)
     ds = open_dataset(out)
-    to.mkdir(parents=True, exist_ok=True)
+    try:
+        to.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        cannot_write(to, e)
     made = [grasp_pictures(ds, object_id, to / f"{object_id}-grasps.png", top, failures, overview)]
     if "renders" in ds:
         rows = ds.rows("renders", object_id)
@@ -106,7 +113,10 @@ def report(out: Path = typer.Option(Path("dataset"), "--out", "-o", help="output
     except (FileNotFoundError, ValueError, KeyError) as e:
         fail(str(e).strip("'\""))
     out_console.print(calibration.format_report(rep), highlight=False, markup=False)
-    to.mkdir(parents=True, exist_ok=True)
+    try:
+        to.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        cannot_write(to, e)
     for p in (calibration.draw_calibration(rep, to / "calibration.png"),
               calibration.draw_outcomes(rep, to / "outcomes.png")):
         out_console.print(str(p))
