@@ -1,17 +1,19 @@
 """Seconds per object of the voxels + points stages (and collision), against raw Embree throughput.
 
-    python benchmarks/bench_geometry_voxels_points.py [--quick]
+    python benchmarks/bench_geometry_voxels_points.py [--quick] [--record]
 
 Objects: pybullet_data random_urdfs (bodies unioned with manifold3d, centred, longest
-side 0.1 m), stage defaults, one core. Baseline, measured in the same run on the same
-mesh: one Embree `intersects_first` call with as many rays as the stages' inside tests
-cast (one per voxel column + one per query point inside the mesh bbox, times the hit
-depth the multi-hit loop needs is *not* included: the ratio shows that overhead).
+side 0.1 m), stage defaults, one core. Baseline (a ceiling, not a competitor: no inside
+test can cast fewer rays), measured in the same run on the same mesh: one Embree
+`intersects_first` call with as many random rays as the stages' inside tests cast first
+hits (one per voxel column, one per query point inside the mesh bbox). The later hits of
+the multi-hit loop along each ray are not counted in it, so the ratio includes that loop,
+and everything else the stages do (sampling, packing, rows). Last line: median
+(voxels + points) s / the ceiling's s on the random_urdfs.
 Then time against face count on tori of about 10k, 100k and 1M faces.
 """
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import sys
@@ -25,6 +27,8 @@ import numpy as np  # noqa: E402
 import pyarrow as pa  # noqa: E402
 import trimesh  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import Run, parser  # noqa: E402
 from deformgrasp.geometry.inside import intersector  # noqa: E402
 from deformgrasp.schemas.arrow import f32, f64, fixed, i32, ragged, string, to_arrow  # noqa: E402
 from deformgrasp.stages import collision, points, run_one, voxels  # noqa: E402
@@ -94,9 +98,8 @@ def one(name, m, vparams, pparams, rng):
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
-    args = ap.parse_args()
+    args = parser(__doc__, quick="5 objects, tori of 10k and 100k faces, 1 collision").parse_args()
+    run = Run(args)
     n_obj, n_col = (5, 1) if args.quick else (20, 3)
     vparams, pparams = voxels.VoxelsParams(), points.PointsParams()
     rng = np.random.default_rng(0)
@@ -132,6 +135,8 @@ def main():
         print(f"  collision urdf{i}: {len(m.faces)} faces, {rows[0]['num_hulls']} hulls, "
               f"coverage {rows[0]['coverage']:.3f}, {s:.2f} s")
     print(f"collision (CoACD defaults, threshold {cparams.threshold}) median s/object: {med(tc):.2f}")
+    run.finish(med(total) / med(tb), "raw Embree first hits for the same ray count: median (voxels + points) s / "
+               "raw s on the random_urdfs", "ceiling")
 
 
 if __name__ == "__main__":

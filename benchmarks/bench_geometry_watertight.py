@@ -1,19 +1,27 @@
-"""Seconds per object of watertight conversion (single core), against trimesh's own repair as baseline.
+"""Seconds per object of watertight conversion (single core), against a generalized winding number solid.
 
-    python benchmarks/bench_geometry_watertight.py [--quick]
+    python benchmarks/bench_geometry_watertight.py [--quick] [--record]
 
-Prints the median s/object for bundled pybullet objects and the real-mesh fixtures, and
-time against input face count for open, noisy spheres (the flood-fill path). The baseline
-is trimesh's repair (merge, fix_normals, fill_holes) on the same meshes: cheap, but it
-closes none of the open ones, which is why the stage exists.
+Prints, per set (bundled random_urdfs, named bundled objects, the real-mesh fixtures of
+../shared when they are there), the median s/object of `make_watertight` and of the baseline
+on the same meshes, how many results of each are closed volumes (`check_volume`), and their
+fidelity to the source (`surface_fidelity`'s visible mean distance over the bbox diagonal);
+then time against input face count for open, noisy spheres (the flood-fill path).
+
+Baseline (competitor: what a user would pick to close a soup without this package): the
+generalized winding number (libigl's `fast_winding_number`, Barill et al. 2018) on the nodes of
+a grid at the stage's resolution (128 cells along the longest side, 2 cells of padding), the
+solid where it exceeds 0.5, and marching cubes of that field (scikit-image); no decimation, no
+projection back. trimesh's repair (merge, fix_normals, fill_holes), the baseline before, closes
+none of the open meshes, so its ratio measured nothing. Last line: the baseline's median s / ours.
 """
 from __future__ import annotations
 
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as in a pipeline worker
+os.environ.setdefault("IGL_NUM_THREADS", "1")  # and the baseline on one core too
 
-import argparse
 import statistics
 import sys
 import time
@@ -23,7 +31,9 @@ import numpy as np
 import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from deformgrasp.geometry.watertight import check_volume, make_watertight  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import Run, parser  # noqa: E402
+from deformgrasp.geometry.watertight import check_volume, make_watertight, surface_fidelity  # noqa: E402
 from deformgrasp.sources.bundled import NAMED, data_root  # noqa: E402
 from deformgrasp.meshio.geometry import load_mesh  # noqa: E402
 
@@ -36,30 +46,64 @@ def _time(fn):
     return time.perf_counter() - t, out
 
 
-def baseline(v, f):
-    m = trimesh.Trimesh(v, f, process=True)
-    trimesh.repair.fix_normals(m)
-    trimesh.repair.fill_holes(m)
-    return m.is_volume
+def winding_number_solid(v, f, resolution: int = 128):
+    """The baseline: marching cubes of the generalized winding number at 0.5 on a padded grid of
+    `resolution` cells along the longest side. Returns (vertices, faces), wound outward."""
+    import igl
+    from skimage.measure import marching_cubes
+
+    v = np.asarray(v, np.float64)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    pitch = float((hi - lo).max()) / resolution
+    axes = [np.arange(a - 2 * pitch, b + 2.5 * pitch, pitch) for a, b in zip(lo, hi)]
+    q = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    w = igl.fast_winding_number(v, np.asarray(f, np.int64), q).reshape([len(a) for a in axes])
+    if not (w.min() < 0.5 < w.max()):
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    verts, faces, _, _ = marching_cubes(w, level=0.5, spacing=(pitch,) * 3)
+    verts += lo - 2 * pitch
+    if trimesh.Trimesh(verts, faces, process=False).volume < 0:
+        faces = faces[:, ::-1]
+    return verts, np.ascontiguousarray(faces, np.int64)
 
 
-def run_set(name, meshes):
-    ours, base, methods, closed_by_base, kinds = [], [], {}, 0, []
+def closed(v, f) -> bool:
+    try:
+        return len(f) > 0 and not check_volume(v, f)
+    except Exception as e:  # manifold3d 4 raises ManifoldError on a non-manifold mesh (check_volume lets it through)
+        if type(e).__name__ != "ManifoldError":
+            raise
+        return False
+
+
+def fidelity(m, v, f) -> float:
+    """Visible mean distance to the source over its diagonal (5,000 samples a direction); nan if empty."""
+    return surface_fidelity(m.vertices, m.faces, v, f, count=5000)["visible"] if len(f) else float("nan")
+
+
+def run_set(name, meshes) -> tuple[float, float]:
+    """Prints the set's figures; returns (our median s, the baseline's)."""
+    ours, base, methods, kinds, fid, closed_ours, closed_base = [], [], {}, [], ([], []), 0, 0
     for label, m in meshes:
         t, (v, f, info) = _time(lambda: make_watertight(m.vertices, m.faces))
-        assert not check_volume(v, f), label
+        closed_ours += closed(v, f)
         ours.append(t)
         kinds.append(info["method"].split("_")[0])
-        methods[info["method"].split("_")[0]] = methods.get(info["method"].split("_")[0], 0) + 1
-        tb, ok = _time(lambda: baseline(m.vertices, m.faces))
+        methods[kinds[-1]] = methods.get(kinds[-1], 0) + 1
+        tb, (bv, bf) = _time(lambda: winding_number_solid(m.vertices, m.faces))
         base.append(tb)
-        closed_by_base += bool(ok)
+        closed_base += closed(bv, bf)
+        fid[0].append(fidelity(m, v, f))
+        fid[1].append(fidelity(m, bv, bf))
     mo, mb = statistics.median(ours), statistics.median(base)
-    flood = [t for t, m in zip(ours, kinds) if m == "flood"]
+    flood = [t for t, k in zip(ours, kinds) if k == "flood"]
     fl = f"  flood-fill median {statistics.median(flood):6.3f} s" if flood else ""
     print(f"{name:28s} n={len(ours):3d}  median {mo:6.3f} s/object (target <= 0.5: "
-          f"{'met' if mo <= 0.5 else 'MISSED'}){fl}  max {max(ours):6.2f} s  "
-          f"baseline {mb:6.3f} s  ratio {mo / mb:5.1f}x  methods {methods}  (trimesh repair closes {closed_by_base})")
+          f"{'met' if mo <= 0.5 else 'MISSED'}){fl}  max {max(ours):6.2f} s  methods {methods}")
+    print(f"{'':28s} closed volumes: ours {closed_ours}/{len(ours)}, winding number {closed_base}/{len(ours)}; "
+          f"median visible fidelity ours {np.nanmedian(fid[0]):.5f}, winding number {np.nanmedian(fid[1]):.5f}; "
+          f"winding number median {mb:6.3f} s ({mb / mo:5.2f}x ours)")
+    return mo, mb
 
 
 def open_noisy_sphere(subdivisions, seed=0):
@@ -71,25 +115,33 @@ def open_noisy_sphere(subdivisions, seed=0):
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
-    a = ap.parse_args()
+    a = parser(__doc__, quick="4 random_urdfs, 2 named objects, 2 fixtures, no spheres").parse_args()
+    run = Run(a)
     root = data_root()
-    n_random = 10 if a.quick else 30
+    n_random = 4 if a.quick else 30
     randoms = sorted((root / "random_urdfs").glob("*/*.obj"))[:: 1000 // n_random][:n_random]
-    run_set("random_urdfs", [(p.stem, load_mesh(p)) for p in randoms])
+    times = [run_set("random_urdfs", [(p.stem, load_mesh(p)) for p in randoms])]
     named = ["mug", "duck"] if a.quick else list(NAMED)
-    run_set("named bundled", [(n, load_mesh(root / NAMED[n][0])) for n in named if (root / NAMED[n][0]).is_file()])
+    times.append(run_set("named bundled", [(n, load_mesh(root / NAMED[n][0])) for n in named
+                                           if (root / NAMED[n][0]).is_file()]))
     if FIXTURES.is_dir():
         skip = {"empty.obj"} | ({"soup.stl", "cycloidal.ply"} if a.quick else set())
         fx = [p for p in sorted(FIXTURES.iterdir()) if p.suffix in (".ply", ".obj", ".stl", ".glb") and p.name not in skip]
-        run_set("fixtures" + (" (no soup/cycloidal)" if a.quick else ""), [(p.name, load_mesh(p)) for p in fx])
+        fx = fx[:2] if a.quick else fx
+        times.append(run_set("fixtures" + (" (the first 2)" if a.quick else ""),
+                             [(p.name, load_mesh(p)) for p in fx]))
+    else:
+        print(f"fixtures: none ({FIXTURES} is not there)")
     print("open noisy sphere, input faces -> seconds (flood fill at 128, decimated to 20k):")
-    for sub in ((5, 6) if a.quick else (5, 6, 7, 8)):
+    for sub in (() if a.quick else (5, 6, 7, 8)):
         v, f = open_noisy_sphere(sub)
         t, (ov, of, info) = _time(lambda: make_watertight(v, f))
-        tb, _ = _time(lambda: baseline(v, f))
-        print(f"  {len(f):8d} faces  {t:6.2f} s  baseline {tb:6.2f} s  ratio {t / tb:5.1f}x  -> {len(of)} faces, {info['method']}")
+        tb, (bv, bf) = _time(lambda: winding_number_solid(v, f))
+        print(f"  {len(f):8d} faces  {t:6.2f} s  winding number {tb:6.2f} s ({'closed' if closed(bv, bf) else 'OPEN'}, "
+              f"{len(bf)} faces)  -> {len(of)} faces, {info['method']}")
+    ours, base = (statistics.median(x) for x in zip(*times))
+    run.finish(base / ours, "a generalized winding number solid at the same resolution (libigl, marching cubes): "
+               "its median s / ours, median over the sets", "competitor")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
-"""Grasp trials per second per core, and outcome agreement with a slow reference setting.
+"""Grasp trials per second per core against an untuned setting, and outcome agreement with a slow reference.
 
-    python benchmarks/bench_grasp_sim.py [--quick] [--data DIR] [--objects N] [--levers]
+    python benchmarks/bench_grasp_sim.py [--quick] [--data DIR] [--objects N] [--levers] [--record]
 
 One process, one core; times are CPU seconds of this process (time.process_time), so other
 load on the machine inflates them less than wall time would, but they still move: read the
@@ -9,20 +9,27 @@ ratios, and re-measure absolute numbers on a quiet machine.
 Cases:
 - the test cases of tests/test_grasp_sim.py (box, steep and shallow wedge, too-wide box,
   heavy and slick box, off-centre box, cylinder), both grippers;
-- bundled objects of a dataset folder (`--data`, default /work/base_ds, else /tmp/wt12_ds;
-  it needs the meshes, collision and grasps tables): a seeded sample of `--objects` objects,
-  each with the grasps the stage's default selection tries (top_k + spread, same seed rule).
+- bundled objects: a seeded sample of `--objects` objects (8 with --quick) of a dataset folder
+  with the meshes, collision and grasps tables (`--data DIR`); without --data the benchmark
+  builds that dataset itself (the pipeline on the same seeded sample, in a temporary folder),
+  each object with the grasps the stage's default selection tries (top_k + spread, same seed rule).
 
-Settings: `default` = the stage's defaults (GraspSimParams()); `reference` = 150 solver
+Settings: `default` = the stage's defaults (GraspSimParams()); `untuned` = the baseline
+(competitor): what one gets with pybullet's own engine defaults (50 solver iterations), the
+CoACD hulls as they are (no simplification) and the published fixed-length protocol (no
+pre-shape, no early ending), i.e. the same trial without this stage's tuning; the last line is
+untuned CPU s / default CPU s on the bundled sample. `reference` = 150 solver
 iterations at half the default's step (1/480 s, and half its max_grip_dv), full CoACD hulls,
 no pre-shape, no early ending, a 0.5 s hold before the tugs (GraspGen holds 1 s with the
-closing). With --levers, each lever alone against the reference: the default solver with the
+closing): not a setting anyone would run, only the yardstick of the outcomes; its agreement
+with the default is printed with Cohen's kappa and beside the agreement of the trivial rule
+(every trial gets the reference's most common outcome), which a high raw agreement can equal.
+With --levers, each lever alone against the reference: the default solver with the
 reference protocol, the default protocol with the reference solver, and hull simplification.
 Also printed: the stage's cost per object (run_one of grasp_sim with its defaults, CPU s).
 """
 from __future__ import annotations
 
-import argparse
 import collections
 import dataclasses
 import os
@@ -34,6 +41,7 @@ from pathlib import Path
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 import pyarrow as pa  # noqa: E402
@@ -41,6 +49,8 @@ import pyarrow.compute as pc  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 import trimesh  # noqa: E402
 
+from _data import small_dataset  # noqa: E402
+from _results import Run, parser  # noqa: E402
 from deformgrasp.geometry.gripper import grasp_pose  # noqa: E402
 from deformgrasp.geometry.mass import mass_properties  # noqa: E402
 from deformgrasp.geometry.urdf import hulls_of  # noqa: E402
@@ -66,6 +76,11 @@ def reference(p: S.GraspSimParams) -> S.GraspSimParams:
     return p.model_copy(update=dict(time_step=p.time_step / 2, solver_iterations=150,
                                     max_grip_dv=p.max_grip_dv / 2, max_hull_vertices=0,
                                     preshape_clearance=None, early_stop=False, settle_s=0.5))
+
+
+def untuned(p: S.GraspSimParams) -> S.GraspSimParams:
+    return p.model_copy(update=dict(solver_iterations=50, max_hull_vertices=0, preshape_clearance=None,
+                                    early_stop=False))
 
 
 def run_case(c: Case, p: S.GraspSimParams, folder: Path):
@@ -152,6 +167,20 @@ def agreement(a, b) -> tuple[float, collections.Counter]:
     return float(np.mean([d == r for d, r in pairs])) if pairs else float("nan"), miss
 
 
+def kappa(a, b) -> tuple[float, float]:
+    """(Cohen's kappa of the outcomes of a against b, the agreement of the trivial rule that gives every
+    trial b's most common outcome): agreement beyond what the outcomes' base rates give by chance."""
+    x = [t.outcome for r in a for t in r]
+    y = [t.outcome for r in b for t in r]
+    if not y:
+        return float("nan"), float("nan")
+    po = np.mean([i == j for i, j in zip(x, y)])
+    cx, cy = collections.Counter(x), collections.Counter(y)
+    pe = sum(cx[k] * cy[k] for k in cy) / len(y) ** 2
+    trivial = cy.most_common(1)[0][1] / len(y)
+    return (float((po - pe) / (1 - pe)) if pe < 1 else float("nan")), trivial
+
+
 def stage_cost(tables: dict, limit: int) -> np.ndarray:
     """CPU seconds of run_one(grasp_sim) per object, defaults (mass properties, hull files,
     world and every trial included)."""
@@ -164,74 +193,84 @@ def stage_cost(tables: dict, limit: int) -> np.ndarray:
     return np.asarray(secs)
 
 
+def compare(label: str, cases: list[Case], folder: Path) -> dict:
+    """Default, untuned and reference settings on the cases: prints rates, agreement, kappa; returns them."""
+    ref, t_ref = timed(cases, reference, folder)
+    base, t_base = timed(cases, untuned, folder)
+    dflt, t_dflt = timed(cases, lambda p: p, folder)
+    n = sum(len(r) for r in dflt)
+    agree, miss = agreement(dflt, ref)
+    k, trivial = kappa(dflt, ref)
+    print(f"\n{label}: {n} trials")
+    for name, t in (("default", t_dflt), ("untuned", t_base), ("reference", t_ref)):
+        print(f"  {name:9s} {n / t:8.1f} trials/s/core  ({1000 * t / n:6.2f} ms per trial)")
+    print(f"  speed-up default / untuned: {t_base / t_dflt:.1f}x; default / reference: {t_ref / t_dflt:.1f}x")
+    print(f"  outcome agreement with the reference: default {agree:.3f} (kappa {k:.3f}), untuned "
+          f"{agreement(base, ref)[0]:.3f} (kappa {kappa(base, ref)[0]:.3f}); the trivial rule {trivial:.3f}"
+          + (f";  (reference, default) where not: {dict(miss)}" if miss else ""))
+    for name, res in (("default", dflt), ("untuned", base), ("reference", ref)):
+        print(f"  outcomes ({name}):", dict(collections.Counter(x.outcome for r in res for x in r)))
+    return dict(default=dflt, reference=ref, t_default=t_dflt, t_untuned=t_base)
+
+
+def levers(bundled: list[Case], ref_b, folder: Path) -> None:
+    p0 = S.GraspSimParams()
+    changes = {
+        "default solver, reference protocol and hulls":
+            lambda p: reference(p).model_copy(update=dict(time_step=p0.time_step, solver_iterations=p0.solver_iterations,
+                                                          max_grip_dv=p0.max_grip_dv)),
+        "reference solver and hulls, default protocol":
+            lambda p: reference(p).model_copy(update=dict(preshape_clearance=p0.preshape_clearance, early_stop=True,
+                                                          settle_s=p0.settle_s)),
+        "reference solver and protocol, default hulls":
+            lambda p: reference(p).model_copy(update=dict(max_hull_vertices=p0.max_hull_vertices)),
+        "default, full hulls": lambda p: p.model_copy(update=dict(max_hull_vertices=0)),
+        "default, 10 iterations": lambda p: p.model_copy(update=dict(solver_iterations=10)),
+        "default, 30 iterations": lambda p: p.model_copy(update=dict(solver_iterations=30)),
+        "default, 40 iterations": lambda p: p.model_copy(update=dict(solver_iterations=40)),
+        "default, 1/120 s step": lambda p: p.model_copy(update=dict(time_step=1 / 120)),
+    }
+    print("\nlevers on the bundled sample, each against the reference:")
+    for name, change in changes.items():
+        res, t = timed(bundled, change, folder)
+        ag, miss = agreement(res, ref_b)
+        print(f"  {name:46s} {sum(len(r) for r in res) / t:8.1f} trials/s/core  agreement {ag:.3f} "
+              f"kappa {kappa(res, ref_b)[0]:.3f}  {dict(miss)}")
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="8 bundled objects")
+    ap = parser(__doc__, quick="8 bundled objects, built in a temporary folder")
     ap.add_argument("--objects", type=int, default=30)
-    ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--data", type=Path, default=None, help="a dataset with meshes, collision and grasps "
+                    "(default: build one of the sample)")
     ap.add_argument("--levers", action="store_true", help="each lever alone against the reference")
     a = ap.parse_args()
+    run = Run(a)
     n = 8 if a.quick else a.objects
-    data = a.data or next((d for d in (Path("/work/base_ds"), Path("/tmp/wt12_ds"))
-                           if (d / "collision").is_dir() and (d / "grasps").is_dir()), None)
-    if data is None:
-        sys.exit("no dataset with meshes, collision and grasps tables: pass --data DIR (e.g. after "
-                 "`deformgrasp run --out DIR --stages ingest,watertight,grasps,collision --limit 30`)")
-    tests = test_cases()
-    bundled, tables = bundled_cases(data, n)
-    keep = lambda p: p  # noqa: E731
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
+        data = a.data or small_dataset(folder / "dataset", ["ingest", "watertight", "grasps", "collision"], n)
+        tests = test_cases()
+        bundled, tables = bundled_cases(data, n)
         print(f"cases: {len(tests)} test cases, {len(bundled)} bundled objects from {data} "
               f"({sum(len(c.poses) for c in bundled)} grasps)")
-        rows = []
-        for label, cases in (("test cases", tests), ("bundled", bundled)):
-            ref, t_ref = timed(cases, reference, folder)
-            dflt, t_dflt = timed(cases, keep, folder)
-            n_trials = sum(len(r) for r in dflt)
-            rate_d, rate_r = n_trials / t_dflt, n_trials / t_ref
-            agree, miss = agreement(dflt, ref)
-            rows.append((label, n_trials, rate_d, rate_r, agree, miss, dflt, ref))
-            print(f"\n{label}: {n_trials} trials")
-            print(f"  default   {rate_d:8.1f} trials/s/core  ({1000 / rate_d:6.2f} ms per trial)")
-            print(f"  reference {rate_r:8.1f} trials/s/core  ({1000 / rate_r:6.2f} ms per trial)")
-            print(f"  speed-up default / reference: {rate_d / rate_r:.1f}x;  outcome agreement "
-                  f"{agree:.3f}" + (f";  (reference, default) where not: {dict(miss)}" if miss else ""))
-            print("  outcomes (default):", dict(collections.Counter(x.outcome for r in dflt for x in r)))
-            print("  outcomes (reference):", dict(collections.Counter(x.outcome for r in ref for x in r)))
-            if label == "test cases":
-                for c, d, r in zip(cases, dflt, ref):
-                    print(f"    {c.name:32s} default {d[0].outcome:18s} reference {r[0].outcome}")
-        free = [(x, y) for r in rows[1:] for dd, rr in zip(r[6], r[7]) for x, y in zip(dd, rr)
+        t = compare("test cases", tests, folder)
+        for c, d, r in zip(tests, t["default"], t["reference"]):
+            print(f"    {c.name:32s} default {d[0].outcome:18s} reference {r[0].outcome}")
+        b = compare("bundled", bundled, folder)
+        free = [(x, y) for dd, rr in zip(b["default"], b["reference"]) for x, y in zip(dd, rr)
                 if y.outcome != "initial_collision"]
         if free:
             print(f"\nbundled, trials the reference simulates (not initial_collision): {len(free)}, "
                   f"agreement {np.mean([x.outcome == y.outcome for x, y in free]):.3f}")
         if a.levers:
-            ref_b = rows[1][7]
-            p0 = S.GraspSimParams()
-            levers = {
-                "default solver, reference protocol and hulls":
-                    lambda p: reference(p).model_copy(update=dict(time_step=p0.time_step, solver_iterations=p0.solver_iterations, max_grip_dv=p0.max_grip_dv)),
-                "reference solver and hulls, default protocol":
-                    lambda p: reference(p).model_copy(update=dict(preshape_clearance=p0.preshape_clearance, early_stop=True, settle_s=p0.settle_s)),
-                "reference solver and protocol, default hulls":
-                    lambda p: reference(p).model_copy(update=dict(max_hull_vertices=p0.max_hull_vertices)),
-                "default, full hulls": lambda p: p.model_copy(update=dict(max_hull_vertices=0)),
-                "default, 10 iterations": lambda p: p.model_copy(update=dict(solver_iterations=10)),
-                "default, 30 iterations": lambda p: p.model_copy(update=dict(solver_iterations=30)),
-                "default, 40 iterations": lambda p: p.model_copy(update=dict(solver_iterations=40)),
-                "default, 1/120 s step": lambda p: p.model_copy(update=dict(time_step=1 / 120)),
-            }
-            print("\nlevers on the bundled sample, each against the reference:")
-            for name, change in levers.items():
-                res, t = timed(bundled, change, folder)
-                ag, miss = agreement(res, ref_b)
-                print(f"  {name:46s} {sum(len(r) for r in res) / t:8.1f} trials/s/core  agreement {ag:.3f}  {dict(miss)}")
-    secs = stage_cost(tables, n)
+            levers(bundled, b["reference"], folder)
+        secs = stage_cost(tables, n)
     if len(secs):
         print(f"\ngrasp_sim stage per object (run_one, defaults, {len(secs)} objects): median "
               f"{np.median(secs):.3f} CPU s, mean {secs.mean():.3f}, max {secs.max():.3f}")
+    run.finish(b["t_untuned"] / b["t_default"], "untuned trials (pybullet's 50 iterations, full hulls, fixed-length "
+               "protocol): its CPU s / the default's, bundled sample", "competitor")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """How fast the grasps stage is, against Embree's raw ray throughput measured in the same run.
 
-    python benchmarks/bench_grasps.py [--quick]
+    python benchmarks/bench_grasps.py [--quick] [--record]
 
 Pinned to one core. For a ~20k-face noisy blob (about 0.045 m wide, so grasps fit the
 0.05 m opening) it reports:
@@ -9,16 +9,19 @@ Pinned to one core. For a ~20k-face noisy blob (about 0.045 m wide, so grasps fi
 - each phase of the stage (mesh checks, BVH build, sampling, RFC of the candidates for
   selection, fresh RFC of the kept grasps, approach search, Ferrari-Canny) with its rays, and
   the share of the fresh draws, and the whole stage (run_one) with the same ratio: raw
-  Embree time for exactly the rays the stage casts / stage time, with and without the
+  Embree time for as many rays as the stage casts (the count is the caster's own tally of
+  the stage's phases; the rays themselves are fresh random ones through the object, not a
+  replay of the stage's, so their hit pattern differs) / stage time, with and without the
   BVH build (reported separately) and with ferrari_canny off (default) and on;
 - time against face count and against S;
 - the stage on bundled pybullet_data objects (longest side 0.08 m), with the top-50 mean of
   rfc_selection (biased by the selection) next to that of the stored, fresh rfc.
-Times are the best of several repeats: the machine is shared.
+Times are the best of several repeats: the machine is shared. The raw Embree figure is a
+ceiling (no scorer can cast its rays with less work), not a competitor; the last line is
+raw / whole stage with the defaults.
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -32,6 +35,8 @@ import numpy as np  # noqa: E402
 import pyarrow as pa  # noqa: E402
 import trimesh  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import Run, parser  # noqa: E402
 from deformgrasp.geometry.antipodal import sample_antipodal  # noqa: E402
 from deformgrasp.geometry.grasp_quality import ferrari_canny, robust_force_closure  # noqa: E402
 from deformgrasp.geometry.gripper import find_approach  # noqa: E402
@@ -140,9 +145,8 @@ def bundled(name: str) -> trimesh.Trimesh:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
-    args = ap.parse_args()
+    args = parser(__doc__, quick="fewer sizes and repeats").parse_args()
+    run = Run(args)
     repeats = 2 if args.quick else 5
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -189,10 +193,18 @@ def main() -> None:
     for label, t in (("defaults (ferrari_canny off)", t_stage), ("ferrari_canny=True", t_fc)):
         print(f"    {label:34s} {raw_all / t:12.3f} {raw_all / (t - t_build):16.3f}")
 
+    faces_and_samples(mesh, args.quick, repeats)
+    bundled_objects(args.quick, repeats)
+    run.finish(raw_all / t_stage, "raw Embree for as many rays as the stage casts: raw s / whole stage s, "
+               "defaults, 20k-face blob", "ceiling")
+
+
+def faces_and_samples(mesh, quick: bool, repeats: int) -> None:
+    """The rfc throughput and the stage time against face count, and rfc against S."""
     print("\ntime vs face count (RFC of 1000 grasps, S=25; whole stage with defaults):")
     print(f"  {'faces':>7s} {'build ms':>9s} {'rfc ms':>8s} {'grasps/s':>9s} {'raw/rfc':>8s} "
           f"{'stage ms':>9s}")
-    for sub in ((3, 5) if args.quick else (3, 4, 5, 6)):
+    for sub in ((3, 5) if quick else (3, 4, 5, 6)):
         m = blob(sub)
         gps, t, raw, t_build = rfc_throughput(m, 1000, 25, repeats)
         ts, _ = stage_seconds(m, repeats)
@@ -201,12 +213,15 @@ def main() -> None:
 
     print("\ntime vs S (1000 grasps, 20k faces):")
     print(f"  {'S':>4s} {'rfc ms':>8s} {'grasps/s':>9s} {'raw/rfc':>8s}")
-    for S in ((5, 25, 100) if args.quick else (5, 10, 25, 50, 100)):
+    for S in ((5, 25, 100) if quick else (5, 10, 25, 50, 100)):
         gps, t, raw, _ = rfc_throughput(mesh, 1000, S, repeats)
         print(f"  {S:4d} {t * 1e3:8.1f} {gps:9,.0f} {raw / t:8.2f}")
 
+
+
+def bundled_objects(quick: bool, repeats: int) -> None:
     names = ["duck_vhacd.obj", "random_urdfs/000/000.obj"]
-    if not args.quick:
+    if not quick:
         names += ["random_urdfs/008/008.obj", "random_urdfs/025/025.obj"]
     print("\nbundled objects (longest side 0.08 m, default parameters):")
     for name in names:

@@ -45,6 +45,9 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "benchmarks"))  # _data, _results, _pipeline_scaling (also under --serve)
+
+from _results import Run, parser  # noqa: E402
 
 
 # ----------------------------------------------------------------- one checkout, one object
@@ -145,15 +148,6 @@ def serve(names) -> None:
 
 # ------------------------------------------------------------------------ the driver
 
-def bundled_sample(n: int, seed: int) -> list[dict]:
-    """n bundled objects (with their split), drawn with `seed`: the same on every run and checkout."""
-    from deformgrasp.stages.ingest import enumerate_objects
-
-    rows = sorted(enumerate_objects(load_recipe()), key=lambda r: r["object_id"])
-    pick = np.sort(np.random.default_rng(seed).choice(len(rows), size=min(n, len(rows)), replace=False))
-    return [rows[i] for i in pick]
-
-
 class Checkout:
     """A `serve` process running the library of one checkout (this file's harness, that library)."""
 
@@ -250,7 +244,10 @@ def print_quality(new: list, old: list, labels) -> None:
         print(f"meshes.method {label}: {dict(sorted(methods.items()))}")
 
 
-def compare(a) -> None:
+def compare(a) -> float | None:
+    """Prints the figures; with --against returns the other checkout's core-seconds per object over this one's."""
+    from _data import bundled_sample  # not at the top: --serve runs this file on another checkout's library
+
     from deformgrasp.stages import REGISTRY
 
     names = [s.name for s in (_stage_chain(a.stages.split(",")) if a.stages else REGISTRY)]
@@ -284,10 +281,15 @@ def compare(a) -> None:
         print_quality(results["this"], results["other"], ("this", "other"))
     if a.json:
         Path(a.json).write_text(json.dumps(dict(ids=ids, results=results), indent=1))
+    if a.against:
+        def core_s(res):
+            return np.mean([sum(r[s]["cpu"] or 0 for s in names if s in r) for r in res])
+        return core_s(results["other"]) / core_s(results["this"])
+    return None
 
 
 def main():
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__, quick="--workers on 6 objects through ingest, watertight and grasps (CI)")
     ap.add_argument("--sample", type=int, default=48)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--stages", default="", help="comma-separated; their input stages run too (default: all)")
@@ -299,15 +301,22 @@ def main():
     a = ap.parse_args()
     if a.serve:
         return serve(a.stages.split(","))
+    if a.quick:
+        a.workers, a.sample, a.stages = True, 6, a.stages or "watertight,grasps"
+    run = Run(a)
     if a.faces:
-        from pipeline_scaling import face_scaling  # the benchmark's own helper module, beside this file
-        return face_scaling([int(x) for x in a.faces.split(",")], a)
-    if a.workers:
-        from pipeline_scaling import worker_scaling
-        return worker_scaling(a)
-    compare(a)
+        from _pipeline_scaling import face_scaling  # the benchmark's own helper module, beside this file
+        face_scaling([int(x) for x in a.faces.split(",")], a)
+        run.finish(None, "nothing: --faces times this checkout alone", "competitor")
+    elif a.workers:
+        from _pipeline_scaling import worker_scaling
+        run.finish(worker_scaling(a), "1 pipeline worker (the default `deformgrasp run`), 1-worker wall / 2-worker wall",
+                   "competitor")
+    else:
+        ratio = compare(a)
+        run.finish(ratio, f"{a.against}: its core-seconds per object / this checkout's, all stages" if a.against
+                   else "nothing: pass --against REF for a baseline", "competitor")
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     main()

@@ -10,7 +10,8 @@ write : what the pipeline's worker then does with the rows: rows_to_table per ob
 bare  : the renderer's ceiling. The same bodies are loaded once (untimed), and the exact
         getCameraImage calls the stage makes (same arguments: size, view/projection matrices, clip
         planes, light; replayed from the stage's own camera plan) are timed alone, nothing else.
-ratio = bare time / stage time = stage images/s / bare images/s (target >= 0.8).
+ratio = bare time / stage time = stage images/s / bare images/s (target >= 0.8). The bare loop is a
+        ceiling, not a competitor: no renderer of the stage's images can skip those calls.
 
 Both are timed per object as the best of --repeats runs, stage and bare alternating, so that a
 burst of load from other users of the (shared) cores hits both alike and is mostly filtered out;
@@ -19,11 +20,10 @@ Also printed: the ceiling a stage would reach if its only overhead were what no 
 (pybullet's upload of the shapes and textures, the three deflates, the write), the ratio at
 png_level=0, then the same at 137, 224 and 512 px, and the marginal per-view cost on one object.
 
-    python benchmarks/bench_render.py [--quick] [--repeats N]
+    python benchmarks/bench_render.py [--quick] [--repeats N] [--record]
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -36,7 +36,10 @@ import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import Run, parser  # noqa: E402
 from deformgrasp.core.hashing import object_seed  # noqa: E402
+from deformgrasp.render.decode import png_bytes  # noqa: E402
 from deformgrasp.schemas.rows import rows_to_table  # noqa: E402
 from deformgrasp.schemas import get  # noqa: E402
 from deformgrasp.stages import run_one  # noqa: E402
@@ -155,12 +158,13 @@ def measure(rels, params: RenderParams, repeats: int) -> Result:
 
 def deflate_share(rows, repeats: int = 3) -> float:
     """Seconds per image of the three PNG compressions alone (re-encoding the rows' own images)."""
-    from deformgrasp.render.png import decode_png, finish_png, mask_scanlines, scanlines
+    from deformgrasp.render.decode import image_array
+    from deformgrasp.render.png import finish_png, mask_scanlines, scanlines
 
     def lines_of(a):
         return mask_scanlines(a) if a.dtype == bool else scanlines(a)
 
-    lines = [lines_of(decode_png(r[k])) for r in rows for k in ("rgb", "depth", "mask")]
+    lines = [lines_of(image_array(r[k])) for r in rows for k in ("rgb", "depth", "mask")]
     best = float("inf")
     for _ in range(repeats):
         t = time.perf_counter()
@@ -175,10 +179,10 @@ def load() -> str:
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
+    ap = parser(__doc__, quick="2 + 2 objects, 8 views, best of 2")
     ap.add_argument("--repeats", type=int, default=None, help="best of N (default 5, quick 2)")
     a = ap.parse_args()
+    run = Run(a)
     rep = a.repeats or (2 if a.quick else 5)
     objs = ["duck.obj", "objects/mug.obj"] + [f"random_urdfs/{i:03d}/{i:03d}.obj" for i in range(2 if a.quick else 6)]
     views = 8 if a.quick else RenderParams().num_views
@@ -188,6 +192,7 @@ def main():
     res = measure(objs, RenderParams(num_views=views), rep)
     print(f"render stage 137x137: {len(objs)} objects x {views} views = {res.n} images, best of {rep} per object")
     sw, sw_cpu = res.stage + res.write, res.stage_cpu + res.write_cpu
+    headline = res.bare / sw
     print(f"  stage + write (load, render, PNG, rows, Parquet chunk): {res.n / sw:7.1f} images/s")
     print(f"  bare getCameraImage loop                              : {res.n / res.bare:7.1f} images/s")
     print(f"  ratio (stage + write) / bare                          : {res.bare / sw:7.2f}  (target >= 0.80)")
@@ -212,8 +217,8 @@ def main():
     fast = measure(objs, RenderParams(num_views=views, png_level=0), rep)
     print(f"  png_level=0 (PNGs stored, no deflate): ratio (stage + write) / bare "
           f"{fast.bare / (fast.stage + fast.write):.2f}, "
-          f"{sum(len(r[k]) for r in fast.rows for k in ('rgb', 'depth', 'mask')) / fast.n / 1024:.1f} KiB of PNG/image "
-          f"against {sum(len(r[k]) for r in res.rows for k in ('rgb', 'depth', 'mask')) / res.n / 1024:.1f} at level 1")
+          f"{sum(len(png_bytes(r[k])) for r in fast.rows for k in ('rgb', 'depth', 'mask')) / fast.n / 1024:.1f} KiB of PNG/image "
+          f"against {sum(len(png_bytes(r[k])) for r in res.rows for k in ('rgb', 'depth', 'mask')) / res.n / 1024:.1f} at level 1")
     tab = rows_to_table(get("renders"), res.rows)
     print(f"  {tab.nbytes / res.n / 1024:.1f} KiB/row in memory")
 
@@ -235,6 +240,8 @@ def main():
         print(f"{size:4d}   {res.n / sw:17.1f}   {res.n / res.bare:10.1f}   {res.bare / sw:5.2f}"
               f"   {res.bare_cpu / sw_cpu:9.2f}")
     print(f"after: {load()}")
+    run.finish(headline, "a bare getCameraImage loop making the stage's calls (stage + write images/s / bare's)",
+               "ceiling")
 
 
 if __name__ == "__main__":

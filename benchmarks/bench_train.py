@@ -1,10 +1,12 @@
 """Training seconds per epoch and transfer milliseconds per object on CPU (toy parametric dataset).
 
-python benchmarks/bench_train.py [--quick]
+python benchmarks/bench_train.py [--quick] [--record]
 Baselines in the same run, so the printed ratios survive a busy machine (the absolute figures do not):
 - transfer: the rigid transfer of the same objects (retrieval, the template's grasps closed on the target
-  and scored, no network, no FFD), so the ratio is the cost of DeformNet + FFD + the J^-T axes; also the
-  rigid + silhouette-scale variant (a Levenberg-Marquardt fit per object);
+  and scored, no network, no FFD), so the ratio is the cost of DeformNet + FFD + the J^-T axes; the rigid
+  transfer is a competitor (the paper's own baseline, what a user without the network would run); the last
+  line is deformed ms / rigid ms. Also the rigid + silhouette-scale variant (a Levenberg-Marquardt fit per
+  object);
 - training: seconds per epoch of retrieval and of DeformNet with each head (modes, free, scale), the
   heads' as a ratio to the default (modes).
 One thread (torch.set_num_threads(1)), as the experiments in docs/grasp-transfer.md.
@@ -17,6 +19,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _results import Run, parser  # noqa: E402
 
 
 def transfer_ms(models, cfg, objs, templates, settings, tests, variant: str) -> float:
@@ -45,7 +50,9 @@ def transfer_ms(models, cfg, objs, templates, settings, tests, variant: str) -> 
     return 1000 * (time.perf_counter() - t0) / len(tests)
 
 
-def main(quick: bool) -> None:
+def main() -> None:
+    a = parser(__doc__, quick="5 objects per family, 2 epochs").parse_args()
+    run, quick = Run(a), a.quick
     import torch
 
     torch.set_num_threads(1)
@@ -76,7 +83,9 @@ def main(quick: bool) -> None:
         print(f"transfer per object (query, retrieval, move, close, {cfg.eval_rfc_samples}-draw rfc): rigid baseline "
               f"{ms['rigid']:.1f} ms; deformed {ms['deformed']:.1f} ms (x{ms['deformed'] / ms['rigid']:.2f}); "
               f"rigid + silhouette scale {ms['rigid_scale']:.1f} ms (x{ms['rigid_scale'] / ms['rigid']:.2f})")
+    run.finish(ms["deformed"] / ms["rigid"], "the rigid transfer of the same objects (no network, no FFD): deformed "
+               "ms per object / rigid ms", "competitor")
 
 
 if __name__ == "__main__":
-    main("--quick" in sys.argv)
+    main()

@@ -7,7 +7,8 @@ for the handle: what ShapeNet mugs look like), tessellated to each face count, r
 through the per-object stage chain in one process; core-seconds per stage, and what
 51,000 such models would cost.
 
-Workers: the pipeline (`deformgrasp.app.wiring.run_recipe`) on the benchmark sample with 1
+Workers: the pipeline (`deformgrasp.app.wiring.run_recipe`) on the benchmark's seeded sample (the objects
+`--sample N --seed S` picks in the other modes, through `_data.Sample`) with 1
 and 2 local workers, each timed run in a fresh interpreter as `deformgrasp run` is (so both
 start their worker pool cold, and neither inherits this benchmark's thread limits), every chunk timed in its worker (start, end, process) through a
 wrapper the benchmark puts around the runner's `run_chunk`; per stage it prints wall
@@ -32,6 +33,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from shapes import open_cup_of_faces  # noqa: E402  (the test suite's meshes made in code)
+
+from _data import sample_selection  # noqa: E402
+from _results import host_cpu_times, steal_share  # noqa: E402
 
 SHAPENET_MODELS = 51_000
 
@@ -107,23 +111,6 @@ def timed_run_chunk(task):
     return res
 
 
-def _host_cpu_times() -> list[int] | None:
-    """The machine's CPU time counters (the `cpu` line of /proc/stat), or None off Linux."""
-    try:
-        return [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
-    except OSError:
-        return None
-
-
-def _steal_share(before, after) -> float | None:
-    """The share of the cores' time a VM's host took back between two readings (steal is field 8):
-    on a shared VM it moves wall times by more than the change being measured."""
-    if not before or not after:
-        return None
-    d = [b - a for a, b in zip(before, after)]
-    return d[7] / max(sum(d), 1)
-
-
 def _wave_times(timeline: list, marks: dict, workers: int) -> dict:
     """Per wave (stages run side by side): wall, busy share, set-up before the first chunk, gaps
     inside workers, idle tail; per stage: busy seconds and cores per busy worker."""
@@ -150,14 +137,12 @@ def _wave_times(timeline: list, marks: dict, workers: int) -> dict:
     return dict(waves=waves, stages=stages)
 
 
-def timed_run(out: str, workers: int, sample: int, stages: str, timeline: str) -> None:
+def timed_run(out: str, workers: int, sample: int, seed: int, stages: str, timeline: str) -> None:
     """One timed pipeline run, in a fresh interpreter as `deformgrasp run` is: its worker pool starts
     cold (a pool kept warm from the untimed ingest would hide the start-up from one run only)."""
     from deformgrasp.app.recipe import load_recipe
     from deformgrasp.app.wiring import run_recipe
     from deformgrasp.pipeline import runner
-    from deformgrasp.pipeline.job import Selection
-
     os.environ["DG_BENCH_TIMELINE"] = timeline
     orig_wave, marks = runner.run_wave, {}
 
@@ -169,21 +154,20 @@ def timed_run(out: str, workers: int, sample: int, stages: str, timeline: str) -
 
     runner.run_chunk, runner.run_wave = timed_run_chunk, wave_marked  # measurement only
     t0 = time.perf_counter()
-    run_recipe(Path(out), load_recipe(), stages=stages.split(",") if stages else None, sel=Selection(limit=sample),
+    run_recipe(Path(out), load_recipe(), stages=stages.split(",") if stages else None, sel=sample_selection(sample, seed),
                workers=workers)
     wall = time.perf_counter() - t0
     Path(timeline + ".run.json").write_text(json.dumps(dict(wall=wall, marks=marks)))
 
 
-def worker_scaling(a) -> None:
+def worker_scaling(a) -> float:
+    """Prints the figures; returns 1-worker wall / 2-worker wall."""
     from bench_pipeline import PRESET_ENV
 
     from deformgrasp.app.recipe import load_recipe
     from deformgrasp.app.wiring import run_recipe
-    from deformgrasp.pipeline.job import Selection
-
     recipe = load_recipe()
-    sel = Selection(limit=a.sample)
+    sel = sample_selection(a.sample, a.seed)  # the seeded sample of the other modes
     base = Path(tempfile.mkdtemp(prefix="dg-bench-workers-"))
     # The timed runs see the environment a user's `deformgrasp run` would: without the thread limits
     # this benchmark sets for its one-object-at-a-time figures (the pool sets its workers' own).
@@ -193,10 +177,10 @@ def worker_scaling(a) -> None:
         for workers in (1, 2):
             out, timeline = base / f"w{workers}", str(base / f"timeline-{workers}.jsonl")
             run_recipe(out, recipe, stages=["ingest"], sel=sel)  # untimed
-            cpu0 = _host_cpu_times()
-            subprocess.run([sys.executable, __file__, "--timed", str(out), str(workers), str(a.sample), a.stages,
+            cpu0 = host_cpu_times()
+            subprocess.run([sys.executable, __file__, "--timed", str(out), str(workers), str(a.sample), str(a.seed), a.stages,
                             timeline], env=env, check=True)
-            steal[workers] = _steal_share(cpu0, _host_cpu_times())
+            steal[workers] = steal_share(cpu0, host_cpu_times())
             run = json.loads(Path(timeline + ".run.json").read_text())
             marks = {k: tuple(v) for k, v in run["marks"].items()}
             events = [json.loads(x) for x in Path(timeline).read_text().splitlines()]
@@ -208,6 +192,7 @@ def worker_scaling(a) -> None:
     if steal.get(1) is not None:
         print(f"the VM's host took {steal[1]:.1%} of the cores' time during the 1-worker run and {steal[2]:.1%} during "
               f"the 2-worker run (steal, /proc/stat): where they differ, so does the ratio")
+    return results[1][0] / results[2][0]
 
 
 def _print_workers(results: dict, n: int) -> None:
@@ -242,5 +227,5 @@ def _print_workers(results: dict, n: int) -> None:
 
 if __name__ == "__main__":  # the timed run's own interpreter (see worker_scaling)
     if sys.argv[1:2] == ["--timed"]:
-        out, workers, sample, stages, timeline = sys.argv[2:7]
-        timed_run(out, int(workers), int(sample), stages, timeline)
+        out, workers, sample, seed, stages, timeline = sys.argv[2:8]
+        timed_run(out, int(workers), int(sample), int(seed), stages, timeline)
