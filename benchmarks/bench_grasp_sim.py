@@ -9,7 +9,7 @@ ratios, and re-measure absolute numbers on a quiet machine.
 Cases:
 - the test cases of tests/test_grasp_sim.py (box, steep and shallow wedge, too-wide box,
   heavy and slick box, off-centre box, cylinder), both grippers;
-- bundled objects: a seeded sample of `--objects` objects (8 with --quick) of a dataset folder
+- bundled objects: a seeded sample of `--objects` objects (4 with --quick) of a dataset folder
   with the meshes, collision and grasps tables (`--data DIR`); without --data the benchmark
   builds that dataset itself (the pipeline on the same seeded sample, in a temporary folder),
   each object with the grasps the stage's default selection tries (top_k + spread, same seed rule).
@@ -193,22 +193,26 @@ def stage_cost(tables: dict, limit: int) -> np.ndarray:
     return np.asarray(secs)
 
 
-def compare(label: str, cases: list[Case], folder: Path) -> dict:
-    """Default, untuned and reference settings on the cases: prints rates, agreement, kappa; returns them."""
-    ref, t_ref = timed(cases, reference, folder)
+def compare(label: str, cases: list[Case], folder: Path, with_reference: bool = True) -> dict:
+    """Default, untuned and reference settings on the cases: prints rates, agreement, kappa; returns them.
+    Without the reference (--quick's bundled sample: it costs 20x the default), the untuned trials stand in
+    as the outcomes' yardstick."""
     base, t_base = timed(cases, untuned, folder)
+    ref, t_ref = timed(cases, reference, folder) if with_reference else (base, None)
     dflt, t_dflt = timed(cases, lambda p: p, folder)
     n = sum(len(r) for r in dflt)
     agree, miss = agreement(dflt, ref)
     k, trivial = kappa(dflt, ref)
     print(f"\n{label}: {n} trials")
     for name, t in (("default", t_dflt), ("untuned", t_base), ("reference", t_ref)):
-        print(f"  {name:9s} {n / t:8.1f} trials/s/core  ({1000 * t / n:6.2f} ms per trial)")
-    print(f"  speed-up default / untuned: {t_base / t_dflt:.1f}x; default / reference: {t_ref / t_dflt:.1f}x")
-    print(f"  outcome agreement with the reference: default {agree:.3f} (kappa {k:.3f}), untuned "
+        if t is not None:
+            print(f"  {name:9s} {n / t:8.1f} trials/s/core  ({1000 * t / n:6.2f} ms per trial)")
+    print(f"  speed-up default / untuned: {t_base / t_dflt:.1f}x" +
+          (f"; default / reference: {t_ref / t_dflt:.1f}x" if t_ref else " (the reference not run: --quick)"))
+    print(f"  outcome agreement with the {'reference' if t_ref else 'untuned trials'}: default {agree:.3f} (kappa {k:.3f}), untuned "
           f"{agreement(base, ref)[0]:.3f} (kappa {kappa(base, ref)[0]:.3f}); the trivial rule {trivial:.3f}"
           + (f";  (reference, default) where not: {dict(miss)}" if miss else ""))
-    for name, res in (("default", dflt), ("untuned", base), ("reference", ref)):
+    for name, res in (("default", dflt), ("untuned", base), ("reference", ref))[:3 if t_ref else 2]:
         print(f"  outcomes ({name}):", dict(collections.Counter(x.outcome for r in res for x in r)))
     return dict(default=dflt, reference=ref, t_default=t_dflt, t_untuned=t_base)
 
@@ -239,14 +243,14 @@ def levers(bundled: list[Case], ref_b, folder: Path) -> None:
 
 
 def main() -> None:
-    ap = parser(__doc__, quick="8 bundled objects, built in a temporary folder")
+    ap = parser(__doc__, quick="4 bundled objects, built in a temporary folder; the reference on the test cases only")
     ap.add_argument("--objects", type=int, default=30)
     ap.add_argument("--data", type=Path, default=None, help="a dataset with meshes, collision and grasps "
                     "(default: build one of the sample)")
     ap.add_argument("--levers", action="store_true", help="each lever alone against the reference")
     a = ap.parse_args()
     run = Run(a)
-    n = 8 if a.quick else a.objects
+    n = 4 if a.quick else a.objects
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         data = a.data or small_dataset(folder / "dataset", ["ingest", "watertight", "grasps", "collision"], n)
@@ -257,13 +261,13 @@ def main() -> None:
         t = compare("test cases", tests, folder)
         for c, d, r in zip(tests, t["default"], t["reference"]):
             print(f"    {c.name:32s} default {d[0].outcome:18s} reference {r[0].outcome}")
-        b = compare("bundled", bundled, folder)
+        b = compare("bundled", bundled, folder, with_reference=not a.quick)
         free = [(x, y) for dd, rr in zip(b["default"], b["reference"]) for x, y in zip(dd, rr)
                 if y.outcome != "initial_collision"]
         if free:
             print(f"\nbundled, trials the reference simulates (not initial_collision): {len(free)}, "
                   f"agreement {np.mean([x.outcome == y.outcome for x, y in free]):.3f}")
-        if a.levers:
+        if a.levers and not a.quick:
             levers(bundled, b["reference"], folder)
         secs = stage_cost(tables, n)
     if len(secs):

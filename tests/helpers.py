@@ -69,3 +69,14 @@ def fault_env(**variables: str) -> dict:
 
     path = os.pathsep.join(p for p in (str(FAULTS), os.environ.get("PYTHONPATH", "")) if p)
     return {"PYTHONPATH": path, **variables}
+
+
+def auto_renderer_here() -> str:
+    """What renderer='auto' must pick on this machine, as the render docs state it: 'egl' on a GPU node
+    (an NVIDIA or DRI render device node, DEFORMGRASP_EGL not 0), 'tiny' everywhere else (software
+    EGL is never picked by auto). Read from the device nodes, not from the renderer's own choice."""
+    import glob
+    import os
+
+    gpu = glob.glob("/dev/nvidia[0-9]*") or glob.glob("/dev/dri/renderD*")
+    return "egl" if gpu and os.environ.get("DEFORMGRASP_EGL", "") != "0" else "tiny"

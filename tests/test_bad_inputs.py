@@ -107,7 +107,9 @@ def test_every_bad_file_is_named_and_explained_in_words(runs):
     by_id = {}
     for e in errors:
         by_id.setdefault(e["object_id"], []).append(e)
-    assert len(CORPUS) + 1 >= 20  # the corpus is at least 20 kinds (+ the non-UTF-8 name, the loop, a folder)
+    failing = [name for name, (_, stage, _) in CORPUS.items() if stage is not None]
+    # each bad file (and the non-UTF-8 name) is an errors row of its own object: none lost, none merged
+    assert len(by_id) == len(failing) + 1, sorted(by_id)
     for e in errors:
         assert not LIBRARY_WORDS.search(e["message"]), f"library text in {e['object_id']}: {e['message']}"
     messages = " | ".join(e["message"] for e in errors)

@@ -15,7 +15,7 @@ from deformgrasp.pipeline.validate import validate
 from deformgrasp.app.recipe import load_recipe
 from deformgrasp.stages import REGISTRY
 
-from helpers import shapenet_layout
+from helpers import auto_renderer_here, shapenet_layout
 from test_pipeline import cli
 
 # Lighter settings keep the suite quick; every stage still does its real work.
@@ -72,5 +72,5 @@ def test_all_stages_on_a_shapenet_layout_folder(tmp_path):
     assert max(meshes["shapenet-03797390-ccc3"]["extents"]) == pytest.approx(0.12, rel=1e-4)
     assert max(meshes["shapenet-04074963-bbb2"]["extents"]) == pytest.approx(0.20, rel=1e-4)
     renders = ds.to_table("renders", filter=pads.field("object_id") == "shapenet-04074963-bbb2")
-    assert renders.num_rows == 4 and set(renders.column("renderer").to_pylist()) == {"tiny"}
+    assert renders.num_rows == 4 and set(renders.column("renderer").to_pylist()) == {auto_renderer_here()}
     assert np.isfinite(ds.to_table("grasps").column("rfc").to_numpy()).all()

@@ -184,12 +184,18 @@ def test_convex_parts_under_the_cap_are_the_hulls_exactly(oid):
     assert 0.999 < _volume_ratio(row) < 1.005
 
 
-@pytest.mark.parametrize("oid", ["bundled-random-444", "bundled-random-321"])
-def test_many_parts_merge_to_the_cap_tighter_than_coacd_did(oid):
-    # CoACD (v1 of this stage) gave 16 hulls at 4.05x the mesh volume (444) and 7 at 3.45x (321), in 10-17 s
+# CoACD (a second library: v1 of this stage ran it at the default cap) gave 16 hulls at 4.05x the mesh
+# volume for 444 and 7 at 3.45x for 321, in 10-17 s each: the bars below are its answers, not ours
+@pytest.mark.parametrize("oid, coacd_ratio", [("bundled-random-444", 4.05), ("bundled-random-321", 3.45)])
+def test_many_parts_merge_to_the_cap_tighter_than_coacd_did(oid, coacd_ratio):
     mesh_row, row = _chain(*_bundled(oid))
-    assert row["num_hulls"] == 16 and row["coverage"] == 1.0
-    assert _volume_ratio(row) < 2.5
+    src = trimesh.load(str(_bundled(oid)[1] / _bundled(oid)[0]["source_path"]), force="mesh")
+    parts = len(trimesh.graph.connected_components(src.face_adjacency, nodes=np.arange(len(src.faces))))
+    cap = collision_stage.CollisionParams().max_convex_hull
+    assert parts > cap and 1 < row["num_hulls"] <= cap and row["coverage"] == 1.0  # more parts than the cap: merged
+    mesh = trimesh.Trimesh(mesh_row["vertices"], mesh_row["faces"], process=False)
+    # tighter than CoACD was, and than the one convex hull of the whole mesh (trimesh's, computed here)
+    assert 1.0 <= _volume_ratio(row) < min(coacd_ratio, mesh.convex_hull.volume / mesh.volume)
     for v, f in hulls_of(row):
         h = trimesh.Trimesh(v, f, process=False)
         assert h.is_volume and h.volume == pytest.approx(h.convex_hull.volume, rel=1e-6)

@@ -7,7 +7,6 @@ at the bbox centre and about 0.1 m long.
 from __future__ import annotations
 
 import io
-import os
 from pathlib import Path
 
 import numpy as np
@@ -185,25 +184,39 @@ def test_voxel_iou():
     assert vx.voxel_iou(a, a) == 1.0
 
 
-def test_voxel_iou_against_shapenet_binvox():
-    """Our 32^3 grids against ShapeNetCore v1's model.binvox (solid, R2N2) -- needs ShapeNet."""
-    root = os.environ.get("DEFORMGRASP_SHAPENET")
-    if not root:
-        pytest.skip("set DEFORMGRASP_SHAPENET to a ShapeNetCore v1 root to compare with its binvox files")
-    files = sorted(Path(root).glob("*/*/model.binvox"))[:5]
-    if not files:
-        pytest.skip(f"no */*/model.binvox under {root}")
-    for f in files:
-        ref, translate, scale = binvox.read_binvox(f)
-        mesh = trimesh.load(str(f.with_name("model.obj")), force="mesh")
-        # ShapeNet's binvox cube: translate/scale in the model's own frame; voxelize in that cube
-        n = ref.shape[0]
-        pitch = scale / n
-        ours = vx.solid_voxels(mesh, translate, pitch, n) | vx.surface_voxels(mesh.triangles, translate, pitch, n)
-        iou = vx.voxel_iou(ours, ref)
-        print(f, iou)
-        # ours adds every surface voxel; binvox marks fewer of them, so not 1.0
-        assert iou >= 0.5, (f, iou)
+SHAPENET = Path(__file__).resolve().parent.parent.parent / "shared" / "fixtures" / "shapenet"
+
+
+@pytest.mark.parametrize("model", ["03797390/1ea9ea99ac8ed233bf355ac8109b9988", "02876657", "03593526"])
+def test_solid_voxels_of_real_shapenet_models_match_a_winding_number_inside_test(model):
+    """Our 32^3 solid voxels (ray parity along z) of a real ShapeNet model, made watertight as the
+    watertight stage does, against libigl's generalized winding number at the same centres: for a
+    closed mesh the winding number is 1 inside and 0 outside, a different algorithm (no rays), so
+    the two must agree on every centre but those within float noise of the surface. The fixture
+    has no binvox files (ShapeNetCore v2, README there), so this replaces a comparison with them."""
+    import igl
+
+    from deformgrasp.geometry.watertight import make_watertight
+
+    if not SHAPENET.is_dir():
+        pytest.skip(f"ShapeNet fixtures not found at {SHAPENET} (they sit beside the clone in CI)")
+    obj = sorted((SHAPENET / model).glob("**/model_normalized.obj"))[0]  # a synset alone: its first model
+    src = trimesh.load(str(obj), force="mesh")
+    v, f, _ = make_watertight(src.vertices, src.faces)
+    mesh = trimesh.Trimesh(v, f, process=False)
+    n = 32
+    lo, hi = mesh.bounds
+    pitch = float((hi - lo).max()) * 1.05 / n
+    origin = (lo + hi) / 2 - pitch * n / 2
+    ours = vx.solid_voxels(mesh, origin, pitch, n)
+    # the centres solid_voxels tests: its columns sit a hair off the grid (_COLUMN_JITTER) so no ray grazes an edge
+    x = vx.centres(n, origin[0], pitch) + vx._COLUMN_JITTER[0] * pitch
+    y = vx.centres(n, origin[1], pitch) + vx._COLUMN_JITTER[1] * pitch
+    z = vx.centres(n, origin[2], pitch)
+    q = np.stack(np.meshgrid(x, y, z, indexing="ij"), axis=-1).reshape(-1, 3)
+    theirs = (igl.fast_winding_number(v.astype(np.float64), f.astype(np.int64), q) > 0.5).reshape(n, n, n)
+    assert theirs.sum() > 50  # a real solid, not an empty grid agreeing with an empty grid
+    assert (ours != theirs).sum() <= 2, (obj, int((ours != theirs).sum()), int(theirs.sum()))
 
 
 # ---------------------------------------------------------------- binvox

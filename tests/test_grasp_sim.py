@@ -70,9 +70,15 @@ def test_box_grasped_across_opposite_faces_is_held(gripper, tmp_path):
     box = trimesh.creation.box((0.03, 0.04, 0.05))
     r = trial(box, pose_of(*ACROSS_X_FROM_ABOVE), 0.03, tmp_path, gripper=gripper)
     assert r.outcome == "held", r
-    # the pads rest on the faces (pybullet keeps ~1 mm of collision margin on each side; the
-    # Panda's finger hull adds about 1 mm more)
-    assert 0.029 < r.final_width < (0.0335 if gripper == "parallel_jaw" else 0.0355)
+    # the pads rest on the faces: no deeper into the box than the allowed penetration, and a box 1 cm
+    # wider ends 1 cm wider (whatever collision margin pybullet and the finger hull keep is the same
+    # offset on both), so the final opening follows the faces, not some fixed stop
+    tol = S.GraspSimParams().penetration_tol
+    assert r.final_width > 0.03 - tol
+    wider = trial(trimesh.creation.box((0.04, 0.04, 0.05)), pose_of(*ACROSS_X_FROM_ABOVE), 0.04, tmp_path,
+                  gripper=gripper)
+    assert wider.outcome == "held", wider
+    assert wider.final_width - r.final_width == pytest.approx(0.01, abs=5e-4), (r.final_width, wider.final_width)
     assert r.close_linear < 2e-3 and r.shake_linear < 5e-3
 
 

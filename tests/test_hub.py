@@ -3,6 +3,7 @@ documents every column; and a PyTorch reader in a few lines."""
 from __future__ import annotations
 
 import importlib.util
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +19,20 @@ from deformgrasp.schemas import TABLES
 
 REPO = Path(__file__).resolve().parent.parent
 STAGES = ["ingest", "watertight", "render", "grasps"]
+BROKEN = "bundled-random-168"  # NaN vertices: ingest refuses it, so the output has an errors row
+
+
+@dataclass(frozen=True)
+class _FirstAndBroken(Selection):
+    """The first 29 bundled objects by id, and BROKEN."""
+
+    def pick(self, rows: list[dict]) -> list[dict]:
+        rows = sorted(rows, key=lambda r: r["object_id"])
+        return rows[:29] + [r for r in rows[29:] if r["object_id"] == BROKEN]
+
+
 # enough objects that every split has some (the default ratios are 0.8 / 0.1 / 0.1)
-SEL = Selection(limit=30)
+SEL = _FirstAndBroken()
 SET = ["render.num_views=2", "grasps.num_grasps=10", "grasps.num_candidates=40"]
 
 
@@ -60,9 +73,11 @@ def test_each_per_object_table_is_sharded_by_the_objects_split_and_loads_per_spl
     assert validate(out) == []
 
 
-def test_errors_table_is_one_split(out):
-    if (out / "errors").is_dir():
-        assert [f.name for f in (out / "errors").glob("*.parquet")] == ["train-00000-of-00001.parquet"]
+def test_errors_table_is_one_split(out, hf):
+    assert [f.name for f in (out / "errors").glob("*.parquet")] == ["train-00000-of-00001.parquet"]
+    errors = hf(out, "errors", "train")
+    assert set(errors["object_id"]) == {BROKEN} and set(errors["stage"]) == {"ingest"}
+    assert "NaN" in errors["message"][0]
 
 
 def test_renders_decode_as_images_equal_to_decode_view_pixel_for_pixel(out, hf):

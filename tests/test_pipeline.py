@@ -46,10 +46,19 @@ def test_ingest_writes_objects_and_realized_manifest_then_skips(tmp_path):
     manifest = yaml.safe_load((out / "data_manifest.yaml").read_text())
     assert manifest["tables"]["objects"]["rows"] == 20
     assert manifest["recipe"]["seed"] == 0 and "pyarrow" in manifest["versions"]
-    t0 = time.perf_counter()
+    before = _files(out)
     p = cli("run", "--out", str(out), "--limit", "20", "--stages", "ingest")
-    assert time.perf_counter() - t0 < 10
     assert "done=0" in p.stderr and "skipped=20" in p.stderr
+    # the rerun computed nothing: no chunk written, no shard rewritten (bytes and mtimes as they were)
+    after = _files(out)
+    assert {f: v for f, v in after.items() if "chunks" in f or f.endswith(".parquet")} == \
+        {f: v for f, v in before.items() if "chunks" in f or f.endswith(".parquet")}
+
+
+def _files(out: Path) -> dict[str, tuple[int, int]]:
+    """relative path -> (size, mtime in ns) of every file under out but the logs."""
+    return {str(f.relative_to(out)): (f.stat().st_size, f.stat().st_mtime_ns) for f in out.rglob("*")
+            if f.is_file() and "logs" not in f.relative_to(out).parts}
 
 
 def test_object_ids_are_stable_and_file_name_safe(tmp_path):
@@ -69,17 +78,22 @@ def test_resume_after_sigkill_equals_clean_run(tmp_path):
     clean, killed = tmp_path / "clean", tmp_path / "killed"
     args = ["run", "--stages", "ingest", "--limit", "400", "--chunk-size", "4", "--no-progress"]
     cli(*args, "--out", str(clean))
+    total = 400 // 4  # chunks of the whole run
     # Kill at several moments: early, and once chunks are being written.
     for wait_chunks in (1, 12, 40):
         proc = subprocess.Popen([*CLI, *args, "--out", str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         deadline = time.time() + 60
+        chunks = []
         while time.time() < deadline and proc.poll() is None:
             chunks = list((killed / ".deformgrasp" / "chunks").rglob("chunk-*.parquet"))
             if len(chunks) >= wait_chunks:
                 break
             time.sleep(0.005)
+        alive = proc.poll() is None
         proc.send_signal(signal.SIGKILL)
         proc.wait()
+        # the kill landed mid-run: the process was still working, with some but not all chunks written
+        assert alive and wait_chunks <= len(chunks) < total, (wait_chunks, len(chunks), alive)
     cli(*args, "--out", str(killed))
     assert_same_tables(clean, killed)
     assert validate(killed) == []

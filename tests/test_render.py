@@ -23,6 +23,8 @@ from deformgrasp.schemas import get
 from deformgrasp.stages import BadInput, run_one
 from deformgrasp.stages.render import STAGE, RenderParams
 
+from helpers import auto_renderer_here
+
 DATA = Path(pybullet_data.getDataPath())
 SIZE = 0.1  # longest bbox side of the test objects, metres
 FEW = RenderParams(num_views=6)
@@ -201,7 +203,7 @@ def test_rows_fit_schema_and_round_trip(rendered):
     back = table_to_rows(table)
     assert back[0]["rgb"] == rows[0]["rgb"]
     assert np.array_equal(back[0]["extrinsics"], rows[0]["extrinsics"])
-    assert rows[0]["renderer"] == "tiny"  # no GPU on the test machines: auto must fall back
+    assert rows[0]["renderer"] == auto_renderer_here()  # egl on a GPU node, else tiny (auto's rule)
 
 
 def test_png_columns_are_stored_without_a_second_compression(rendered, tmp_path):
@@ -393,13 +395,28 @@ def test_bad_meshes_row_is_bad_input(tmp_path):
                 params=FEW, source_root=DATA)
 
 
-def test_contact_sheet_writes_png(rendered, tmp_path):
+def test_contact_sheet_shows_each_views_rgb_depth_and_mask(rendered, tmp_path):
+    """The sheet is a grid of `columns` tiles, one per view in view order: its RGB exactly, under it
+    the depth (near = bright) and the mask (white = object); the gutters are derived from the size."""
     from PIL import Image
+    from scipy.stats import spearmanr
 
     rows, _ = rendered["duck.obj"]
-    out = contact_sheet(rows, tmp_path / "sheet.png", columns=3)
-    img = Image.open(out)
-    assert img.size[0] > 3 * 137 and img.size[1] > 2 * 3 * 137
+    views = [decode_view(r) for r in sorted(rows, key=lambda r: int(r["view"]))]
+    sheet = np.asarray(Image.open(contact_sheet(rows, tmp_path / "sheet.png", columns=3)).convert("RGB"))
+    h, w = views[0]["rgb"].shape[:2]
+    ncol, nrow = 3, -(-len(views) // 3)
+    pad = (sheet.shape[1] - ncol * w) / (ncol + 1)
+    assert pad == (sheet.shape[0] - nrow * 3 * h) / (nrow + 1) and pad == int(pad) and pad >= 0
+    pad = int(pad)
+    for i, v in enumerate(views):
+        r, c = divmod(i, ncol)
+        y, x = pad + r * (3 * h + pad), pad + c * (w + pad)
+        assert np.array_equal(sheet[y:y + h, x:x + w], v["rgb"]), i
+        depth = sheet[y + h:y + 2 * h, x:x + w, 0].astype(float)
+        assert np.array_equal(sheet[y + 2 * h:y + 3 * h, x:x + w, 0] == 255, v["mask"]), i
+        m = v["mask"]
+        assert spearmanr(depth[m], v["depth"][m])[0] < -0.9, i  # nearer pixels are brighter
 
 
 def test_fast_png_encoders_match_the_plain_definition():

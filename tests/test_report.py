@@ -75,8 +75,48 @@ def test_report_command_prints_the_tables_and_writes_the_pngs(tmp_path):
     res = CliRunner().invoke(app, ["report", "--out", str(out), "--to", str(tmp_path / "pics")])
     assert res.exit_code == 0, res.output
     assert "sim success rate per rfc bin" in res.output and "initial_collision" in res.output
-    for name in ("calibration.png", "outcomes.png"):
-        data = (tmp_path / "pics" / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    _assert_calibration_picture(tmp_path / "pics" / "calibration.png")
+    _assert_outcomes_picture(tmp_path / "pics" / "outcomes.png")
     res = CliRunner().invoke(app, ["report", "--out", str(tmp_path / "nothing")])
     assert res.exit_code == 2 and "grasp_sim" in res.output
+
+
+# matplotlib's default colour cycle: the groups are drawn in this order (calibration.GROUPS)
+C0, C1, C2 = (31, 119, 180), (255, 127, 14), (44, 160, 44)
+
+
+def _pixels_of(path, rgb, tol: int = 12) -> np.ndarray:
+    from PIL import Image
+
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    return (np.abs(img - np.array(rgb)).max(axis=-1) <= tol)
+
+
+def _assert_calibration_picture(path):
+    """The made dataset's three lines end at the last rfc bin at the heights its rates give: collision_free
+    at 1.0 (C1), all at 0.5 (C0: a holds, b does not), not collision_free at 0 (C2); the y axis points
+    down in pixels, so the last point of C1 is highest, then C0, then C2, and the middle one halfway."""
+    ends = {}
+    for name, rgb in (("all", C0), ("free", C1), ("blocked", C2)):
+        m = _pixels_of(path, rgb)
+        cols = np.flatnonzero(m.any(axis=0))
+        assert len(cols) > 100, f"no {name} line in the picture"
+        last = m[:, cols[-1] - 3:cols[-1] + 1]  # the last marker: the legend's samples end further left
+        ends[name] = float(np.flatnonzero(last.any(axis=1)).mean())
+    assert ends["free"] < ends["all"] < ends["blocked"], ends
+    half = (ends["free"] + ends["blocked"]) / 2
+    assert abs(ends["all"] - half) < 0.05 * (ends["blocked"] - ends["free"]), ends
+
+
+def _assert_outcomes_picture(path):
+    """The bars: collision_free (C0) held 6 and slipped 6, not collision_free (C1) initial_collision 12,
+    so C1's bar is twice as tall as each C0 bar and C0 has two bars of one height."""
+    heights = {}
+    for name, rgb in (("free", C0), ("blocked", C1)):
+        per_col = _pixels_of(path, rgb, tol=2).sum(axis=0)
+        tall = per_col[per_col > 0.5 * per_col.max()]
+        heights[name] = float(np.median(tall))
+        runs = np.flatnonzero(np.diff((per_col > 0.5 * per_col.max()).astype(int)) == 1)
+        heights[name + " bars"] = len(runs)
+    assert heights["blocked"] / heights["free"] == pytest.approx(2.0, rel=0.05), heights
+    assert (heights["free bars"], heights["blocked bars"]) == (2, 1), heights

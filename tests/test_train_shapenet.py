@@ -77,7 +77,12 @@ def test_dataset_train_evaluate_on_shapenet_categories(tmp_path):
     distances = ds.to_table("renders", columns=["distance"]).column("distance").to_pylist()
     assert all(0.45 <= d < 0.6 for d in distances)  # metric camera distance
     tests = [o for o in objects if o["split"] == "test"]
-    assert tests and summary is not None
+    assert tests
+    # every object went through every stage or became an errors row of it (or of a stage upstream)
+    errors = ds.to_table("errors").num_rows if (out / "errors").is_dir() else 0
+    for st in summary.stages:
+        assert st.done + st.failed + st.upstream_failed == len(objects), st
+    assert sum(st.failed for st in summary.stages) == errors
     ck = train(out, tmp_path / "run", dict(retrieval_epochs=1, deform_epochs=1, batch_size=4, train_points=128,
                                            eval_points=256, max_template_grasps=16, templates_per_family=2, threads=1),
                log_fn=lambda s: None)
@@ -85,4 +90,5 @@ def test_dataset_train_evaluate_on_shapenet_categories(tmp_path):
     rows = pq.read_table(tmp_path / "eval" / "results.parquet").to_pylist()
     assert s["objects"] == len(rows) >= len(tests) - 2  # an object whose grasps failed is an errors row
     assert {r["category"] for r in rows} <= set(rule)
-    assert 0 <= s["deformed_template_top5"] <= 1 and len(list((tmp_path / "eval" / "panels").glob("*.png"))) == 1
+    assert s["deformed_template_top5"] == pytest.approx(np.mean([r["deformed_template_top5"] for r in rows]))
+    assert len(list((tmp_path / "eval" / "panels").glob("*.png"))) == 1

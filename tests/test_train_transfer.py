@@ -40,10 +40,25 @@ def test_train_transfer_evaluate_end_to_end(tmp_path):
     assert g.num_rows == 20 and {"contact_a", "contact_b", "rfc", "template_id", "part"} <= set(g.column_names)
     rfc = np.asarray(g.column("rfc").to_pylist())
     assert ((rfc >= 0) & (rfc <= 1)).all()
-    # A bare image (no camera, no true mesh): deformed grasps only, rfc unknown.
-    from PIL import Image
+    # Checked with trimesh, not the transfer's own ray caster: the closed grasps' contacts lie on the
+    # target's surface, on the grasp's axis, their distance the stored width.
+    import trimesh
 
     from deformgrasp.train.data import load
+
+    target = load(ds)["parametric-mug-0005"]
+    rows = [r for r in g.to_pylist() if r["closed"]]
+    assert rows
+    a, b = (np.asarray([r[k] for r in rows]) for k in ("contact_a", "contact_b"))
+    mesh = trimesh.Trimesh(np.asarray(target.vertices), np.asarray(target.faces), process=False)
+    for c in (a, b):
+        assert trimesh.proximity.closest_point(mesh, c)[1].max() < 1e-5 * max(mesh.extents)
+    axis = np.asarray([r["axis"] for r in rows])
+    d = b - a
+    assert np.allclose(np.abs(np.sum(d * axis, 1)), np.linalg.norm(d, axis=1), atol=1e-6)
+    assert np.allclose(np.linalg.norm(d, axis=1), [r["width"] for r in rows], atol=1e-5)
+    # A bare image (no camera, no true mesh): deformed grasps only, rfc unknown.
+    from PIL import Image
 
     Image.fromarray(load(ds)["parametric-hammer-0005"].images[0]).save(tmp_path / "query.png")
     gi = transfer(ck, ds, tmp_path / "query.png")
@@ -51,9 +66,14 @@ def test_train_transfer_evaluate_end_to_end(tmp_path):
     assert np.isfinite(np.asarray(gi.column("center").to_pylist())).all()
     s = evaluate(ck, ds, tmp_path / "eval", log_fn=lambda s: None, overrides={"variants": ["deformed", "rigid"]})
     assert s["objects"] == 2
+    # the summary's figures against the per-object rows of results.parquet, computed here
+    per_object = pq.read_table(tmp_path / "eval" / "results.parquet").to_pydict()
     for src in ("generated", "deformed", "rigid"):
         assert 0 <= s[f"{src}_oracle_top50"] <= s[f"{src}_oracle_top5"] <= s[f"{src}_oracle_best"] <= 1
-    assert 0 <= s["measures"]["semantic_retention/deformed"] <= 1 and s["measures"]["semantic_counted/deformed"] > 0
+        for k in ("oracle_top50", "oracle_top5", "oracle_best"):
+            assert s[f"{src}_{k}"] == pytest.approx(np.mean(per_object[f"{src}_{k}"])), (src, k)
+    retained, counted = sum(per_object["deformed_semantic_retained"]), sum(per_object["deformed_semantic_counted"])
+    assert counted > 0 and s["measures"]["semantic_retention/deformed"] == pytest.approx(retained / counted)
     md = (tmp_path / "eval" / "results.md").read_text()
     assert "| generated on the true shape |" in md and "semantic_retention" in md
     assert pq.read_table(tmp_path / "eval" / "results.parquet").num_rows == 2
