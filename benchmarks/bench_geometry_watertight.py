@@ -10,7 +10,8 @@ then time against input face count for open, noisy spheres (the flood-fill path)
 
 Baseline (competitor: what a user would pick to close a soup without this package): the
 generalized winding number (libigl's `fast_winding_number`, Barill et al. 2018) on the nodes of
-a grid at the stage's resolution (128 cells along the longest side, 2 cells of padding), the
+a grid at the stage's resolution (128 cells along the longest side, 2 cells of padding; --quick
+runs both at 64, as the winding number costs a query per grid node), the
 solid where it exceeds 0.5, and marching cubes of that field (scikit-image); no decimation, no
 projection back. trimesh's repair (merge, fix_normals, fill_holes), the baseline before, closes
 none of the open meshes, so its ratio measured nothing. Last line: the baseline's median s / ours.
@@ -81,16 +82,16 @@ def fidelity(m, v, f) -> float:
     return surface_fidelity(m.vertices, m.faces, v, f, count=5000)["visible"] if len(f) else float("nan")
 
 
-def run_set(name, meshes) -> tuple[float, float]:
+def run_set(name, meshes, res: int) -> tuple[float, float]:
     """Prints the set's figures; returns (our median s, the baseline's)."""
     ours, base, methods, kinds, fid, closed_ours, closed_base = [], [], {}, [], ([], []), 0, 0
     for label, m in meshes:
-        t, (v, f, info) = _time(lambda: make_watertight(m.vertices, m.faces))
+        t, (v, f, info) = _time(lambda: make_watertight(m.vertices, m.faces, resolution=res))
         closed_ours += closed(v, f)
         ours.append(t)
         kinds.append(info["method"].split("_")[0])
         methods[kinds[-1]] = methods.get(kinds[-1], 0) + 1
-        tb, (bv, bf) = _time(lambda: winding_number_solid(m.vertices, m.faces))
+        tb, (bv, bf) = _time(lambda: winding_number_solid(m.vertices, m.faces, res))
         base.append(tb)
         closed_base += closed(bv, bf)
         fid[0].append(fidelity(m, v, f))
@@ -115,24 +116,27 @@ def open_noisy_sphere(subdivisions, seed=0):
 
 
 def main():
-    a = parser(__doc__, quick="4 random_urdfs, 2 named objects, 2 fixtures, no spheres").parse_args()
+    a = parser(__doc__, quick="4 random_urdfs, 2 named objects, 2 fixtures, no spheres, both at resolution 64").parse_args()
     run = Run(a)
+    res = 64 if a.quick else 128  # the winding number's grid costs res^3 queries: 2.3M at 128
+    print(f"resolution {res} for both (cells along the longest side)")
     root = data_root()
     n_random = 4 if a.quick else 30
     randoms = sorted((root / "random_urdfs").glob("*/*.obj"))[:: 1000 // n_random][:n_random]
-    times = [run_set("random_urdfs", [(p.stem, load_mesh(p)) for p in randoms])]
+    times = [run_set("random_urdfs", [(p.stem, load_mesh(p)) for p in randoms], res)]
     named = ["mug", "duck"] if a.quick else list(NAMED)
     times.append(run_set("named bundled", [(n, load_mesh(root / NAMED[n][0])) for n in named
-                                           if (root / NAMED[n][0]).is_file()]))
+                                           if (root / NAMED[n][0]).is_file()], res))
     if FIXTURES.is_dir():
         skip = {"empty.obj"} | ({"soup.stl", "cycloidal.ply"} if a.quick else set())
         fx = [p for p in sorted(FIXTURES.iterdir()) if p.suffix in (".ply", ".obj", ".stl", ".glb") and p.name not in skip]
         fx = fx[:2] if a.quick else fx
         times.append(run_set("fixtures" + (" (the first 2)" if a.quick else ""),
-                             [(p.name, load_mesh(p)) for p in fx]))
+                             [(p.name, load_mesh(p)) for p in fx], res))
     else:
         print(f"fixtures: none ({FIXTURES} is not there)")
-    print("open noisy sphere, input faces -> seconds (flood fill at 128, decimated to 20k):")
+    if not a.quick:
+        print("open noisy sphere, input faces -> seconds (flood fill at 128, decimated to 20k):")
     for sub in (() if a.quick else (5, 6, 7, 8)):
         v, f = open_noisy_sphere(sub)
         t, (ov, of, info) = _time(lambda: make_watertight(v, f))
