@@ -56,7 +56,8 @@ def steal_share(before, after) -> float | None:
 
 
 def commit() -> str:
-    """HEAD's short hash, with `+changes` where tracked files differ from it; 'unknown' outside git."""
+    """HEAD's short hash, with `+changes` where tracked files (but RESULTS.md) differ from it; 'unknown'
+    outside git."""
     repo = Path(__file__).resolve().parent.parent
 
     def git(*args):
@@ -64,7 +65,9 @@ def commit() -> str:
 
     try:
         head = git("rev-parse", "--short=7", "HEAD")
-        return head + ("+changes" if git("status", "--porcelain", "--untracked-files=no") else "")
+        # RESULTS.md itself does not count: each recorded run changes it
+        changed = git("status", "--porcelain", "--untracked-files=no", "--", ".", f":!{RESULTS.relative_to(repo)}")
+        return head + ("+changes" if changed else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
