@@ -178,6 +178,17 @@ def load() -> str:
     return "load average %.2f %.2f %.2f on %d cores" % (*os.getloadavg(), os.cpu_count())
 
 
+def by_size(objs, views: int, repeats: int) -> None:
+    """The ratio at 137, 224 and 512 px."""
+    print(f"size   stage+write img/s   bare img/s   ratio   cpu ratio   ({len(objs)} objects x {views} views, "
+          f"best of {repeats})")
+    for size in (137, 224, 512):
+        res = measure(objs, RenderParams(num_views=views, width=size, height=size), repeats)
+        sw, sw_cpu = res.stage + res.write, res.stage_cpu + res.write_cpu
+        print(f"{size:4d}   {res.n / sw:17.1f}   {res.n / res.bare:10.1f}   {res.bare / sw:5.2f}"
+              f"   {res.bare_cpu / sw_cpu:9.2f}")
+
+
 def main():
     ap = parser(__doc__, quick="2 + 2 objects, 8 views, best of 2")
     ap.add_argument("--repeats", type=int, default=None, help="best of N (default 5, quick 2)")
@@ -230,15 +241,7 @@ def main():
     print(f"  per view, mug 137px: stage {per * 1e3:.2f} ms, bare {many.bare / nv * 1e3:.2f} ms, "
           f"per-view ratio {many.bare / nv / per:.2f}; per-object setup {max(one.stage - per, 0) * 1e3:.1f} ms")
 
-    o = objs[:2] if a.quick else objs[:4]
-    r2 = rep
-    print(f"size   stage+write img/s   bare img/s   ratio   cpu ratio   ({len(o)} objects x {views} views, "
-          f"best of {r2})")
-    for size in (137, 224, 512):
-        res = measure(o, RenderParams(num_views=views, width=size, height=size), r2)
-        sw, sw_cpu = res.stage + res.write, res.stage_cpu + res.write_cpu
-        print(f"{size:4d}   {res.n / sw:17.1f}   {res.n / res.bare:10.1f}   {res.bare / sw:5.2f}"
-              f"   {res.bare_cpu / sw_cpu:9.2f}")
+    by_size(objs[:2] if a.quick else objs[:4], views, rep)
     print(f"after: {load()}")
     run.finish(headline, "a bare getCameraImage loop making the stage's calls (stage + write images/s / bare's)",
                "ceiling")
