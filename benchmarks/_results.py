@@ -66,7 +66,7 @@ def commit() -> str:
     try:
         head = git("rev-parse", "--short=7", "HEAD")
         # RESULTS.md itself does not count: each recorded run changes it
-        changed = git("status", "--porcelain", "--untracked-files=no", "--", ".", f":!{RESULTS.relative_to(repo)}")
+        changed = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/RESULTS.md")
         return head + ("+changes" if changed else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -102,6 +102,7 @@ class Run:
     def finish(self, ratio: float | None, baseline: str, kind: str) -> str:
         """Print the wall time, the steal share and, last, the ratio line; append the entry with --record."""
         if kind not in KINDS:
+            sys.stdout = self.tee.out
             raise ValueError(f"kind must be one of {KINDS}, not {kind!r}")
         steal = self.steal()
         wall = time.perf_counter() - self.t0
