@@ -41,6 +41,7 @@ class RunOptions:
     num_shards: int
     force: Optional[List[str]]
     retry_failed: bool
+    on_source_change: str
     fail_fast: bool
     no_finalize: bool
     chunk_size: Optional[int]
@@ -64,6 +65,9 @@ _OPTIONS = {
     "force": typer.Option(None, "--force", help="recompute this stage and its dependents if its parameters changed "
                           "(repeatable; 'all')"),
     "retry_failed": typer.Option(False, "--retry-failed", help="try again the objects that have errors rows"),
+    "on_source_change": typer.Option("recompute", "--on-source-change",
+                                     help="an object whose source file changed since ingest: recompute it in every "
+                                     "stage, or refuse to run"),
     "fail_fast": typer.Option(False, "--fail-fast", help="stop at the first failed object (exit 1)"),
     "no_finalize": typer.Option(False, "--no-finalize", help="leave chunks unmerged (finalize later)"),
     "chunk_size": typer.Option(None, "--chunk-size", help="objects per work unit (default from the recipe)"),
@@ -123,12 +127,15 @@ def execute(stages: Optional[List[str]], o: RunOptions) -> None:
             summary = run_recipe(o.out, recipe, stages=stages, sel=sel, workers=o.workers, backend=o.backend,
                                  scheduler=o.scheduler, force=set(o.force or ()), retry_failed=o.retry_failed,
                                  fail_fast=o.fail_fast, finalize=not o.no_finalize, on_progress=bars,
-                                 chunk_size=o.chunk_size)
+                                 chunk_size=o.chunk_size, on_source_change=o.on_source_change,
+                                 on_notice=lambda m: console.print(f"note: {m}", highlight=False, soft_wrap=True))
     except (SourceError, RunRefused, ExecutorError, KeyError) as e:
         fail(str(e).strip("'\""))
     except FailFast as e:
         fail(f"--fail-fast: {e}", 1)
     _print_summary(summary, o, logfile)
+    if summary.lost:  # this run's rows are not all there: not a completed command
+        raise typer.Exit(1)
     if o.strict and summary.failed:
         raise typer.Exit(1)
 
@@ -143,9 +150,17 @@ def _print_summary(summary: RunSummary, o: RunOptions, logfile: Path) -> None:
     console.print(t)
     done = sum(s.done for s in summary.stages)
     skipped = sum(s.skipped for s in summary.stages)
-    fin = "finalized" if summary.finalized else ("not finalized (other shards pending)" if not o.no_finalize
-                                                 else "not finalized")
-    console.print(f"summary: done={done} failed={summary.failed} skipped={skipped}; {fin}; out={o.out}; log={logfile}",
-                  highlight=False)
+    if summary.finalized:
+        fin = "finalized"
+    elif summary.not_finalized_because:
+        fin = f"not finalized ({summary.not_finalized_because})"
+    else:
+        fin = "not finalized (other shards pending)" if not o.no_finalize else "not finalized"
+    changed = f"; changed sources={len(summary.changed)}" if summary.changed else ""
+    console.print(f"summary: done={done} failed={summary.failed} skipped={skipped}{changed}; {fin}; out={o.out}; "
+                  f"log={logfile}", highlight=False)
+    if summary.not_recomputed:
+        console.print(f"discarded by --force and not recomputed: {', '.join(summary.not_recomputed)}; run them with "
+                      f"--stages {','.join(summary.not_recomputed)}", highlight=False)
     if summary.failed:
         console.print(f"failed objects are rows of the errors table: deformgrasp errors --out {o.out}", highlight=False)

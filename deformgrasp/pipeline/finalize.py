@@ -29,6 +29,7 @@ from ..core.version import __version__, git_revision
 from ..schemas import get as get_schema
 from .card import dataset_card
 from .job import Job
+from .locks import acquire
 from .merge import SINGLE, already_merged, finish_interrupted_merge, merge_table, object_splits
 from .plan import StagePlan, root_plan
 from .store import Store, atomic_write_parquet, atomic_write_text, part_name
@@ -55,39 +56,6 @@ def mark_shard_done(store: Store, plans, selected, sel) -> bool:
     return len(list(path.parent.glob("shard-*.json"))) >= sel.num_shards
 
 
-# -- lock ------------------------------------------------------------------------------
-def _lock_is_stale(path: Path) -> bool:
-    try:
-        info = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return True
-    if info.get("host") == socket.gethostname():
-        try:
-            os.kill(int(info["pid"]), 0)
-            return False
-        except ProcessLookupError:
-            return True
-        except PermissionError:
-            return False
-    return time.time() - float(info.get("time", 0)) > 3600
-
-
-def _acquire(path: Path) -> bool:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    for _ in range(2):
-        try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            if _lock_is_stale(path):
-                path.unlink(missing_ok=True)
-                continue
-            return False
-        with os.fdopen(fd, "w") as f:
-            json.dump({"host": socket.gethostname(), "pid": os.getpid(), "time": time.time()}, f)
-        return True
-    return False
-
-
 def _versions() -> dict[str, str]:
     out = {"python": platform.python_version(), "deformgrasp": __version__}
     for name in KEY_PACKAGES:
@@ -102,11 +70,11 @@ def finalize(store: Store, job: Job, plans: dict[str, StagePlan], *, wait: bool 
     """Merge every stage's rows and errors and write the realized manifest. False if another
     process holds the lock (it is finalizing the same rows)."""
     lock = store.state / "finalize.lock"
-    if not _acquire(lock):
+    if not acquire(lock):
         if not wait:
             log.info("another task is finalizing %s", store.root)
             return False
-        while not _acquire(lock):
+        while not acquire(lock):
             time.sleep(1)
     try:
         return _finalize_locked(store, job, plans)

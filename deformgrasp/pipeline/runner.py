@@ -8,22 +8,27 @@ it imports no stage and names no backend.
 """
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Callable
 
 import pyarrow.dataset as pads
+import pyarrow.parquet as pq
 
+from .changed import changed_objects, drop_objects, remember_ingested
 from .executors import Executor, InProcess, WorkerDied
 from .finalize import finalize as do_finalize
 from .finalize import mark_shard_done, shard_marker
 from .inflight import CRASH_LIMIT, forget_stale_markers, record_deaths
 from .job import Job, Selection
+from .locks import Heartbeat, acquire, holder, live_locks, lock_is_stale, release
 from .merge import SINGLE
-from .plan import StagePlan, check_conflicts, make_plan, plan_of_table, root_plan
+from .plan import RunRefused, StagePlan, check_conflicts, make_plan, plan_of_table, root_plan
 from .store import Store, atomic_write_parquet, atomic_write_text, part_name
 from .worker import ChunkResult, ChunkTask, run_chunk
 
@@ -32,6 +37,8 @@ log = logging.getLogger("deformgrasp.runner")
 MAX_POOL_RESTARTS = 6
 
 Progress = Callable[[str, int, int], None]
+Notice = Callable[[str], None]
+SOURCE_CHANGE = ("recompute", "refuse")  # what a run does with an object whose source file changed
 
 
 class FailFast(RuntimeError):
@@ -54,6 +61,10 @@ class StageSummary:
 class RunSummary:
     stages: list[StageSummary] = field(default_factory=list)
     finalized: bool = False
+    changed: list[str] = field(default_factory=list)       # objects whose source file changed: recomputed
+    not_recomputed: list[str] = field(default_factory=list)  # stages --force discarded that were not selected
+    lost: list[str] = field(default_factory=list)           # stages whose rows another process discarded meanwhile
+    not_finalized_because: str = ""                          # when known: why finalize did not run
 
     @property
     def failed(self) -> int:
@@ -284,13 +295,72 @@ def _account(summ: StageSummary, res: ChunkResult, on_progress) -> None:
         on_progress(summ.stage, len(res.done) + len(res.failed), -1)
 
 
+def _stored_rows(store: Store, plan: StagePlan) -> tuple[int, int]:
+    """(rows, errors rows) stored for a stage under any parameter hash: what --force would discard."""
+    files = store.parts(plan.table) + sorted((store.state / "chunks" / plan.table).glob("*/chunk-*.parquet"))
+    errs = sorted((store.state / "errors" / plan.name).glob("*/chunk-*.parquet"))
+    merged = store.merged_errors(plan.name)
+    return (sum(pq.read_metadata(f).num_rows for f in files),
+            sum(pq.read_metadata(f).num_rows for f in errs) + (merged.num_rows if merged is not None else 0))
+
+
+def _missing_inputs(store: Store, plans: dict[str, StagePlan], selected: list[str]) -> None:
+    """Refuse a stage whose input tables are neither stored (rows or errors rows, under this recipe's
+    hashes) nor written by a stage of this run, naming each table and the stage that writes it."""
+    written = {plans[n].table for n in selected}
+    for name in selected:
+        missing = []
+        for t in plans[name].reads:
+            up = plan_of_table(plans, t)
+            if t in written or store.files(t, up.param_hash) or store.error_chunks(up.name, up.param_hash):
+                continue
+            merged = store.merged_errors(up.name, up.param_hash)
+            if merged is None or not merged.num_rows:
+                missing.append((t, up.name))
+        if missing:
+            need = [m for _, m in missing]
+            raise RunRefused(
+                f"stage {name} reads tables that {store.root} does not hold for this recipe: "
+                + ", ".join(f"{t} (written by stage {w})" for t, w in missing)
+                + f"; run those stages first: deformgrasp run --stages {','.join(need + [name])} --out {store.root}")
+
+
+def _run_lock(store: Store, sel: Selection) -> Path:
+    return store.state / "locks" / f"run-{sel.shard_index:05d}-of-{sel.num_shards:05d}.lock"
+
+
 def _prepare(store: Store, job: Job, plans: dict[str, StagePlan], selected: list[str], sel: Selection,
-             force: set[str], retry_failed: bool) -> None:
-    """Before any step runs: purge what --force recomputes, refuse mixed parameters, record the run."""
+             force: set[str], retry_failed: bool, on_source_change: str, notice: Notice) -> tuple[list[str], list[str]]:
+    """Before any step runs: purge what --force recomputes (saying what that discards), refuse mixed
+    parameters, drop the objects whose source file changed, record the run. Returns (the changed
+    objects, the purged stages this run will not recompute)."""
+    purge = check_conflicts(store, plans, selected, force)
+    if purge:
+        # Another run writing this folder would lose rows it goes on to report: refuse while one lives.
+        others = live_locks(store.state / "locks", but=_run_lock(store, sel)) + live_locks(store.state, None)
+        if others:
+            raise RunRefused(f"--force would discard rows that another process is writing into {store.root} "
+                             f"({others[0].stem}: {holder(others[0])}); wait for it to end, or stop it")
+        counts = {n: _stored_rows(store, plans[n]) for n in purge}
+        skipped = [n for n in purge if n not in selected]
+        notice("--force discards " + ", ".join(
+            f"{n} ({r} rows" + (f", {e} errors rows)" if e else ")") for n, (r, e) in counts.items())
+            + (f"; not among --stages, so left empty: {', '.join(skipped)}" if skipped else ""))
+    else:
+        skipped = []
+    changed = _changed_sources(store, job, plans, selected, sel, on_source_change)  # refuses before any purge
     # This task's completion marker from an earlier attempt no longer holds.
     shard_marker(store, plans, selected, sel).unlink(missing_ok=True)
-    for name in check_conflicts(store, plans, selected, force):
+    for name in purge:
         purge_stage(store, plans[name])
+    root = root_plan(plans)
+    if changed and root.name not in purge:
+        dropped = drop_objects(store, plans, {oid for oid, _ in changed})
+        log.info("source files changed since ingest, their objects recomputed: %s",
+                 ", ".join(f"{o} ({p})" for o, p in changed))
+        notice(f"{_files(len(changed))} changed since ingest ({_some(changed)}): their objects are dropped "
+               f"from every stage and recomputed in those this run selects (rows dropped: "
+               f"{', '.join(f'{t} {n}' for t, n in dropped.items())})")
     store.root.mkdir(parents=True, exist_ok=True)
     for name in selected:
         p = plans[name]
@@ -304,14 +374,64 @@ def _prepare(store: Store, job: Job, plans: dict[str, StagePlan], selected: list
     atomic_write_text(store.state / "source.txt", job.source_spec + "\n")
     atomic_write_text(store.state / "selection.json", json.dumps(
         {"categories": list(sel.categories), "limit": sel.limit, "num_shards": sel.num_shards, "stages": selected}))
+    return [oid for oid, _ in changed], skipped
+
+
+def _files(n: int) -> str:
+    return f"{n} source file" + ("s" if n != 1 else "")
+
+
+def _some(changed: list[tuple[str, str]]) -> str:
+    return ", ".join(p for _, p in changed[:3]) + (" …" if len(changed) > 3 else "")
+
+
+def _selected_ids(job: Job, sel: Selection) -> set[str]:
+    return {c["object_id"] for c in sel.pick(list(job.candidates()))} if job.candidates else set()
+
+
+def _changed_sources(store: Store, job: Job, plans: dict[str, StagePlan], selected: list[str], sel: Selection,
+                     on_source_change: str) -> list[tuple[str, str]]:
+    """(object id, source path) of the selected objects whose source file is not the one ingested;
+    RunRefused with on_source_change="refuse", or when the run cannot recompute them (no root stage)."""
+    root = root_plan(plans)
+    if not store.files(root.table, root.param_hash):
+        return []
+    changed = changed_objects(store, plans, job.source_root, _selected_ids(job, sel), sel)
+    if not changed:
+        return []
+    lead = f"{_files(len(changed))} changed since they were ingested into {store.root} ({_some(changed)})"
+    if on_source_change == "refuse":
+        raise RunRefused(f"{lead}; rerun without --on-source-change refuse to recompute those objects")
+    if root.name not in selected:
+        raise RunRefused(f"{lead}; add {root.name} to --stages to recompute those objects")
+    return changed
+
+
+def _lost_stages(store: Store, plans: dict[str, StagePlan], selected: list[str]) -> list[str]:
+    """Stages whose recorded parameter hash is no longer this run's: another process's --force
+    discarded their rows while this run was writing them."""
+    lost = []
+    for name in selected:
+        st = store.read_stage_state(name)
+        if not st or st.get("param_hash") != plans[name].param_hash:
+            lost.append(name)
+    return lost
 
 
 def run(out, job: Job, *, stages: list[str] | None = None, sel: Selection = Selection(),
         executor: Executor = InProcess(), force: set[str] = frozenset(), retry_failed: bool = False,
         fail_fast: bool = False, finalize: bool = True, on_progress: Progress | None = None,
-        chunk_size: int | None = None) -> RunSummary:
-    """Run `stages` (all by default, in the job's order) over the selected objects."""
+        chunk_size: int | None = None, on_source_change: str = "recompute",
+        on_notice: Notice | None = None) -> RunSummary:
+    """Run `stages` (all by default, in the job's order) over the selected objects.
+
+    on_source_change : "recompute" (objects whose source file changed are dropped from every stage
+        and made again) or "refuse" (RunRefused).
+    on_notice : told, before it happens, what the run discards (--force, changed sources); logged too.
+    """
     store = Store(out)
+    if job.candidates is not None:  # listed once: the source check and the root stage both need it
+        job = replace(job, candidates=functools.cache(job.candidates))
     plans = make_plan(job)
     order = [s.name for s in job.steps]
     selected = order if not stages else [s for s in order if s in set(stages)]
@@ -321,13 +441,55 @@ def run(out, job: Job, *, stages: list[str] | None = None, sel: Selection = Sele
     bad_force = set(force) - set(order) - {"all"}
     if bad_force:
         raise KeyError(f"--force names unknown stage {sorted(bad_force)[0]!r}; stages are: {', '.join(order)}")
-    _prepare(store, job, plans, selected, sel, set(force), retry_failed)
+    if on_source_change not in SOURCE_CHANGE:
+        raise KeyError(f"--on-source-change must be one of {', '.join(SOURCE_CHANGE)}, not {on_source_change!r}")
+
+    def notice(msg: str) -> None:
+        log.warning("%s", msg)
+        if on_notice:
+            on_notice(msg)
+
+    _missing_inputs(store, plans, selected)
+    # One run per shard at a time: a second run of the same objects would redo them all beside the first.
+    lock = _run_lock(store, sel)
+    if lock.exists() and lock_is_stale(lock):
+        log.warning("taking over the run lock of shard %d of %d left by %s (that process is gone)",
+                    sel.shard_index, sel.num_shards, holder(lock))
+    if not acquire(lock, {"shard": sel.shard_index, "num_shards": sel.num_shards}):
+        raise RunRefused(f"another run of shard {sel.shard_index} of {sel.num_shards} is writing {store.root} "
+                         f"({holder(lock)}); wait for it to end, or stop it")
+    try:
+        with Heartbeat(lock):
+            return _run_locked(store, job, plans, selected, sel, executor, force, retry_failed, fail_fast, finalize,
+                               on_progress, chunk_size, on_source_change, notice)
+    finally:
+        release(lock)
+
+
+def _run_locked(store: Store, job: Job, plans: dict[str, StagePlan], selected: list[str], sel: Selection,
+                executor: Executor, force: set[str], retry_failed: bool, fail_fast: bool, finalize: bool,
+                on_progress: Progress | None, chunk_size: int | None, on_source_change: str,
+                notice: Notice) -> RunSummary:
     summary = RunSummary()
+    summary.changed, summary.not_recomputed = _prepare(store, job, plans, selected, sel, set(force), retry_failed,
+                                                       on_source_change, notice)
     for wave in waves(plans, selected):
         summary.stages += run_wave(store, job, plans, wave, sel, executor=executor, fail_fast=fail_fast,
                                    on_progress=on_progress, chunk_size=chunk_size)
+        if any(plans[n].root for n in wave):
+            remember_ingested(store, plans, job.source_root, _selected_ids(job, sel), sel)
     order_of = {n: i for i, n in enumerate(selected)}
     summary.stages.sort(key=lambda s: order_of[s.stage])
+    summary.lost = _lost_stages(store, plans, selected)
+    if summary.lost:
+        notice(f"the rows of {', '.join(summary.lost)} were discarded by another process during this run "
+               f"(a --force?); not finalized: rerun this command")
+        summary.not_finalized_because = f"rows of {', '.join(summary.lost)} were discarded by another process"
+        return summary
     if finalize and mark_shard_done(store, plans, selected, sel):
         summary.finalized = do_finalize(store, job, plans)
+        if not summary.finalized:
+            lock = store.state / "finalize.lock"
+            who = holder(lock) if lock.exists() else ""
+            summary.not_finalized_because = f"another process is finalizing {store.root}" + (f" ({who})" if who else "")
     return summary

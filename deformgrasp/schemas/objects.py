@@ -6,7 +6,7 @@ from .table import TableSchema, column
 
 SCHEMA = TableSchema(
     name="objects",
-    version=1,
+    version=2,
     doc="One row per source object. `object_id` is stable across runs and machines and safe in file names.",
     columns=[
         column("object_id", string, "stable id: '<source>-<path slug>', safe in file names"),
@@ -15,6 +15,8 @@ SCHEMA = TableSchema(
         column("source", string, "source kind: bundled, shapenet, dir, parametric"),
         column("source_path", string, "mesh path relative to the source root, '/'-separated"),
         column("source_sha256", string, "sha256 of the mesh file bytes"),
+        column("source_bytes", i64, "size of the mesh file; with source_sha256, how a rerun notices a changed file",
+               "bytes"),
         column("split", string, "train, val or test, from a hash of object_id and the recipe's ratios; every "
                "per-object table's shards follow it (files train-*, validation-*, test-*)"),
         column("source_scale", f64, "scale the source itself declares (a URDF mesh scale), 1.0 if none"),

@@ -45,7 +45,8 @@ def ingest(obj: ObjectInput, params: IngestParams) -> list[dict]:
     path = obj.source_file
     if not path.is_file():
         raise BadInput(f"source file missing: {obj.object['source_path']}")
-    size_mb = os.path.getsize(path) / 2**20
+    size = os.path.getsize(path)
+    size_mb = size / 2**20
     if size_mb == 0:
         raise BadInput(f"{path.name} is an empty file")
     if size_mb > params.max_file_mb:
@@ -53,11 +54,12 @@ def ingest(obj: ObjectInput, params: IngestParams) -> list[dict]:
     mesh = load_mesh(path)
     o = obj.object
     return [dict(object_id=o["object_id"], category=o["category"], synset=o["synset"], source=o["source"],
-                 source_path=o["source_path"], source_sha256=file_sha256(path), split=o["split"],
+                 source_path=o["source_path"], source_sha256=file_sha256(path), source_bytes=size, split=o["split"],
                  source_scale=float(o.get("source_scale", 1.0)), num_vertices=len(mesh.vertices),
                  num_faces=len(mesh.faces), bounds=mesh.bounds.astype(float).tolist())]
 
 
-STAGE = Stage(name="ingest", table="objects", reads=(), params=IngestParams, process=ingest,
+# version 2: objects records source_bytes, so a rerun notices a changed source file with a stat
+STAGE = Stage(name="ingest", table="objects", reads=(), params=IngestParams, process=ingest, version=2,
               enumerate=enumerate_objects, recipe_keys=("source", "splits"),
               doc="list the source's objects, hash and load each file, assign splits")
