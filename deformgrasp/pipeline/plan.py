@@ -92,6 +92,8 @@ def check_conflicts(store: Store, plans: dict[str, StagePlan], selected: list[st
     purge: list[str] = []
     for name in selected:
         p = plans[name]
+        if name in purge:  # a dependent of a forced stage: purged with it, whatever its rows were made with
+            continue
         other = stored_hashes(store, p) - {p.param_hash}
         if not other:
             continue
