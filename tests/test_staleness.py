@@ -58,8 +58,7 @@ def others(t: pa.Table, oid: str) -> pa.Table:
 
 def id_of(out: Path, source_path: str) -> str:
     objects = read_tables(out)["objects"]
-    return rows_of(objects.filter(pc.equal(objects.column("source_path"), source_path)), None).column("object_id")[0].as_py() \
-        if False else objects.filter(pc.equal(objects.column("source_path"), source_path)).column("object_id")[0].as_py()
+    return objects.filter(pc.equal(objects.column("source_path"), source_path)).column("object_id")[0].as_py()
 
 
 @pytest.fixture
@@ -78,10 +77,6 @@ def test_a_changed_source_file_is_recomputed_in_every_stage_and_the_other_object
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.8)
     sphere.export(src / "boxes" / "m0.obj")
     new_sha = hashlib.sha256((src / "boxes" / "m0.obj").read_bytes()).hexdigest()
-
-    p = one_sentence(run(src, out, "--on-source-change", "refuse"))
-    assert "1 source file changed" in p and "boxes/m0.obj" in p
-    assert read_tables(out)["objects"].equals(before["objects"])  # refused: nothing touched
 
     p = ok(run(src, out))
     assert "changed sources=1" in p.stderr
@@ -108,6 +103,10 @@ def test_a_changed_source_file_is_recomputed_in_every_stage_and_the_other_object
     i = text.index("\nv ") + 3
     digit = next(j for j in range(i, len(text)) if text[j] in "123456789")
     f.write_text(text[:digit] + ("2" if text[digit] != "2" else "3") + text[digit + 1:])
+    kept = read_tables(out)
+    p = one_sentence(run(src, out, "--on-source-change", "refuse"))
+    assert "1 source file changed" in p and "boxes/m2.obj" in p
+    assert all(read_tables(out)[t].equals(kept[t]) for t in kept)  # refused: nothing touched
     p = ok(run(src, out))
     assert "changed sources=1" in p.stderr
     m2 = id_of(out, "boxes/m2.obj")
