@@ -199,3 +199,27 @@ def test_a_run_that_ends_while_another_process_finalizes_says_so(tmp_path, src):
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_a_run_whose_rows_another_process_discards_meanwhile_says_so_and_does_not_finalize(tmp_path, src):
+    """The lock keeps a --force away from a live run; a process that takes no lock (here: one that
+    found the lock gone, as a takeover from another host would) still must not make the run lie."""
+    out = tmp_path / "ds"
+    release = tmp_path / "release"
+    ok(run(src, tmp_path / "probe", stages="ingest"))
+    m1 = id_of(tmp_path / "probe", "spheres/m1.obj")
+    env = fault_env(DEFORMGRASP_TEST_HOLD_ON=f"watertight:{m1}", DEFORMGRASP_TEST_HOLD_FILE=str(release))
+    first = subprocess.Popen([*CLI, "run", "--source", f"dir:{src}", "--out", str(out), "--stages", STAGES,
+                              "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, **env})
+    try:
+        _wait_for(release.with_name("release.held"), first, "its watertight stage")
+        (out / ".deformgrasp" / "locks" / "run-00000-of-00001.lock").unlink(missing_ok=True)
+        forced = ok(run(src, out, "--force", "ingest", "--set", "ingest.max_file_mb=100", stages="ingest"))
+        assert "--force discards ingest (3 rows, 1 errors rows), watertight" in " ".join(forced.stderr.split())
+    finally:
+        release.touch()
+        stdout, stderr = first.communicate(timeout=600)
+    text = " ".join(stderr.split())
+    assert first.returncode == 1, stderr
+    assert "were discarded by another process" in text and "; finalized;" not in text

@@ -14,7 +14,6 @@ row, so the next run notices the change again and finishes the drop.
 from __future__ import annotations
 
 import json
-import logging
 from pathlib import Path
 
 import pyarrow as pa
@@ -26,8 +25,6 @@ from ..core.hashing import file_sha256
 from .job import Selection
 from .plan import StagePlan, root_plan
 from .store import Store, atomic_write_parquet, atomic_write_text, object_ids_of
-
-log = logging.getLogger("deformgrasp.changed")
 
 # The root table's columns that identify an object's source file (older root tables lack source_bytes:
 # their stage version differs, so such a folder is refused before this check runs).

@@ -36,7 +36,9 @@ class StepConfig:
     shaping : top-level recipe values that shape its rows (they enter its parameter hash).
     root    : the step that lists the objects: it is handed the job's candidates instead of reading
               the root table, and the table it writes is the root table every other step reads
-              (columns object_id, category, synset, and num_faces for ordering work by size).
+              (columns object_id, category, synset, and num_faces for ordering work by size;
+              source_path, source_sha256 and source_bytes, where it has them, let a rerun notice a
+              source file that changed since, see `changed`).
     """
 
     step: Step

@@ -93,6 +93,7 @@ class Heartbeat:
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
+        self._thread.join()  # a beat cut short would write the lock back after its release
 
 
 def release(path: Path) -> None:

@@ -355,7 +355,15 @@ def _prepare(store: Store, job: Job, plans: dict[str, StagePlan], selected: list
         purge_stage(store, plans[name])
     root = root_plan(plans)
     if changed and root.name not in purge:
-        dropped = drop_objects(store, plans, {oid for oid, _ in changed})
+        # Merged shards are rewritten here: not while another shard's task merges them (it would write
+        # the dropped rows back). Its finalize is short; wait for it.
+        merge_lock = store.state / "finalize.lock"
+        while not acquire(merge_lock):
+            time.sleep(1)
+        try:
+            dropped = drop_objects(store, plans, {oid for oid, _ in changed})
+        finally:
+            release(merge_lock)
         log.info("source files changed since ingest, their objects recomputed: %s",
                  ", ".join(f"{o} ({p})" for o, p in changed))
         notice(f"{_files(len(changed))} changed since ingest ({_some(changed)}): their objects are dropped "
@@ -474,9 +482,10 @@ def _run_locked(store: Store, job: Job, plans: dict[str, StagePlan], selected: l
     summary.changed, summary.not_recomputed = _prepare(store, job, plans, selected, sel, set(force), retry_failed,
                                                        on_source_change, notice)
     for wave in waves(plans, selected):
-        summary.stages += run_wave(store, job, plans, wave, sel, executor=executor, fail_fast=fail_fast,
-                                   on_progress=on_progress, chunk_size=chunk_size)
-        if any(plans[n].root for n in wave):
+        done = run_wave(store, job, plans, wave, sel, executor=executor, fail_fast=fail_fast,
+                        on_progress=on_progress, chunk_size=chunk_size)
+        summary.stages += done
+        if any(plans[s.stage].root and s.done for s in done):
             remember_ingested(store, plans, job.source_root, _selected_ids(job, sel), sel)
     order_of = {n: i for i, n in enumerate(selected)}
     summary.stages.sort(key=lambda s: order_of[s.stage])
