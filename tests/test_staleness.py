@@ -223,3 +223,26 @@ def test_a_run_whose_rows_another_process_discards_meanwhile_says_so_and_does_no
     text = " ".join(stderr.split())
     assert first.returncode == 1, stderr
     assert "were discarded by another process" in text and "; finalized;" not in text
+
+
+def test_the_shards_of_one_array_job_still_run_side_by_side_into_one_folder(tmp_path, src):
+    out = tmp_path / "ds"
+    release = tmp_path / "release"
+    ok(run(src, tmp_path / "probe", stages="ingest"))
+    m1 = id_of(tmp_path / "probe", "spheres/m1.obj")  # in shard 0 of 2; boxes/m2 is in shard 1
+    env = fault_env(DEFORMGRASP_TEST_HOLD_ON=f"watertight:{m1}", DEFORMGRASP_TEST_HOLD_FILE=str(release))
+    first = subprocess.Popen([*CLI, "run", "--source", f"dir:{src}", "--out", str(out), "--stages", STAGES,
+                              "--num-shards", "2", "--shard-index", "0", "--no-progress"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **env})
+    try:
+        _wait_for(release.with_name("release.held"), first, "its watertight stage")
+        second = ok(run(src, out, "--num-shards", "2", "--shard-index", "1"))
+        assert "not finalized (other shards pending)" in " ".join(second.stderr.split())
+    finally:
+        release.touch()
+        stdout, stderr = first.communicate(timeout=600)
+    assert first.returncode == 0, stderr
+    assert "; finalized;" in " ".join(stderr.split())
+    tables = read_tables(out)
+    assert tables["objects"].num_rows == 3 and tables["meshes"].num_rows == 3 and tables["voxels"].num_rows == 3
+    assert validate(out) == []
