@@ -335,6 +335,9 @@ def _prepare(store: Store, job: Job, plans: dict[str, StagePlan], selected: list
     parameters, drop the objects whose source file changed, record the run. Returns (the changed
     objects, the purged stages this run will not recompute)."""
     purge = check_conflicts(store, plans, selected, force)
+    root = root_plan(plans)
+    # Refuses before anything is discarded; a forced root stage recomputes every object anyway.
+    changed = [] if root.name in purge else _changed_sources(store, job, plans, selected, sel, on_source_change)
     if purge:
         # Another run writing this folder would lose rows it goes on to report: refuse while one lives.
         others = live_locks(store.state / "locks", but=_run_lock(store, sel)) + live_locks(store.state, None)
@@ -348,13 +351,11 @@ def _prepare(store: Store, job: Job, plans: dict[str, StagePlan], selected: list
             + (f"; not among --stages, so left empty: {', '.join(skipped)}" if skipped else ""))
     else:
         skipped = []
-    changed = _changed_sources(store, job, plans, selected, sel, on_source_change)  # refuses before any purge
     # This task's completion marker from an earlier attempt no longer holds.
     shard_marker(store, plans, selected, sel).unlink(missing_ok=True)
     for name in purge:
         purge_stage(store, plans[name])
-    root = root_plan(plans)
-    if changed and root.name not in purge:
+    if changed:
         # Merged shards are rewritten here: not while another shard's task merges them (it would write
         # the dropped rows back). Its finalize is short; wait for it.
         merge_lock = store.state / "finalize.lock"
