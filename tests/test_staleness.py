@@ -107,6 +107,8 @@ def test_a_changed_source_file_is_recomputed_in_every_stage_and_the_other_object
     p = one_sentence(run(src, out, "--on-source-change", "refuse"))
     assert "1 source file changed" in p and "boxes/m2.obj" in p
     assert all(read_tables(out)[t].equals(kept[t]) for t in kept)  # refused: nothing touched
+    p = one_sentence(run(src, out, stages="watertight,voxels"))  # cannot recompute them without ingest
+    assert "boxes/m2.obj" in p and "add ingest to --stages" in p
     p = ok(run(src, out))
     assert "changed sources=1" in p.stderr
     m2 = id_of(out, "boxes/m2.obj")
