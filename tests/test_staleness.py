@@ -66,6 +66,7 @@ def src(tmp_path):
     return make_mesh_folder(tmp_path / "src", n=3)  # boxes/m0, boxes/m2, spheres/m1 and a corrupt file
 
 
+@pytest.mark.slow
 def test_a_changed_source_file_is_recomputed_in_every_stage_and_the_other_objects_stay_as_they_were(tmp_path, src):
     out = tmp_path / "ds"
     ok(run(src, out))
@@ -126,6 +127,7 @@ def _wait_for(path: Path, proc: subprocess.Popen, what: str) -> None:
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_a_second_run_of_the_same_shard_is_refused_while_the_first_works_and_a_dead_runs_lock_is_taken_over(
         tmp_path, src):
     out = tmp_path / "ds"
@@ -167,6 +169,7 @@ def test_a_second_run_of_the_same_shard_is_refused_while_the_first_works_and_a_d
     assert validate(out) == []
 
 
+@pytest.mark.slow
 def test_force_says_what_it_discards_and_which_stages_it_leaves_empty(tmp_path, src):
     out = tmp_path / "ds"
     ok(run(src, out))
@@ -203,6 +206,7 @@ def test_a_run_that_ends_while_another_process_finalizes_says_so(tmp_path, src):
         holder.wait()
 
 
+@pytest.mark.slow
 def test_a_run_whose_rows_another_process_discards_meanwhile_says_so_and_does_not_finalize(tmp_path, src):
     """The lock keeps a --force away from a live run; a process that takes no lock (here: one that
     found the lock gone, as a takeover from another host would) still must not make the run lie."""
@@ -227,6 +231,7 @@ def test_a_run_whose_rows_another_process_discards_meanwhile_says_so_and_does_no
     assert "were discarded by another process" in text and "; finalized;" not in text
 
 
+@pytest.mark.slow
 def test_the_shards_of_one_array_job_still_run_side_by_side_into_one_folder(tmp_path, src):
     out = tmp_path / "ds"
     release = tmp_path / "release"
