@@ -50,3 +50,11 @@ def test_wheel_in_a_fresh_venv_runs_and_validates_from_an_empty_folder(tmp_path)
     recipe = subprocess.run([str(exe), "recipe", "--out", "recipe.yaml"], capture_output=True, text=True, cwd=empty,
                             env=env)
     assert recipe.returncode == 0 and (empty / "recipe.yaml").read_text() == (REPO / "data_manifest.yaml").read_text()
+
+
+def test_commands_that_need_no_physics_do_not_load_pybullet():
+    """pybullet prints a banner on stdout when imported; a command that only reads or refuses (here `stages`)
+    must not load it, or its output and one-sentence refusals begin with that banner."""
+    p = subprocess.run([sys.executable, "-c", "import sys, deformgrasp.app.cli; print('pybullet' in sys.modules)"],
+                       capture_output=True, text=True, check=True)
+    assert p.stdout.strip().splitlines()[-1] == "False", p.stdout

@@ -17,7 +17,6 @@ from ..pipeline.store import part_split
 from ..reader import open_dataset
 from ..schemas import TABLES
 from ..schemas.docs import table_markdown
-from ..viz.grasps import draw_grasp_sheet, gripper_of
 from ..viz.views import contact_sheet
 
 PAPER = """@inproceedings{kurenkov2017grasp,
@@ -93,6 +92,9 @@ def grasp_pictures(ds, object_id: str, path: Path, top: int = 7, failures: int =
     if not mesh or grasps.num_rows == 0:
         return None
     sim = ds.to_table("grasp_sim", filter=pads.field("object_id") == object_id) if "grasp_sim" in ds else None
+    # imported here: viz.grasps loads pybullet, which prints its banner, and every command imports this module
+    from ..viz.grasps import draw_grasp_sheet, gripper_of
+
     model = gripper_of(sim, (ds.manifest or {}).get("recipe") or {})
     out, _ = draw_grasp_sheet(mesh[0]["vertices"], mesh[0]["faces"], grasps, model, path, sim=sim,
                               title=object_id, top=top, failures=failures, overview=overview, colours=colours)
