@@ -7,15 +7,17 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
+from ..pipeline.damage import quarantine
 from ..pipeline.finalize import finalize as do_finalize
 from ..pipeline.logs import log_to
-from ..pipeline.plan import make_plan
+from ..pipeline.plan import RunRefused, make_plan
+from ..pipeline.status import folder_notes
 from ..pipeline.status import status as get_status
-from ..pipeline.store import Store
+from ..pipeline.store import DamagedFile, Store
 from ..pipeline.validate import validate as do_validate
 from ..reader import open_dataset
 from ..sources import SourceError
-from .console import app, need_folder, out_console, stored_recipe
+from .console import app, console, fail, need_folder, out_console, stored_recipe
 from .wiring import job_of, resolve_source
 
 OUT = typer.Option(Path("dataset"), "--out", "-o", help="output folder")
@@ -31,10 +33,14 @@ def status(out: Path = OUT, config: Optional[Path] = CONFIG, set_: Optional[List
     t = Table(box=None, header_style="bold")
     for c in ("stage", "table", "done", "failed", "pending", "unmerged chunks", "note"):
         t.add_column(c, justify="left" if c in ("stage", "table", "note") else "right")
-    for s in get_status(out, job_of(recipe)):
+    job = job_of(recipe)
+    notes, damaged = folder_notes(out, job)
+    for s in get_status(out, job, damaged):
         note = "stored rows use other parameters" if s.stale else ("" if s.param_hash else "not run")
         t.add_row(s.stage, s.table, str(s.done), str(s.failed), str(s.pending), str(s.unmerged_chunks), note)
     out_console.print(t)
+    for n in notes:
+        out_console.print(f"[yellow]![/] {n}", highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -43,7 +49,7 @@ def validate(out: Path = OUT):
     need_folder(out)
     problems = do_validate(out)
     for p in problems:
-        out_console.print(f"[red]✗[/] {p}", highlight=False)
+        out_console.print(f"[red]✗[/] {p}", highlight=False, soft_wrap=True)
     if problems:
         out_console.print(f"{len(problems)} problem(s) in {out}")
         raise typer.Exit(1)
@@ -62,7 +68,25 @@ def finalize(out: Path = OUT, config: Optional[Path] = CONFIG, set_: Optional[Li
     except SourceError:  # a folder moved since: the manifest records the spec without its root
         source = None
     job = job_of(recipe, source)
-    ok = do_finalize(Store(out), job, make_plan(job), wait=wait)
+    store, plans = Store(out), make_plan(job)
+    moved = []
+    # A file that does not read is set aside (never deleted) and the merge goes on without it; its
+    # rows are gone from the manifest until a run recomputes them, and we say so.
+    for _ in range(100):
+        try:
+            ok = do_finalize(store, job, plans, wait=wait)
+            break
+        except RunRefused as e:
+            fail(str(e))
+        except DamagedFile as e:
+            m = quarantine(store, e)
+            if m is not None:  # else another task moved it first
+                moved.append(m)
+    else:
+        fail(f"finalize found damaged files without end in {out}; see the log", 1)
+    for m in moved:
+        console.print(f"set aside: {m.path} was damaged ({m.reason}): moved to {m.moved_to}; rerun the run "
+                      f"command to recompute the rows it held", highlight=False, soft_wrap=True)
     out_console.print("finalized" if ok else "another task is finalizing")
 
 

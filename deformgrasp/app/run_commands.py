@@ -6,7 +6,6 @@ reads the option types from the signature, and they must be real types, not stri
 """
 import functools
 import inspect
-import json
 import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -20,7 +19,6 @@ from ..pipeline.job import Selection
 from ..pipeline.logs import log_to
 from ..pipeline.plan import RunRefused
 from ..pipeline.runner import FailFast, RunSummary
-from ..pipeline.store import atomic_write_text
 from ..sources import SourceError
 from .console import Bars, app, console, fail, recipe_or_fail
 from .wiring import run_recipe
@@ -117,7 +115,6 @@ def execute(stages: Optional[List[str]], o: RunOptions) -> None:
                     shard_index=o.shard_index, num_shards=o.num_shards)
     o.out.mkdir(parents=True, exist_ok=True)
     logfile = log_to(o.out, "run", o.verbose)
-    atomic_write_text(o.out / ".deformgrasp" / "recipe.json", json.dumps(recipe.model_dump(mode="json"), indent=2))
     try:
         with Bars(o.progress and sys.stderr.isatty() or o.progress is True) as bars:
             summary = run_recipe(o.out, recipe, stages=stages, sel=sel, workers=o.workers, backend=o.backend,
@@ -141,6 +138,12 @@ def _print_summary(summary: RunSummary, o: RunOptions, logfile: Path) -> None:
         t.add_row(s.stage, str(s.done), str(s.failed), str(s.skipped), str(s.upstream_failed + s.upstream_missing),
                   f"{s.seconds:.1f}")
     console.print(t)
+    for moved in summary.set_aside:
+        console.print(f"set aside: {moved.sentence()}", highlight=False, soft_wrap=True)
+    n, nbytes = summary.temporaries_removed
+    if n:
+        console.print(f"removed {n} stale temporary file(s) ({nbytes} bytes) left by interrupted writes",
+                      highlight=False)
     done = sum(s.done for s in summary.stages)
     skipped = sum(s.skipped for s in summary.stages)
     fin = "finalized" if summary.finalized else ("not finalized (other shards pending)" if not o.no_finalize

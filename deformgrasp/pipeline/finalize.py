@@ -28,10 +28,12 @@ from ..core.hashing import digest, file_sha256
 from ..core.version import __version__, git_revision
 from ..schemas import get as get_schema
 from .card import dataset_card
+from .damage import read_fully, remove_stale_temporaries
 from .job import Job
+from .manifest import ManifestError, read_manifest
 from .merge import SINGLE, already_merged, finish_interrupted_merge, merge_table, object_splits
-from .plan import StagePlan, root_plan
-from .store import Store, atomic_write_parquet, atomic_write_text, part_name
+from .plan import StagePlan, check_finalize, root_plan
+from .store import Store, atomic_write_parquet, atomic_write_text, part_name, reading
 
 log = logging.getLogger("deformgrasp.finalize")
 
@@ -100,7 +102,11 @@ def _versions() -> dict[str, str]:
 
 def finalize(store: Store, job: Job, plans: dict[str, StagePlan], *, wait: bool = False) -> bool:
     """Merge every stage's rows and errors and write the realized manifest. False if another
-    process holds the lock (it is finalizing the same rows)."""
+    process holds the lock (it is finalizing the same rows).
+
+    Raises RunRefused when the recipe does not match the stored rows, and DamagedFile for a file
+    that does not read (the caller sets it aside: `damage.quarantine`)."""
+    check_finalize(store, plans)
     lock = store.state / "finalize.lock"
     if not _acquire(lock):
         if not wait:
@@ -115,14 +121,20 @@ def finalize(store: Store, job: Job, plans: dict[str, StagePlan], *, wait: bool 
 
 
 def _previous_tables(store: Store) -> dict:
+    """The last manifest's tables (their recorded sha256 spare a rehash); an unreadable manifest is
+    taken as absent: this finalize writes a fresh one from the run state."""
+    if not store.manifest_path.is_file():
+        return {}
     try:
-        return (yaml.safe_load(store.manifest_path.read_text()) or {}).get("tables", {}) or {}
-    except (OSError, yaml.YAMLError):
+        return read_manifest(store.manifest_path)["tables"]
+    except (OSError, ManifestError) as e:
+        log.warning("%s; writing a fresh one from the run state", e)
         return {}
 
 
 def _finalize_locked(store: Store, job: Job, plans) -> bool:
     target = job.settings.target_part_mb * 2**20
+    remove_stale_temporaries(store)
     previous = _previous_tables(store)
     root = root_plan(plans)
     splits = None  # object id -> split, read from the root table when a merge needs it
@@ -156,7 +168,7 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
             parts = merge_table(store, p.table, files, target, meta, splits if by_object else None) if files else []
         for c in chunks:
             c.unlink(missing_ok=True)
-        return _describe(parts, p.table, p.param_hash, previous.get(p.table))
+        return _describe(parts, p.table, p.param_hash, previous.get(p.table), verify=done)
 
     # The tables merge side by side: each touches only its own folder, and pyarrow reads and writes
     # without the GIL, so on a node whose workers are idle by now this takes half the time or less.
@@ -195,9 +207,13 @@ def _selection(store: Store) -> dict | None:
     return json.loads(f.read_text()) if f.is_file() else None
 
 
-def _describe(parts: list[Path], table: str, param_hash: str | None, previous: dict | None = None) -> dict:
+def _describe(parts: list[Path], table: str, param_hash: str | None, previous: dict | None = None,
+              verify: bool = False) -> dict:
     """Files, rows and sha256 of a table. A file older than the last manifest with the
-    same path and size keeps its recorded sha256, so a rerun does not rehash gigabytes."""
+    same path and size keeps its recorded sha256, so a rerun does not rehash gigabytes.
+
+    verify: the files were not rewritten now, so one whose size or sha256 differs from the last
+    manifest's changed behind our back: it must read in full, or it is a DamagedFile."""
 
     known = {f["path"]: f for f in (previous or {}).get("files", [])}
     files = []
@@ -210,10 +226,19 @@ def _describe(parts: list[Path], table: str, param_hash: str | None, previous: d
         if old and old["bytes"] == st.st_size and st.st_mtime < manifest_mtime:
             files.append(dict(old))
             continue
-        files.append({"path": rel, "rows": pq.read_metadata(p).num_rows, "bytes": st.st_size,
-                      "sha256": file_sha256(p)})
+        sha = file_sha256(p)
+        if verify and old and (old["bytes"] != st.st_size or old["sha256"] != sha):
+            read_fully(p)
+        with reading(p):
+            rows = pq.read_metadata(p).num_rows
+        files.append({"path": rel, "rows": rows, "bytes": st.st_size, "sha256": sha})
     return {"schema_version": get_schema(table).version, "param_hash": param_hash,
             "rows": sum(f["rows"] for f in files), "files": files}
+
+
+def _read(path: Path) -> pa.Table:
+    with reading(path):
+        return pads.dataset(str(path), format="parquet").to_table()
 
 
 def _merge_errors(store: Store, stages_state: dict, error_files: list[Path], previous: dict | None) -> dict | None:
@@ -224,11 +249,11 @@ def _merge_errors(store: Store, stages_state: dict, error_files: list[Path], pre
     err_parts = store.parts("errors")
     kept_old = []
     if err_parts:
-        old = pads.dataset([str(p) for p in err_parts], format="parquet").to_table()
+        old = pa.concat_tables([_read(p) for p in err_parts])
         mask = pc.is_in(pc.binary_join_element_wise(old.column("stage"), old.column("param_hash"), "\x00"),
                         pa.array([f"{a}\x00{b}" for a, b in current] or [""]))
         kept_old = [old.filter(mask)]
-    pieces = kept_old + [pads.dataset(str(f), format="parquet").to_table() for f in error_files]
+    pieces = kept_old + [_read(f) for f in error_files]
     errs = pa.concat_tables(pieces) if pieces else None
     if errs is not None and errs.num_rows:
         errs = errs.sort_by([("stage", "ascending"), ("object_id", "ascending")])

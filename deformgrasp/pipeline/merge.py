@@ -26,18 +26,20 @@ import pyarrow.compute as pc
 import pyarrow.dataset as pads
 
 from ..schemas import get as get_schema
-from .store import HUB_SPLITS, Store, atomic_write_parquet, part_name, part_split
+from .store import HUB_SPLITS, Store, atomic_write_parquet, part_name, part_split, reading
 
 SINGLE = "train"  # the one split of a table that is not about objects
 
 
 def object_splits(store: Store, table: str, param_hash: str) -> dict[str, str]:
     """object id -> Hub split name, from the root table's rows (its `split` column says train/val/test)."""
-    files = store.files(table, param_hash)
-    if not files:
-        return {}
-    t = pads.dataset([str(f) for f in files], format="parquet").to_table(columns=["object_id", "split"])
-    return {o: HUB_SPLITS.get(s, s) for o, s in zip(t.column("object_id").to_pylist(), t.column("split").to_pylist())}
+    out: dict[str, str] = {}
+    for f in store.files(table, param_hash):
+        with reading(f):
+            t = pads.dataset(str(f), format="parquet").to_table(columns=["object_id", "split"])
+        for o, s in zip(t.column("object_id").to_pylist(), t.column("split").to_pylist()):
+            out.setdefault(o, HUB_SPLITS.get(s, s))
+    return out
 
 
 def _first_file_owner(store: Store, files: list[Path]) -> dict[str, int]:
@@ -124,7 +126,8 @@ def _rows(files: list[Path], owner: dict[str, int], group: list[str], schema) ->
     for fi, f in enumerate(files):
         mine = [o for o in group if owner[o] == fi]
         if mine:
-            pieces.append(pads.dataset(str(f), format="parquet").to_table(filter=pads.field("object_id").isin(mine)))
+            with reading(f):
+                pieces.append(pads.dataset(str(f), format="parquet").to_table(filter=pads.field("object_id").isin(mine)))
     t = pa.concat_tables(pieces).cast(schema.arrow_schema) if pieces else schema.arrow_schema.empty_table()
     return sorted_by_key(t, schema.key)
 

@@ -86,6 +86,41 @@ def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def _why(store: Store, name: str, p: StagePlan) -> str:
+    st = store.read_stage_state(name) or {}
+    diff = _differences(st.get("shaping", {}), p.shaping) if st.get("shaping") is not None else []
+    return ("; ".join(diff[:4]) + (" …" if len(diff) > 4 else "")) if diff else \
+        "an upstream stage, the seed, the source or the stage's code version changed"
+
+
+def stored_mismatches(store: Store, plans: dict[str, StagePlan], among) -> list[str]:
+    """Stages of `among` whose recorded rows (run state) were made with a hash other than the plan's."""
+    out = []
+    for name in among:
+        st = store.read_stage_state(name)
+        if st and st["param_hash"] != plans[name].param_hash:
+            out.append(name)
+    return out
+
+
+def check_unselected(store: Store, plans: dict[str, StagePlan], selected: list[str]) -> None:
+    """Refuse a run whose recipe differs from the rows of a stage it does not run: the manifest
+    records one recipe, and finalize would have to drop that stage's table or misdescribe it."""
+    for name in stored_mismatches(store, plans, [n for n in plans if n not in selected]):
+        raise RunRefused(f"stage {name!r} in {store.root} holds rows made with other parameters "
+                         f"({_why(store, name, plans[name])}) and this run does not select it; add it to --stages "
+                         f"with --force {name} to recompute it, or run with the recipe it was made with")
+
+
+def check_finalize(store: Store, plans: dict[str, StagePlan]) -> None:
+    """Refuse to finalize with a recipe that does not match the stored rows (it would drop their
+    tables from the manifest, or record parameters they were not made with)."""
+    for name in stored_mismatches(store, plans, plans):
+        raise RunRefused(f"stage {name!r} in {store.root} holds rows made with other parameters "
+                         f"({_why(store, name, plans[name])}); finalize without --config and --set to use the "
+                         f"recipe the folder was made with, or rerun the stage with --force {name}")
+
+
 def check_conflicts(store: Store, plans: dict[str, StagePlan], selected: list[str], force: set[str]) -> list[str]:
     """Stages whose stored rows differ from the plan. Returns the stages to purge (forced);
     raises RunRefused for the others, naming the flag that forces them."""
@@ -98,10 +133,7 @@ def check_conflicts(store: Store, plans: dict[str, StagePlan], selected: list[st
         if name in force or "all" in force:
             purge += [d for d in dependents(plans, name) if d not in purge]
             continue
-        st = store.read_stage_state(name) or {}
-        diff = _differences(st.get("shaping", {}), p.shaping) if st.get("shaping") is not None else []
-        why = ("; ".join(diff[:4]) + (" …" if len(diff) > 4 else "")) if diff else \
-            "an upstream stage, the seed, the source or the stage's code version changed"
+        why = _why(store, name, p)
         if p.root:
             lead = f"{store.root} was made by another recipe ({name}: {why})"
         else:

@@ -15,21 +15,24 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+import pyarrow as pa
 import pyarrow.dataset as pads
 
+from .damage import SetAside, quarantine, remove_stale_temporaries, set_aside_damaged
 from .executors import Executor, InProcess, WorkerDied
 from .finalize import finalize as do_finalize
 from .finalize import mark_shard_done, shard_marker
 from .inflight import CRASH_LIMIT, forget_stale_markers, record_deaths
 from .job import Job, Selection
 from .merge import SINGLE
-from .plan import StagePlan, check_conflicts, make_plan, plan_of_table, root_plan
-from .store import Store, atomic_write_parquet, atomic_write_text, part_name
+from .plan import StagePlan, check_conflicts, check_unselected, make_plan, plan_of_table, root_plan
+from .store import DamagedFile, Store, atomic_write_parquet, atomic_write_text, part_name, reading
 from .worker import ChunkResult, ChunkTask, run_chunk
 
 log = logging.getLogger("deformgrasp.runner")
 
 MAX_POOL_RESTARTS = 6
+MAX_REPAIRS = 20  # damaged files found mid-run (by a worker's read, by the merge) before giving up
 
 Progress = Callable[[str, int, int], None]
 
@@ -54,6 +57,8 @@ class StageSummary:
 class RunSummary:
     stages: list[StageSummary] = field(default_factory=list)
     finalized: bool = False
+    set_aside: list[SetAside] = field(default_factory=list)  # damaged files moved to the quarantine
+    temporaries_removed: tuple[int, int] = (0, 0)  # stale temporary files removed: (count, bytes)
 
     @property
     def failed(self) -> int:
@@ -66,7 +71,11 @@ def _drop_merged_errors(store: Store, stage: str) -> int:
     parts = store.parts("errors")
     if not parts:
         return 0
-    t = pads.dataset([str(p) for p in parts], format="parquet").to_table()
+    pieces = []
+    for p in parts:
+        with reading(p):
+            pieces.append(pads.dataset(str(p), format="parquet").to_table())
+    t = pa.concat_tables(pieces)
     kept = t.filter(pads.field("stage") != stage)
     if kept.num_rows == t.num_rows:
         return 0
@@ -110,9 +119,11 @@ def _chunks(ids: list[str], size: int) -> list[tuple[str, ...]]:
 def _root_rows(store: Store, plans: dict[str, StagePlan]) -> list[dict]:
     """The root table's rows (object_id, category, synset, num_faces), each object once."""
     root = root_plan(plans)
-    files = store.files(root.table, root.param_hash)
-    rows = pads.dataset([str(f) for f in files], format="parquet").to_table(
-        columns=["object_id", "category", "synset", "num_faces"]).to_pylist() if files else []
+    rows = []
+    for f in store.files(root.table, root.param_hash):
+        with reading(f):
+            rows += pads.dataset(str(f), format="parquet").to_table(
+                columns=["object_id", "category", "synset", "num_faces"]).to_pylist()
     seen, uniq = set(), []
     for r in rows:
         if r["object_id"] not in seen:
@@ -285,12 +296,16 @@ def _account(summ: StageSummary, res: ChunkResult, on_progress) -> None:
 
 
 def _prepare(store: Store, job: Job, plans: dict[str, StagePlan], selected: list[str], sel: Selection,
-             force: set[str], retry_failed: bool) -> None:
-    """Before any step runs: purge what --force recomputes, refuse mixed parameters, record the run."""
+             force: set[str], retry_failed: bool, summary: RunSummary) -> None:
+    """Before any step runs: set damaged files aside and remove stale temporaries, purge what
+    --force recomputes, refuse mixed parameters, record the run."""
     # This task's completion marker from an earlier attempt no longer holds.
     shard_marker(store, plans, selected, sel).unlink(missing_ok=True)
+    summary.temporaries_removed = remove_stale_temporaries(store)
+    summary.set_aside += set_aside_damaged(store, [p.table for p in plans.values()], list(plans))
     for name in check_conflicts(store, plans, selected, force):
         purge_stage(store, plans[name])
+    check_unselected(store, plans, selected)
     store.root.mkdir(parents=True, exist_ok=True)
     for name in selected:
         p = plans[name]
@@ -301,6 +316,9 @@ def _prepare(store: Store, job: Job, plans: dict[str, StagePlan], selected: list
             n = drop_failures(store, p)
             if n:
                 log.info("%s: retrying failed objects (%d error files/rows dropped)", name, n)
+    # The recipe `status` and `finalize` use by default: written only once the run is accepted, so a
+    # refused run does not make the folder's recipe another than the one its rows were made with.
+    atomic_write_text(store.state / "recipe.json", json.dumps(job.recipe, indent=2))
     atomic_write_text(store.state / "source.txt", job.source_spec + "\n")
     atomic_write_text(store.state / "selection.json", json.dumps(
         {"categories": list(sel.categories), "limit": sel.limit, "num_shards": sel.num_shards, "stages": selected}))
@@ -321,13 +339,43 @@ def run(out, job: Job, *, stages: list[str] | None = None, sel: Selection = Sele
     bad_force = set(force) - set(order) - {"all"}
     if bad_force:
         raise KeyError(f"--force names unknown stage {sorted(bad_force)[0]!r}; stages are: {', '.join(order)}")
-    _prepare(store, job, plans, selected, sel, set(force), retry_failed)
     summary = RunSummary()
-    for wave in waves(plans, selected):
-        summary.stages += run_wave(store, job, plans, wave, sel, executor=executor, fail_fast=fail_fast,
-                                   on_progress=on_progress, chunk_size=chunk_size)
+    _prepare(store, job, plans, selected, sel, set(force), retry_failed, summary)
+    # A file found damaged later (by a worker reading its inputs, by the merge reading every column)
+    # is set aside like those found above, and the stages run again: only its objects are missing.
+    earlier: list[list[StageSummary]] = []
+    for attempt in range(MAX_REPAIRS + 1):
+        summary.stages = []
+        try:
+            for wave in waves(plans, selected):
+                summary.stages += run_wave(store, job, plans, wave, sel, executor=executor, fail_fast=fail_fast,
+                                           on_progress=on_progress, chunk_size=chunk_size)
+            if finalize and mark_shard_done(store, plans, selected, sel):
+                summary.finalized = do_finalize(store, job, plans)
+            break
+        except DamagedFile as e:
+            if attempt == MAX_REPAIRS:
+                raise
+            moved = quarantine(store, e)
+            if moved is not None:
+                summary.set_aside.append(moved)
+            earlier.append(summary.stages)
+    _add_earlier(summary, earlier)
     order_of = {n: i for i, n in enumerate(selected)}
     summary.stages.sort(key=lambda s: order_of[s.stage])
-    if finalize and mark_shard_done(store, plans, selected, sel):
-        summary.finalized = do_finalize(store, job, plans)
     return summary
+
+
+def _add_earlier(summary: RunSummary, earlier: list[list[StageSummary]]) -> None:
+    """Count the work of attempts cut short by a damaged file in the final summary: their objects
+    were done then, not skipped now."""
+    by_stage = {s.stage: s for s in summary.stages}
+    for attempt in earlier:
+        for e in attempt:
+            s = by_stage.get(e.stage)
+            if s is None:
+                continue
+            s.done += e.done
+            s.failed += e.failed
+            s.skipped = max(0, s.skipped - e.done - e.failed)
+            s.seconds += e.seconds

@@ -1,9 +1,11 @@
-"""`deformgrasp status`: per stage, how many objects are done, failed and pending."""
+"""`deformgrasp status`: per stage, how many objects are done, failed and pending; and what is
+wrong on disk (damaged files, temporaries left by interrupted writes), one sentence each."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
+from .damage import find_damaged, temporaries, temporaries_sentence
 from .job import Job
 from .plan import make_plan, root_plan
 from .store import Store
@@ -21,8 +23,21 @@ class StageStatus:
     stale: bool  # stored rows were made with parameters other than the recipe's
 
 
-def status(out: str | Path, job: Job) -> list[StageStatus]:
+def folder_notes(out: str | Path, job: Job) -> tuple[list[str], list[Path]]:
+    """(one sentence per thing wrong on disk, the damaged files): a damaged file is named with what
+    the next run does with it, and counted by `status` as the next run will count it (not done)."""
     store = Store(out)
+    plans = make_plan(job)
+    damaged = find_damaged(store.row_files([p.table for p in plans.values()], list(plans)))
+    notes = [f"{d.path.relative_to(store.root).as_posix()} is damaged ({d.reason}); the next run moves it to "
+             f".deformgrasp/quarantine and recomputes the rows it held (counted here as not done)" for d in damaged]
+    tmp = temporaries_sentence(temporaries(store), store)
+    return notes + ([tmp] if tmp else []), [d.path for d in damaged]
+
+
+def status(out: str | Path, job: Job, ignored: list[Path] | tuple = ()) -> list[StageStatus]:
+    """ignored: damaged files to count as absent (`folder_notes`)."""
+    store = Store(out, ignored)
     plans = make_plan(job)
     objects_plan = root_plan(plans)
     st0 = store.read_stage_state(objects_plan.name)

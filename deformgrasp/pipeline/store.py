@@ -13,6 +13,7 @@ Layout of OUT (documented in the README):
     OUT/.deformgrasp/inflight/<stage>/          one marker per object being processed now
     OUT/.deformgrasp/deaths/<stage>/            one record per worker death seen on an object
     OUT/.deformgrasp/shards/<run>/              completion markers of array tasks
+    OUT/.deformgrasp/quarantine/<run>/          damaged files a run set aside, at their relative paths
 
 Every file is written to a sibling temporary name and renamed into place, so a reader or
 a kill at any moment sees either the old file or the new one. Chunk names derive from
@@ -27,8 +28,9 @@ import os
 import re
 import socket
 import uuid
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Iterator
 
 import pyarrow as pa
 import pyarrow.dataset as pads
@@ -40,18 +42,63 @@ from ..schemas.table import PRECOMPRESSED_KEY  # a field-metadata flag: no knowl
 STATE = ".deformgrasp"
 
 
+class DamagedFile(Exception):
+    """A file of the output folder that exists but cannot be read as what it should be (a truncated
+    or overwritten Parquet file, a bad disk block). The run sets it aside and recomputes its rows."""
+
+    def __init__(self, path, reason: str):
+        super().__init__(str(path), reason)  # plain args, so it pickles from a worker process
+        self.path = Path(path)
+        self.reason = reason
+
+    def __str__(self) -> str:
+        return f"{self.path} is damaged ({self.reason})"
+
+
+@contextmanager
+def reading(path: Path) -> Iterator[None]:
+    """Turn a failed read of `path` into DamagedFile. A missing file is not damage (another task
+    merged or removed it meanwhile: callers list again), nor is a permission error (the user's to fix)."""
+    try:
+        yield
+    except (FileNotFoundError, PermissionError, DamagedFile):
+        raise
+    except (pa.ArrowException, OSError) as e:
+        text = re.sub(r"Could not open Parquet input source '[^']*': ", "", " ".join(str(e).split()))
+        raise DamagedFile(path, f"{type(e).__name__}: {text[:200]}") from e
+
+
+TMP_SUFFIX = ".tmp"
+
+
 def _tmp_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    """`.<name>.<host>.<pid>.<8 hex>.tmp` beside `path`: who wrote it says whether it is stale (`temporaries`)."""
+    return path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}{TMP_SUFFIX}")
+
+
+@contextmanager
+def _temporary(path: Path) -> Iterator[Path]:
+    """A temporary name beside `path`, renamed onto it when the block succeeds and removed when it
+    fails (a full disk, a kill by exception), so a failed write leaves nothing behind."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_name(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_name(path)
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    with _temporary(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -102,26 +149,24 @@ def atomic_write_parquet(path: Path, table: pa.Table, metadata: dict[str, str] |
         gives each object its own group, so the merge's reads of a few objects skip the others'
         rows by the groups' object_id statistics instead of decoding the whole file once per shard.
     """
-    path.parent.mkdir(parents=True, exist_ok=True)
     if metadata:
         meta = dict(table.schema.metadata or {})
         meta.update({k.encode(): v.encode() for k, v in metadata.items()})
         table = table.replace_schema_metadata(meta)
-    tmp = _tmp_name(path)
     options = parquet_options(table.schema)
-    if group_rows and sum(group_rows) == table.num_rows and table.num_rows:
-        with pq.ParquetWriter(tmp, table.schema, **options) as w:
-            start = 0
-            for n in group_rows:
-                if n:
-                    w.write_table(table.slice(start, n), row_group_size=n)
-                start += n
-    else:
-        # Row groups of modest size keep filtered reads by object_id cheap.
-        pq.write_table(table, tmp, row_group_size=2048, **options)
-    with open(tmp, "rb+") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    with _temporary(path) as tmp:
+        if group_rows and sum(group_rows) == table.num_rows and table.num_rows:
+            with pq.ParquetWriter(tmp, table.schema, **options) as w:
+                start = 0
+                for n in group_rows:
+                    if n:
+                        w.write_table(table.slice(start, n), row_group_size=n)
+                    start += n
+        else:
+            # Row groups of modest size keep filtered reads by object_id cheap.
+            pq.write_table(table, tmp, row_group_size=2048, **options)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
 
 
 # The objects' split names as the Hub names its splits (the recipe and the objects table say "val").
@@ -141,10 +186,12 @@ def part_split(path: Path) -> str | None:
 
 
 class Store:
-    """Paths and reads of one output folder. Holds no state beyond the root path."""
+    """Paths and reads of one output folder. Holds no state beyond the root path and the damaged
+    files to look past (`ignored`: what `status` counts as the next run will, before it sets them aside)."""
 
-    def __init__(self, root: str | Path):
+    def __init__(self, root: str | Path, ignored: Iterable[Path] = ()):
         self.root = Path(root)
+        self.ignored = {Path(p) for p in ignored}
 
     # -- paths ---------------------------------------------------------------
     @property
@@ -177,15 +224,30 @@ class Store:
     def parts(self, table: str) -> list[Path]:
         """The merged shards of a table, every split (and shards of the older name `part-*`)."""
         d = self.table_dir(table)
-        return sorted(p for p in d.glob("*-*-of-*.parquet") if part_split(p)) if d.is_dir() else []
+        return self._keep(p for p in d.glob("*-*-of-*.parquet") if part_split(p)) if d.is_dir() else []
 
     def chunks(self, table: str, param_hash: str) -> list[Path]:
         d = self.chunk_dir(table, param_hash)
-        return sorted(d.glob("chunk-*.parquet")) if d.is_dir() else []
+        return self._keep(d.glob("chunk-*.parquet")) if d.is_dir() else []
 
     def error_chunks(self, stage: str, param_hash: str) -> list[Path]:
         d = self.error_dir(stage, param_hash)
-        return sorted(d.glob("chunk-*.parquet")) if d.is_dir() else []
+        return self._keep(d.glob("chunk-*.parquet")) if d.is_dir() else []
+
+    def _keep(self, paths: Iterable[Path]) -> list[Path]:
+        return sorted(p for p in paths if p not in self.ignored)
+
+    def row_files(self, tables: Iterable[str], stages: Iterable[str]) -> list[Path]:
+        """Every Parquet file holding rows of `tables` (shards, chunks of any hash) or errors of `stages`."""
+        out = []
+        for t in tables:
+            out += self.parts(t)
+            d = self.state / "chunks" / t
+            out += self._keep(d.glob("*/chunk-*.parquet")) if d.is_dir() else []
+        for s in stages:
+            d = self.state / "errors" / s
+            out += self._keep(d.glob("*/chunk-*.parquet")) if d.is_dir() else []
+        return out + self.parts("errors")
 
     def chunk_hashes(self, table: str) -> list[str]:
         d = self.state / "chunks" / table
@@ -197,8 +259,14 @@ class Store:
 
     # -- stage state -------------------------------------------------------------
     def read_stage_state(self, stage: str) -> dict | None:
+        """The stage's recorded hash and parameters; None when absent or unreadable (a run writes it
+        again before it runs the stage, and the rows' own metadata still carry their hash)."""
         f = self.stage_file(stage)
-        return json.loads(f.read_text()) if f.is_file() else None
+        try:
+            st = json.loads(f.read_text()) if f.is_file() else None
+        except (OSError, ValueError):
+            return None
+        return st if isinstance(st, dict) and isinstance(st.get("param_hash"), str) else None
 
     def write_stage_state(self, stage: str, state: dict) -> None:
         atomic_write_text(self.stage_file(stage), json.dumps(state, indent=2, sort_keys=True))
@@ -232,7 +300,11 @@ class Store:
         expr = pads.field("stage") == stage
         if param_hash is not None:
             expr = expr & (pads.field("param_hash") == param_hash)
-        return pads.dataset([str(p) for p in parts], format="parquet").to_table(filter=expr)
+        pieces = []
+        for p in parts:
+            with reading(p):
+                pieces.append(pads.dataset(str(p), format="parquet").to_table(filter=expr))
+        return pa.concat_tables(pieces, promote_options="default")
 
     def read_rows(self, table: str, param_hash: str, ids: Iterable[str], columns: list[str] | None = None) -> pa.Table:
         """Rows of `table` for `ids`. An object found in two files (a merge cut short) is taken
@@ -260,7 +332,8 @@ class Store:
         for f in files:
             if not wanted & object_ids_of(f):
                 continue  # most chunks hold none of these objects: skip them unopened
-            t = pads.dataset(str(f), format="parquet").to_table(filter=flt, columns=columns)
+            with reading(f):
+                t = pads.dataset(str(f), format="parquet").to_table(filter=flt, columns=columns)
             if t.num_rows == 0:
                 continue
             got = set(t.column("object_id").to_pylist())
@@ -270,7 +343,8 @@ class Store:
             seen |= got
             pieces.append(t)
         if not pieces:
-            return pads.dataset(str(files[0]), format="parquet").schema.empty_table()
+            with reading(files[0]):
+                return pads.dataset(str(files[0]), format="parquet").schema.empty_table()
         return pa.concat_tables(pieces, promote_options="none")
 
 
@@ -284,7 +358,8 @@ def object_ids_of(path: Path) -> frozenset:
     key = (str(path), st.st_mtime_ns, st.st_size)
     ids = _IDS.get(key)
     if ids is None:
-        ids = frozenset(pq.read_table(path, columns=["object_id"]).column(0).to_pylist())
+        with reading(path):
+            ids = frozenset(pq.read_table(path, columns=["object_id"]).column(0).to_pylist())
         if len(_IDS) > 100_000:
             _IDS.clear()
         _IDS[key] = ids
@@ -292,7 +367,8 @@ def object_ids_of(path: Path) -> frozenset:
 
 
 def file_param_hash(path: Path) -> str | None:
-    meta = pq.read_schema(path).metadata or {}
+    with reading(path):
+        meta = pq.read_schema(path).metadata or {}
     v = meta.get(b"deformgrasp.param_hash")
     return v.decode() if v else None
 

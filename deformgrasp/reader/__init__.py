@@ -10,8 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pyarrow.dataset as pads
-import yaml
 
+from ..pipeline.manifest import ManifestError, read_manifest
 from ..pipeline.store import Store, part_split
 from ..schemas.rows import table_to_rows
 
@@ -29,10 +29,13 @@ class DeformgraspDataset:
         if not self.root.is_dir():
             raise FileNotFoundError(f"no dataset folder at {self.root}")
         mf = self.root / "data_manifest.yaml"
-        self.manifest = yaml.safe_load(mf.read_text()) if mf.is_file() else {}
-        listed = (self.manifest or {}).get("tables", {})
+        try:
+            self.manifest = read_manifest(mf) if mf.is_file() else {}
+        except ManifestError:  # edited or broken by hand: read the shards that are there (validate says what is wrong)
+            self.manifest = {}
+        listed = self.manifest.get("tables", {})
         self._files = {t: [str(self.root / f["path"]) for f in d["files"]] for t, d in listed.items()}
-        if not self._files:  # not finalized: whatever shards exist
+        if not self._files:  # not finalized (or no readable manifest): whatever shards exist
             store = Store(self.root)
             for d in sorted(self.root.iterdir()):
                 parts = store.parts(d.name) if d.is_dir() else []
