@@ -7,7 +7,7 @@ from typing import List, Optional
 import typer
 from rich.table import Table
 
-from ..pipeline.damage import quarantine
+from ..pipeline.damage import quarantine, read_fully
 from ..pipeline.finalize import finalize as do_finalize
 from ..pipeline.logs import log_to
 from ..pipeline.plan import RunRefused, make_plan
@@ -98,6 +98,12 @@ def errors(out: Path = OUT, stage_name: Optional[str] = typer.Option(None, "--st
     if "errors" not in ds:
         out_console.print("no errors")
         return
+    for f in ds.files("errors"):  # name a file that does not read, instead of a traceback
+        try:
+            read_fully(Path(f))
+        except DamagedFile as e:
+            fail(f"{e}; rerun the run command: it moves the file to .deformgrasp/quarantine and tries "
+                 f"the objects that failed again", 1)
     rows = ds.to_table("errors").to_pylist()
     rows = [r for r in rows if not stage_name or r["stage"] == stage_name]
     t = Table(box=None, header_style="bold")

@@ -55,6 +55,8 @@ def validate(out: str | Path) -> list[str]:
             if not path.is_file():
                 problems.append(f"{f['path']}: missing")
                 broken.add(name)
+                if name == "objects":
+                    object_ids = None
                 continue
             try:
                 with reading(path):
@@ -62,6 +64,8 @@ def validate(out: str | Path) -> list[str]:
             except DamagedFile as e:
                 problems.append(f"{f['path']} is damaged ({e.reason}); {REPAIR}")
                 broken.add(name)
+                if name == "objects":
+                    object_ids = None  # which objects there are is unknown: no unknown ids to report
                 continue
             size = path.stat().st_size
             if size != f["bytes"] or file_sha256(path) != f["sha256"]:

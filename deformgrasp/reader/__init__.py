@@ -60,6 +60,12 @@ class DeformgraspDataset:
             raise KeyError(f"table {table!r} has no split {split!r}; it has: {', '.join(have)}")
         return pads.dataset(files, format="parquet")
 
+    def files(self, table: str) -> list[str]:
+        """The paths of a table's shards (none opened)."""
+        if table not in self._files:
+            raise KeyError(f"{self.root} has no table {table!r}; it has: {', '.join(self.tables) or 'none'}")
+        return list(self._files[table])
+
     def __contains__(self, table: str) -> bool:
         return table in self._files
 
