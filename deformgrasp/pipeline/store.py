@@ -22,6 +22,7 @@ different rows, and a redone chunk replaces its earlier copy.
 """
 from __future__ import annotations
 
+import errno
 import io
 import json
 import os
@@ -58,12 +59,15 @@ class DamagedFile(Exception):
 @contextmanager
 def reading(path: Path) -> Iterator[None]:
     """Turn a failed read of `path` into DamagedFile. A missing file is not damage (another task
-    merged or removed it meanwhile: callers list again), nor is a permission error (the user's to fix)."""
+    merged or removed it meanwhile: callers list again), nor a permission error (the user's to fix), nor
+    running out of memory or file handles; a decoding failure or EIO (a bad block) is."""
     try:
         yield
-    except (FileNotFoundError, PermissionError, DamagedFile):
+    except (FileNotFoundError, PermissionError, DamagedFile, MemoryError):
         raise
     except (pa.ArrowException, OSError) as e:
+        if isinstance(e, OSError) and e.errno not in (None, errno.EIO):
+            raise  # the system's trouble (too many open files, a lost mount), not the file's bytes
         text = re.sub(r"Could not open Parquet input source '[^']*': ", "", " ".join(str(e).split()))
         raise DamagedFile(path, f"{type(e).__name__}: {text[:200]}") from e
 
