@@ -216,9 +216,13 @@ def test_broken_manifest_is_named_in_one_sentence_and_rebuilt(clean, tmp_path, c
 
 def test_finalize_rewrites_a_broken_manifest(clean, tmp_path):
     out = copy_of(clean, tmp_path)
-    _edit(out, lambda m: m.update(tables=None))
-    cli("finalize", "--out", out)
-    assert cli("validate", "--out", out).returncode == 0
+    for change in (lambda m: m.update(tables=None), lambda m: m.update(tables=[1, 2]), _drop_sha,
+                   lambda m: m["tables"]["voxels"].pop("files")):
+        _edit(out, change)
+        f = cli("finalize", "--out", out)
+        assert "Traceback" not in f.stderr and "writing a fresh one" in (out / "logs").joinpath(
+            sorted(p.name for p in (out / "logs").glob("finalize-*"))[-1]).read_text()
+        assert cli("validate", "--out", out).returncode == 0
 
 
 @pytest.mark.parametrize("change,expect", [

@@ -62,7 +62,9 @@ def validate(out: str | Path) -> list[str]:
                 with reading(path):
                     t = pq.read_table(path)
             except DamagedFile as e:
-                problems.append(f"{f['path']} is damaged ({e.reason}); {REPAIR}")
+                changed = path.stat().st_size != f["bytes"] or file_sha256(path) != f["sha256"]
+                how = "; its size or sha256 no longer matches the manifest: truncated or overwritten" if changed else ""
+                problems.append(f"{f['path']} is damaged ({e.reason}{how}); {REPAIR}")
                 broken.add(name)
                 if name == "objects":
                     object_ids = None  # which objects there are is unknown: no unknown ids to report
