@@ -268,3 +268,14 @@ def test_validate_fails_on_a_table_folder_or_shard_the_manifest_does_not_list(cl
     v = cli("validate", "--out", out, check=False)
     assert v.returncode == 1 and any("meshes/extra.parquet: a file the manifest does not list" in p
                                      for p in problems(v)), v.stdout
+
+
+def test_broken_run_state_files_are_no_dead_end(clean, tmp_path):
+    out = copy_of(clean, tmp_path)
+    (out / ".deformgrasp" / "recipe.json").write_text("{garbage")
+    (out / ".deformgrasp" / "stages" / "voxels.json").write_text("[[")
+    for command in ("status", "finalize"):
+        p = cli(command, "--out", out)
+        assert "Traceback" not in p.stdout + p.stderr
+    assert cli("validate", "--out", out).returncode == 0  # voxels is still in the manifest
+    assert_same_tables(clean, out)

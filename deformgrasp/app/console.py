@@ -45,8 +45,24 @@ def stored_recipe(out: Path, config, sets):
     """The recipe an output folder was made with, unless the user names one."""
     f = out / ".deformgrasp" / "recipe.json"
     if config is None and not sets and f.is_file():
-        return recipe_model().model_validate(json.loads(f.read_text()))
+        try:
+            return recipe_model().model_validate(json.loads(f.read_text()))
+        except ValueError as e:  # a broken run-state file: the realized manifest records the recipe too
+            recipe = _manifest_recipe(out)
+            if recipe is None:
+                fail(f"{f} is unreadable ({type(e).__name__}) and {out / 'data_manifest.yaml'} holds no readable "
+                     f"recipe; pass --config with the recipe the folder was made with")
+            return recipe
     return recipe_or_fail(config, sets)
+
+
+def _manifest_recipe(out: Path):
+    from ..pipeline.manifest import ManifestError, read_manifest
+
+    try:
+        return recipe_model().model_validate(read_manifest(out / "data_manifest.yaml")["recipe"])
+    except (OSError, KeyError, ValueError, ManifestError):
+        return None
 
 
 def need_folder(out: Path) -> None:

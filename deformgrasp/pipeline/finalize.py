@@ -144,6 +144,12 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
     todo = []
     for name, p in plans.items():
         st = store.read_stage_state(name)
+        if st is None and store.stage_file(name).is_file() and store.files(p.table, p.param_hash):
+            # A broken run-state file, rows that carry this plan's hash: the state is rebuilt from the plan.
+            log.warning("%s is unreadable; rebuilt from the recipe, whose hash its rows carry", store.stage_file(name))
+            store.write_stage_state(name, {"param_hash": p.param_hash, "params": p.params, "version": p.version,
+                                           "table": p.table, "shaping": p.shaping})
+            st = store.read_stage_state(name)
         if not st or st["param_hash"] != p.param_hash:
             continue
         stages_state[name] = {"param_hash": p.param_hash, "version": p.version, "table": p.table, "params": p.params}
@@ -204,7 +210,10 @@ def _finalize_locked(store: Store, job: Job, plans) -> bool:
 def _selection(store: Store) -> dict | None:
     """Which objects the last run covered (--category, --limit, shards), as the runner recorded it."""
     f = store.state / "selection.json"
-    return json.loads(f.read_text()) if f.is_file() else None
+    try:
+        return json.loads(f.read_text()) if f.is_file() else None
+    except (OSError, ValueError):  # a broken run-state file: the manifest goes without it
+        return None
 
 
 def _describe(parts: list[Path], table: str, param_hash: str | None, previous: dict | None = None,
