@@ -15,21 +15,34 @@ import socket
 import subprocess
 import sys
 import time
+import traceback
 from pathlib import Path
 
 import pytest
 import yaml
+from typer.testing import CliRunner
 
+from deformgrasp.app.cli import app
 from helpers import assert_same_tables, make_mesh_folder
 
 CLI = [sys.executable, "-m", "deformgrasp.app.cli"]
 RUN = ["run", "--limit", "2", "--stages", "ingest,watertight,voxels,points", "--no-progress"]
 
 
-def cli(*args, check=True):
-    p = subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True)
+def cli(*args, check=True) -> subprocess.CompletedProcess:
+    """`deformgrasp ARGS`: `run` in a child process as a user starts it; the commands that only read
+    or merge a folder in this process (typer's runner), which saves a start-up each. An exception
+    that escapes the command shows as a Traceback in stderr, as it would in a terminal."""
+    args = [str(a) for a in args]
+    if args[0] == "run":
+        p = subprocess.run([*CLI, *args], capture_output=True, text=True)
+    else:
+        r = CliRunner().invoke(app, args)
+        escaped = r.exception if r.exception is not None and not isinstance(r.exception, SystemExit) else None
+        tb = "Traceback (most recent call last):\n" + "".join(traceback.format_exception(escaped)) if escaped else ""
+        p = subprocess.CompletedProcess(args, r.exit_code, r.stdout, r.stderr + tb)
     if check and p.returncode != 0:
-        raise AssertionError(f"deformgrasp {' '.join(map(str, args))} exited {p.returncode}:\n{p.stdout}\n{p.stderr}")
+        raise AssertionError(f"deformgrasp {' '.join(args)} exited {p.returncode}:\n{p.stdout}\n{p.stderr}")
     return p
 
 
