@@ -72,8 +72,9 @@ def validate(out: str | Path) -> list[str]:
             size = path.stat().st_size
             if size != f["bytes"] or file_sha256(path) != f["sha256"]:
                 what = f"size {size} bytes, the manifest says {f['bytes']}" if size != f["bytes"] else "sha256"
-                problems.append(f"{f['path']} changed since the manifest was written ({what}) but still reads; "
-                                f"run `deformgrasp finalize --out {out}` to record it, or restore the file")
+                problems.append(f"{f['path']} changed since the manifest was written ({what} differs) but reads in "
+                                f"full; if nobody meant to change it, move it out of the folder and rerun the run "
+                                f"command to recompute its rows, else `deformgrasp finalize --out {out}` records it")
                 continue
             if desc.get("param_hash") and file_param_hash(path) != desc["param_hash"]:
                 problems.append(f"{f['path']}: its Parquet metadata says it was made with parameters "
