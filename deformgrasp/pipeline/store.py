@@ -68,8 +68,21 @@ def reading(path: Path) -> Iterator[None]:
     except (pa.ArrowException, OSError) as e:
         if isinstance(e, OSError) and e.errno not in (None, errno.EIO):
             raise  # the system's trouble (too many open files, a lost mount), not the file's bytes
+        if _reads_in_full(path):
+            raise  # the request was wrong (a column the file lacks), not the file
         text = re.sub(r"Could not open Parquet input source '[^']*': ", "", " ".join(str(e).split()))
         raise DamagedFile(path, f"{type(e).__name__}: {text[:200]}") from e
+
+
+def _reads_in_full(path: Path) -> bool:
+    """Whether every row group of `path` decodes, one at a time (so a large shard needs little memory)."""
+    try:
+        f = pq.ParquetFile(path)
+        for i in range(f.num_row_groups):
+            f.read_row_group(i)
+    except (pa.ArrowException, OSError):
+        return False
+    return True
 
 
 TMP_SUFFIX = ".tmp"
