@@ -292,3 +292,17 @@ def test_broken_run_state_files_are_no_dead_end(clean, tmp_path):
         assert "Traceback" not in p.stdout + p.stderr
     assert cli("validate", "--out", out).returncode == 0  # voxels is still in the manifest
     assert_same_tables(clean, out)
+
+
+def test_finalize_sets_a_damaged_shard_aside_and_validate_says_its_rows_are_not_back_until_a_run(clean, tmp_path):
+    out = copy_of(clean, tmp_path)
+    rel = "voxels/train-00000-of-00001.parquet"
+    truncate(out / rel)
+    f = cli("finalize", "--out", out)
+    assert f"set aside: {rel} was damaged" in " ".join(f.stderr.split()) and quarantined(out, rel)
+    v = cli("validate", "--out", out, check=False)
+    assert v.returncode == 1 and any("voxels were set aside as damaged" in p and "not recomputed yet" in p
+                                     for p in problems(v)), v.stdout
+    cli(*RUN, "--out", out)
+    assert cli("validate", "--out", out).returncode == 0
+    assert_same_tables(clean, out)

@@ -15,6 +15,7 @@ must never go).
 """
 from __future__ import annotations
 
+import json
 import logging
 import os
 import re
@@ -26,7 +27,7 @@ from typing import Iterable
 
 import pyarrow.parquet as pq
 
-from .store import TMP_SUFFIX, DamagedFile, Store, file_param_hash, object_ids_of, reading
+from .store import STATE, TMP_SUFFIX, DamagedFile, Store, atomic_write_text, file_param_hash, object_ids_of, reading
 
 log = logging.getLogger("deformgrasp.damage")
 
@@ -97,7 +98,53 @@ def quarantine(store: Store, damaged: DamagedFile) -> SetAside | None:
         return None
     moved = SetAside(rel.as_posix(), dest.relative_to(store.root).as_posix(), damaged.reason)
     log.warning("%s", moved.sentence())
+    _note_repair(store, moved)
     return moved
+
+
+# -- repairs not finished yet ----------------------------------------------------------------------
+# Until a run has recomputed the rows of a file it set aside, `OUT/.deformgrasp/repair/<table>.json`
+# lists it, so `validate` and `status` say so (a finalize alone sets a file aside and merges without it,
+# and a table of many rows per object cannot tell its lost rows from objects that have none).
+def _repair_file(store: Store, table: str) -> Path:
+    return store.state / "repair" / f"{table}.json"
+
+
+def table_of(rel: Path) -> str:
+    """The table whose rows a file under OUT holds (errors for the errors chunks of any stage)."""
+    parts = rel.parts
+    if parts[0] == STATE and len(parts) > 2:
+        return parts[2] if parts[1] == "chunks" else "errors"
+    return parts[0]
+
+
+def _note_repair(store: Store, moved: SetAside) -> None:
+    f = _repair_file(store, table_of(Path(moved.path)))
+    entries = pending_repairs(store).get(f.stem, [])
+    atomic_write_text(f, json.dumps(entries + [moved.__dict__], indent=1))
+
+
+def pending_repairs(store: Store) -> dict[str, list[dict]]:
+    """table -> the files set aside whose rows no run has recomputed yet."""
+    d = store.state / "repair"
+    out = {}
+    for f in sorted(d.glob("*.json")) if d.is_dir() else []:
+        try:
+            out[f.stem] = list(json.loads(f.read_text()))
+        except (OSError, ValueError, TypeError):
+            out[f.stem] = [{"path": f"(unreadable {f.name})", "moved_to": "?", "reason": "?"}]
+    return out
+
+
+def repairs_done(store: Store, tables) -> None:
+    """A finished, finalized run recomputed every missing row of `tables`."""
+    for t in tables:
+        _repair_file(store, t).unlink(missing_ok=True)
+
+
+def repair_sentences(store: Store) -> list[str]:
+    return [f"{len(e)} file(s) of {t} were set aside as damaged (e.g. {e[0]['path']}, now {e[0]['moved_to']}) and "
+            f"their rows are not recomputed yet; rerun the run command" for t, e in pending_repairs(store).items()]
 
 
 def set_aside_damaged(store: Store, tables: Iterable[str], stages: Iterable[str]) -> list[SetAside]:

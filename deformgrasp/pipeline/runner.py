@@ -18,7 +18,7 @@ from typing import Callable
 import pyarrow as pa
 import pyarrow.dataset as pads
 
-from .damage import SetAside, quarantine, remove_stale_temporaries, set_aside_damaged
+from .damage import SetAside, quarantine, remove_stale_temporaries, repairs_done, set_aside_damaged
 from .executors import Executor, InProcess, WorkerDied
 from .finalize import finalize as do_finalize
 from .finalize import mark_shard_done, shard_marker
@@ -361,6 +361,11 @@ def run(out, job: Job, *, stages: list[str] | None = None, sel: Selection = Sele
                 summary.set_aside.append(moved)
             earlier.append(summary.stages)
     _add_earlier(summary, earlier)
+    if summary.finalized:  # every shard of the run is done: the rows of files set aside are back
+        recomputed = {plans[n].table for n in selected}
+        if all(n in selected for n in plans if store.read_stage_state(n)):
+            recomputed.add("errors")
+        repairs_done(store, recomputed)
     order_of = {n: i for i, n in enumerate(selected)}
     summary.stages.sort(key=lambda s: order_of[s.stage])
     return summary

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .damage import find_damaged, temporaries, temporaries_sentence
+from .damage import find_damaged, repair_sentences, temporaries, temporaries_sentence
 from .job import Job
 from .plan import make_plan, root_plan
 from .store import Store
@@ -32,7 +32,7 @@ def folder_notes(out: str | Path, job: Job) -> tuple[list[str], list[Path]]:
     notes = [f"{d.path.relative_to(store.root).as_posix()} is damaged ({d.reason}); the next run moves it to "
              f".deformgrasp/quarantine and recomputes the rows it held (counted here as not done)" for d in damaged]
     tmp = temporaries_sentence(temporaries(store), store)
-    return notes + ([tmp] if tmp else []), [d.path for d in damaged]
+    return notes + repair_sentences(store) + ([tmp] if tmp else []), [d.path for d in damaged]
 
 
 def status(out: str | Path, job: Job, ignored: list[Path] | tuple = ()) -> list[StageStatus]:

@@ -14,6 +14,7 @@ Layout of OUT (documented in the README):
     OUT/.deformgrasp/deaths/<stage>/            one record per worker death seen on an object
     OUT/.deformgrasp/shards/<run>/              completion markers of array tasks
     OUT/.deformgrasp/quarantine/<run>/          damaged files a run set aside, at their relative paths
+    OUT/.deformgrasp/repair/<table>.json        files set aside whose rows no finished run has recomputed yet
 
 Every file is written to a sibling temporary name and renamed into place, so a reader or
 a kill at any moment sees either the old file or the new one. Chunk names derive from

@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 
 from ..core.hashing import file_sha256
 from ..schemas import TABLES
-from .damage import find_damaged, stale_temporaries, temporaries_sentence
+from .damage import find_damaged, repair_sentences, stale_temporaries, temporaries_sentence
 from .manifest import ManifestError, read_manifest
 from .plan import _differences
 from .store import STATE, DamagedFile, Store, file_param_hash, reading
@@ -133,6 +133,7 @@ def _on_disk(store: Store, tables: dict) -> list[str]:
     if len(chunks) > len(damaged):
         out.append(f"{len(chunks) - len(damaged)} chunk files not merged yet (a run is in progress or was cut short; "
                    f"rerun it, or run `deformgrasp finalize --out {store.root}`)")
+    out += repair_sentences(store)
     tmp = temporaries_sentence(stale_temporaries(store), store)
     if tmp:
         out.append(tmp)
