@@ -17,10 +17,12 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
+import pyarrow as pa
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 
 from .changed import changed_objects, drop_objects, remember_ingested
+from .damage import SetAside, quarantine, remove_stale_temporaries, repairs_done, set_aside_damaged
 from .executors import Executor, InProcess, WorkerDied
 from .finalize import finalize as do_finalize
 from .finalize import mark_shard_done, shard_marker
@@ -28,13 +30,14 @@ from .inflight import CRASH_LIMIT, forget_stale_markers, record_deaths
 from .job import Job, Selection
 from .locks import Heartbeat, acquire, holder, live_locks, lock_is_stale, release
 from .merge import SINGLE
-from .plan import RunRefused, StagePlan, check_conflicts, make_plan, plan_of_table, root_plan
-from .store import Store, atomic_write_parquet, atomic_write_text, part_name
+from .plan import RunRefused, StagePlan, check_conflicts, check_unselected, make_plan, plan_of_table, root_plan
+from .store import DamagedFile, Store, atomic_write_parquet, atomic_write_text, part_name, reading
 from .worker import ChunkResult, ChunkTask, run_chunk
 
 log = logging.getLogger("deformgrasp.runner")
 
 MAX_POOL_RESTARTS = 6
+MAX_REPAIRS = 20  # damaged files found mid-run (by a worker's read, by the merge) before giving up
 
 Progress = Callable[[str, int, int], None]
 Notice = Callable[[str], None]
@@ -66,6 +69,8 @@ class RunSummary:
     not_recomputed: list[str] = field(default_factory=list)  # stages --force discarded that were not selected
     lost: list[str] = field(default_factory=list)           # stages whose rows another process discarded meanwhile
     not_finalized_because: str = ""                          # when known: why finalize did not run
+    set_aside: list[SetAside] = field(default_factory=list)  # damaged files moved to the quarantine
+    temporaries_removed: tuple[int, int] = (0, 0)  # stale temporary files removed: (count, bytes)
 
     @property
     def failed(self) -> int:
@@ -78,7 +83,11 @@ def _drop_merged_errors(store: Store, stage: str) -> int:
     parts = store.parts("errors")
     if not parts:
         return 0
-    t = pads.dataset([str(p) for p in parts], format="parquet").to_table()
+    pieces = []
+    for p in parts:
+        with reading(p):
+            pieces.append(pads.dataset(str(p), format="parquet").to_table())
+    t = pa.concat_tables(pieces)
     kept = t.filter(pads.field("stage") != stage)
     if kept.num_rows == t.num_rows:
         return 0
@@ -122,9 +131,11 @@ def _chunks(ids: list[str], size: int) -> list[tuple[str, ...]]:
 def _root_rows(store: Store, plans: dict[str, StagePlan]) -> list[dict]:
     """The root table's rows (object_id, category, synset, num_faces), each object once."""
     root = root_plan(plans)
-    files = store.files(root.table, root.param_hash)
-    rows = pads.dataset([str(f) for f in files], format="parquet").to_table(
-        columns=["object_id", "category", "synset", "num_faces"]).to_pylist() if files else []
+    rows = []
+    for f in store.files(root.table, root.param_hash):
+        with reading(f):
+            rows += pads.dataset(str(f), format="parquet").to_table(
+                columns=["object_id", "category", "synset", "num_faces"]).to_pylist()
     seen, uniq = set(), []
     for r in rows:
         if r["object_id"] not in seen:
@@ -334,11 +345,17 @@ def _run_lock(store: Store, sel: Selection) -> Path:
 
 
 def _prepare(store: Store, job: Job, plans: dict[str, StagePlan], selected: list[str], sel: Selection,
-             force: set[str], retry_failed: bool, on_source_change: str, notice: Notice) -> tuple[list[str], list[str]]:
-    """Before any step runs: purge what --force recomputes (saying what that discards), refuse mixed
-    parameters, drop the objects whose source file changed, record the run. Returns (the changed
-    objects, the purged stages this run will not recompute)."""
+             force: set[str], retry_failed: bool, on_source_change: str, notice: Notice,
+             summary: RunSummary) -> tuple[list[str], list[str]]:
+    """Before any step runs: set damaged files aside and remove stale temporaries, purge what --force
+    recomputes (saying what that discards), refuse mixed parameters, drop the objects whose source file
+    changed, record the run. Returns (the changed objects, the purged stages this run will not recompute)."""
+    summary.temporaries_removed = remove_stale_temporaries(store)
+    # Before anything reads a file's footer: a damaged file is moved to the quarantine and its objects redone.
+    summary.set_aside += set_aside_damaged(store, [p.table for p in plans.values()], list(plans))
     purge = check_conflicts(store, plans, selected, force)
+    # Stages neither run nor purged must match the recipe; refused before anything is discarded.
+    check_unselected(store, plans, selected + [n for n in purge if n not in selected])
     root = root_plan(plans)
     # Refuses before anything is discarded; a forced root stage recomputes every object anyway.
     changed = [] if root.name in purge else _changed_sources(store, job, plans, selected, sel, on_source_change)
@@ -384,6 +401,9 @@ def _prepare(store: Store, job: Job, plans: dict[str, StagePlan], selected: list
             n = drop_failures(store, p)
             if n:
                 log.info("%s: retrying failed objects (%d error files/rows dropped)", name, n)
+    # The recipe `status` and `finalize` use by default: written only once the run is accepted, so a
+    # refused run does not make the folder's recipe another than the one its rows were made with.
+    atomic_write_text(store.state / "recipe.json", json.dumps(job.recipe, indent=2))
     atomic_write_text(store.state / "source.txt", job.source_spec + "\n")
     atomic_write_text(store.state / "selection.json", json.dumps(
         {"categories": list(sel.categories), "limit": sel.limit, "num_shards": sel.num_shards, "stages": selected}))
@@ -485,25 +505,60 @@ def _run_locked(store: Store, job: Job, plans: dict[str, StagePlan], selected: l
                 notice: Notice) -> RunSummary:
     summary = RunSummary()
     summary.changed, summary.not_recomputed = _prepare(store, job, plans, selected, sel, set(force), retry_failed,
-                                                       on_source_change, notice)
-    for wave in waves(plans, selected):
-        done = run_wave(store, job, plans, wave, sel, executor=executor, fail_fast=fail_fast,
-                        on_progress=on_progress, chunk_size=chunk_size)
-        summary.stages += done
-        if any(plans[s.stage].root and s.done for s in done):
-            remember_ingested(store, plans, job.source_root, _selected_ids(job, sel), sel)
+                                                       on_source_change, notice, summary)
+    # A file found damaged later (by a worker reading its inputs, by the merge reading every column)
+    # is set aside like those found above, and the stages run again: only its objects are missing.
+    earlier: list[list[StageSummary]] = []
+    for attempt in range(MAX_REPAIRS + 1):
+        summary.stages = []
+        try:
+            for wave in waves(plans, selected):
+                done = run_wave(store, job, plans, wave, sel, executor=executor, fail_fast=fail_fast,
+                                on_progress=on_progress, chunk_size=chunk_size)
+                summary.stages += done
+                if any(plans[s.stage].root and s.done for s in done):
+                    remember_ingested(store, plans, job.source_root, _selected_ids(job, sel), sel)
+            summary.lost = _lost_stages(store, plans, selected)
+            if summary.lost:
+                notice(f"the rows of {', '.join(summary.lost)} were discarded by another process during this run "
+                       f"(a --force?); not finalized: rerun this command")
+                summary.not_finalized_because = f"rows of {', '.join(summary.lost)} were discarded by another process"
+            elif finalize and mark_shard_done(store, plans, selected, sel):
+                summary.finalized = do_finalize(store, job, plans)
+                if not summary.finalized:
+                    lock = store.state / "finalize.lock"
+                    who = holder(lock) if lock.exists() else ""
+                    summary.not_finalized_because = (f"another process is finalizing {store.root}"
+                                                     + (f" ({who})" if who else ""))
+            break
+        except DamagedFile as e:
+            if attempt == MAX_REPAIRS:
+                raise
+            moved = quarantine(store, e)
+            if moved is not None:
+                summary.set_aside.append(moved)
+            earlier.append(summary.stages)
+    _add_earlier(summary, earlier)
+    if summary.finalized:  # every shard of the run is done: the rows of files set aside are back
+        recomputed = {plans[n].table for n in selected}
+        if all(n in selected for n in plans if store.read_stage_state(n)):
+            recomputed.add("errors")
+        repairs_done(store, recomputed)
     order_of = {n: i for i, n in enumerate(selected)}
     summary.stages.sort(key=lambda s: order_of[s.stage])
-    summary.lost = _lost_stages(store, plans, selected)
-    if summary.lost:
-        notice(f"the rows of {', '.join(summary.lost)} were discarded by another process during this run "
-               f"(a --force?); not finalized: rerun this command")
-        summary.not_finalized_because = f"rows of {', '.join(summary.lost)} were discarded by another process"
-        return summary
-    if finalize and mark_shard_done(store, plans, selected, sel):
-        summary.finalized = do_finalize(store, job, plans)
-        if not summary.finalized:
-            lock = store.state / "finalize.lock"
-            who = holder(lock) if lock.exists() else ""
-            summary.not_finalized_because = f"another process is finalizing {store.root}" + (f" ({who})" if who else "")
     return summary
+
+
+def _add_earlier(summary: RunSummary, earlier: list[list[StageSummary]]) -> None:
+    """Count the work of attempts cut short by a damaged file in the final summary: their objects
+    were done then, not skipped now."""
+    by_stage = {s.stage: s for s in summary.stages}
+    for attempt in earlier:
+        for e in attempt:
+            s = by_stage.get(e.stage)
+            if s is None:
+                continue
+            s.done += e.done
+            s.failed += e.failed
+            s.skipped = max(0, s.skipped - e.done - e.failed)
+            s.seconds += e.seconds
