@@ -114,8 +114,9 @@ stages:
     convex_fill: 0.98  # a mesh filling this share of its convex hull is one hull
     merge_free_volume: 0.01  # below the cap, still merge two parts when that adds less empty volume than this share of the parts' volume
     box_resolution: 24  # voxels along the longest side for the voxel-box fallback
-  grasp_sim:  # physics trials of grasps in pybullet (gravity off, close, GraspGen's tugs)
-    gripper: parallel_jaw  # parallel_jaw: the grasps stage's gripper (its sizes below); panda: the Franka hand of pybullet_data (0.08 m opening)
+  grasp_sim:  # physics trials of grasps in pybullet (GraspGen's protocol by default: Franka hand, 1 kg, five tugs)
+    protocol: graspgen  # the named protocol whose numbers fill every parameter below that the recipe leaves out (docs/grasp-sim-protocol.md): graspgen (the default, GraspGen's 1 kg and five tugs), acronym (density 150 and a shake), legacy (grasp_sim version 1)
+    gripper: panda  # parallel_jaw: the grasps stage's gripper (its sizes below); panda: the Franka hand of pybullet_data (0.08 m opening)
     top_k: 10  # try the object's top_k grasps by rfc
     num_spread: 10  # and this many more drawn across the rfc range
     max_width: 0.05  # opening, m (= grasps.max_width)
@@ -124,19 +125,20 @@ stages:
     finger_length: 0.04  # m (= grasps.finger_length)
     tip_past_center: 0.01  # m (= grasps.tip_past_center)
     palm_thickness: 0.01  # m (= grasps.palm_thickness)
-    density: 150.0  # kg/m^3 (ACRONYM 150)
+    test_mass: 1.0  # kg, every object's mass in the trial (GraspGen 1.0); None: density x volume
+    density: 150.0  # kg/m^3 when test_mass is None (ACRONYM 150)
     friction: 1.0  # Coulomb friction of object on pad (ACRONYM 1.0)
     pad_spinning_friction: 0.005  # m; torsional friction = this x friction x normal force (a soft-finger patch of Dex-Net's 5 mm finger radius)
     max_hull_vertices: 32  # simplify each hull to at most this many vertices; 0: as CoACD made it
     hold_force: 300.0  # N, the constraint holding the hand (VGN 300)
     finger_mass_ratio: 1.0  # finger mass / object mass (a numerical choice: force-driven, held fingers' inertia does not enter the outcome, and pybullet converges when they weigh about what the object does)
-    time_step: 0.004166666666666667  # s, the longest step (pybullet 1/240)
+    time_step: 0.004  # s, the longest step (GraspGen 1/250)
     solver_iterations: 20  # pybullet solver iterations per step
     max_grip_dv: 4.0  # m/s; light objects get a shorter step: dt <= max_grip_dv x mass / grip_force
     penetration_tol: 0.001  # m; deeper initial overlap of the open gripper: initial_collision
     preshape_clearance: 0.005  # m; start the fingers this far outside the contacts (None: fully open)
     close_speed: 0.1  # m/s per finger while approaching
-    grip_force: 5.0  # N per finger once both touch
+    grip_force: 20.0  # N per finger once both touch (panda.urdf's finger effort limit)
     grip_ramp_s: 0.05  # s for the grip force to ramp up
     close_s: 1.0  # s, the longest closing (GraspGen 1.0)
     stall_speed: 0.002  # m/s; slower fingers have stalled
@@ -155,3 +157,6 @@ stages:
     rest_speed: 0.01  # m/s; slower (between checks) is at rest
     rest_spin: 0.5  # rad/s; slower turning is at rest
     rest_checks: 2  # checks at rest in a row that end a tug
+    max_penetration: 0.002  # m; a deeper overlap of gripper and object while closing or holding: penetrated, not held
+    max_motion: 0.01  # m; the object's centre of mass moving more than this relative to the hand under the load: moved, not held
+    max_rotation: 0.26  # rad; the object turning more than this relative to the hand under the load: moved, not held

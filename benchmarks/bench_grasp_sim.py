@@ -70,7 +70,7 @@ def reference(p: S.GraspSimParams) -> S.GraspSimParams:
 
 def run_case(c: Case, p: S.GraspSimParams, folder: Path):
     return run_trials(c.hulls, c.mass, c.poses, c.widths, gripper_model(p.gripper, p.jaw()),
-                      p.protocol(), p.solver(), p.contact(), folder, p.max_hull_vertices)
+                      p.trial_protocol(), p.solver(), p.contact(), folder, p.max_hull_vertices)
 
 
 def _one_hull(mesh):

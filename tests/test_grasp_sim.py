@@ -23,7 +23,7 @@ from deformgrasp.stages import grasp_sim as S
 from deformgrasp.stages import grasps as grasps_stage
 from deformgrasp.stages import run_one
 
-WORDS = {"held", "slipped", "pushed_out", "no_contact", "initial_collision"}
+WORDS = {"held", "moved", "penetrated", "slipped", "pushed_out", "no_contact", "initial_collision"}
 ACROSS_X_FROM_ABOVE = (np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, -1.0]))
 
 
@@ -41,9 +41,9 @@ def hull_row(*meshes) -> dict:
 def trials(mesh, poses, widths, tmp_path, **params):
     """Trials with the stage's own defaults (overridden by params), the mesh as its one hull."""
     p = S.GraspSimParams(**params)
-    mass = mass_properties(mesh.vertices, mesh.faces, p.density)
+    mass = p.mass_of(mesh.vertices, mesh.faces)
     return run_trials(hulls_of(hull_row(mesh)), mass, np.asarray(poses).reshape(-1, 4, 4),
-                      np.atleast_1d(widths), G.gripper_model(p.gripper, p.jaw()), p.protocol(),
+                      np.atleast_1d(widths), G.gripper_model(p.gripper, p.jaw()), p.trial_protocol(),
                       p.solver(), p.contact(), tmp_path, p.max_hull_vertices)
 
 
@@ -77,18 +77,19 @@ def test_box_grasped_across_opposite_faces_is_held(gripper, tmp_path):
 
 
 def test_wedge_steeper_than_the_friction_cone_is_pushed_out_and_a_shallow_one_held(tmp_path):
+    # the legacy protocol (grasp_sim version 1): the 5 cm jaw at 5 N
     # friction 1.0: the cone's half-angle is 45 deg; the pads meet the faces at the fingertips
     # (z = +0.01), where the faces' normals are theta from the closing axis
     steep = wedge(60, 0.004, 0.0155)
     shallow = wedge(20, -0.02, 0.03)
     eye = np.eye(4)
-    r = trial(steep, eye, 2 * 0.006 * np.tan(np.radians(60)), tmp_path)
+    r = trial(steep, eye, 2 * 0.006 * np.tan(np.radians(60)), tmp_path, protocol="legacy")
     assert r.outcome == "pushed_out", r
     assert r.close_linear > 0.004  # out along the approach, past the fingertips
-    r = trial(shallow, eye, 2 * 0.03 * np.tan(np.radians(20)), tmp_path)
+    r = trial(shallow, eye, 2 * 0.03 * np.tan(np.radians(20)), tmp_path, protocol="legacy")
     assert r.outcome == "held", r
     # a 60 deg wedge holds once friction exceeds tan 60 = 1.73 (this is friction, not geometry)
-    r = trial(steep, eye, 2 * 0.006 * np.tan(np.radians(60)), tmp_path, friction=2.5)
+    r = trial(steep, eye, 2 * 0.006 * np.tan(np.radians(60)), tmp_path, protocol="legacy", friction=2.5)
     assert r.outcome == "held", r
 
 
@@ -106,13 +107,13 @@ def test_heavier_or_lower_friction_object_slips_under_the_tug_when_a_light_one_d
     pose = pose_of(*ACROSS_X_FROM_ABOVE)
     assert trial(box, pose, 0.03, tmp_path).outcome == "held"
     # 2 mu F = 10 N of friction against a 1 g tug: 150 kg/m^3 (9 g) holds, 40000 (2.4 kg) does not
-    heavy = trial(box, pose, 0.03, tmp_path, density=40000.0)
+    heavy = trial(box, pose, 0.03, tmp_path, protocol="legacy", density=40000.0)
     assert heavy.outcome == "slipped" and heavy.shake_linear > 0.01, heavy
     # friction 0.005: 0.05 N against the 9 g box's 0.09 N tug
-    slick = trial(box, pose, 0.03, tmp_path, friction=0.005)
+    slick = trial(box, pose, 0.03, tmp_path, protocol="legacy", friction=0.005)
     assert slick.outcome == "slipped", slick
     # and a stronger grip holds the heavy box again
-    assert trial(box, pose, 0.03, tmp_path, density=40000.0, grip_force=40.0).outcome == "held"
+    assert trial(box, pose, 0.03, tmp_path, protocol="legacy", density=40000.0, grip_force=40.0).outcome == "held"
 
 
 def test_the_gear_keeps_the_fingers_symmetric_on_an_off_centre_object(tmp_path):
@@ -251,7 +252,7 @@ def test_stage_tries_top_k_and_a_spread_and_same_seed_gives_same_rows(box_tables
     assert len(top) == 5 and min(top) >= max(rfc[r["grasp_id"]] for r in rows[5:])
     assert min(top) >= sorted(rfc.values())[-5]
     assert all(r["outcome"] in WORDS and r["success"] == (r["outcome"] == "held") for r in rows)
-    assert all(r["mass"] == pytest.approx(150.0 * 0.04 * 0.05 * 0.06) for r in rows)
+    assert all(r["mass"] == pytest.approx(1.0) for r in rows)  # GraspGen's test mass
     # antipodal grasps on a box's faces, at friction 1: the reachable ones hold
     free = [r for r in rows if r["outcome"] != "initial_collision"]
     assert free and sum(r["success"] for r in free) >= 0.8 * len(free)

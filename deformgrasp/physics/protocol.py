@@ -65,6 +65,9 @@ class Protocol:
     rest_speed: float = 0.01
     rest_spin: float = 0.5
     rest_checks: int = 2
+    max_penetration: float = 0.002
+    max_motion: float = 0.01
+    max_rotation: float = 0.26
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,7 @@ class TrialResult:
     shake_angular: float  # rad
     steps: int  # simulation steps run
     penetration: float  # m, deepest overlap of the open gripper with the hulls as placed
+    max_penetration: float = 0.0  # m, deepest overlap of gripper and object over the simulation
 
     @property
     def held(self) -> bool:

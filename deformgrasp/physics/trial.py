@@ -95,7 +95,27 @@ def preshape(gripper: GripperBody, probe: int, width: float, clearance: float) -
         gripper.set_closed(0.0)
 
 
-def _close(world, gripper: GripperBody, obj: ObjectBody, p: Protocol) -> tuple[int, bool, bool]:
+class Depth:
+    """The deepest overlap (m) of the gripper with the object seen over the steps so far."""
+
+    def __init__(self):
+        self.deepest = 0.0
+
+    def see(self, gripper: GripperBody, obj: ObjectBody) -> None:
+        pts = pb.getContactPoints(gripper.body, obj.body, physicsClientId=gripper.client)
+        if pts:
+            self.deepest = max(self.deepest, -min(pt[8] for pt in pts))
+
+
+def step_and_clamp(world, gripper: GripperBody, obj: ObjectBody, depth: Depth) -> None:
+    """One simulation step, the fingers kept within their stops, the overlap recorded."""
+    world.step()
+    gripper.clamp_to_stops()
+    depth.see(gripper, obj)
+
+
+def _close(world, gripper: GripperBody, obj: ObjectBody, p: Protocol,
+           depth: Depth) -> tuple[int, bool, bool]:
     """Step 2; returns (steps run, whether both pads touched the object, whether the fingers
     met: nothing is between them, whatever the contacts of this instant say)."""
     gripper.drive(p.close_speed, p.grip_force)
@@ -114,7 +134,7 @@ def _close(world, gripper: GripperBody, obj: ObjectBody, p: Protocol) -> tuple[i
         if pushed:
             gripper.push(p.grip_force * min(1.0, pushed / ramp))
             pushed += 1
-        world.step()
+        step_and_clamp(world, gripper, obj, depth)
         if pushed > ramp:
             # stalled: the fingers have stopped, and on the object, which has stopped too (a
             # wedge being squeezed out can hold the fingers back while it slides)
@@ -145,7 +165,7 @@ def _phases(R: np.ndarray, p: Protocol) -> list:
 
 
 def _tug_and_shake(world, gripper: GripperBody, obj: ObjectBody, R: np.ndarray,
-                   p: Protocol) -> int:
+                   p: Protocol, depth: Depth) -> int:
     """Step 3; returns the steps run. R : (3, 3) the grasp frame's axes in the world."""
     client, dt = gripper.client, world.solver.time_step
     held_at, _ = _object_in_base(gripper, obj)
@@ -165,7 +185,7 @@ def _tug_and_shake(world, gripper: GripperBody, obj: ObjectBody, R: np.ndarray,
                 s = p.shake_amplitude * np.sin(2 * np.pi * p.shake_frequency * k * dt)
                 gripper.move_hold(gripper.hold_pos + s * (R[:, 1] + R[:, 2]) / np.sqrt(2))
             gripper.push(p.grip_force)
-            world.step()
+            step_and_clamp(world, gripper, obj, depth)
             steps += 1
             if not p.early_stop or k % p.check_steps:
                 continue
@@ -195,21 +215,36 @@ def run_trial(world, gripper: GripperBody, obj: ObjectBody, grasp_pose: np.ndarr
     """
     R = np.asarray(grasp_pose, np.float64)[:3, :3]
     probe = obj.body if probe is None else probe
-    depth = penetration(gripper, probe)
-    if depth > p.penetration_tol:
-        return TrialResult("initial_collision", float("nan"), 0.0, 0.0, 0.0, 0.0, 0, depth)
+    initial = penetration(gripper, probe)
+    if initial > p.penetration_tol:
+        return TrialResult("initial_collision", float("nan"), 0.0, 0.0, 0.0, 0.0, 0, initial, initial)
     if p.preshape_clearance is not None:
         preshape(gripper, probe, width, p.preshape_clearance)
+    depth = Depth()
     p0, q0 = obj.com_pose()
-    steps, touched, met = _close(world, gripper, obj, p)
+    steps, touched, met = _close(world, gripper, obj, p, depth)
     p1, q1 = obj.com_pose()
     close_lin, close_ang = float(np.linalg.norm(p1 - p0)), _angle(q0, q1)
     if met or not in_grasp(gripper, obj, R[:, 0]):
         word = "pushed_out" if touched else "no_contact"
-        return TrialResult(word, gripper.width(), close_lin, close_ang, 0.0, 0.0, steps, depth)
+        return TrialResult(word, gripper.width(), close_lin, close_ang, 0.0, 0.0, steps, initial,
+                           depth.deepest)
+    if depth.deepest > p.max_penetration:
+        # the pads went into the object while closing: the solver did not resolve the
+        # contact, and whatever follows is not a grasp of this shape
+        return TrialResult("penetrated", gripper.width(), close_lin, close_ang, 0.0, 0.0, steps,
+                           initial, depth.deepest)
     b1, r1 = _object_in_base(gripper, obj)
-    steps += _tug_and_shake(world, gripper, obj, R, p)
+    steps += _tug_and_shake(world, gripper, obj, R, p, depth)
     b2, r2 = _object_in_base(gripper, obj)
-    word = "held" if in_grasp(gripper, obj, R[:, 0]) else "slipped"
-    return TrialResult(word, gripper.width(), close_lin, close_ang,
-                       float(np.linalg.norm(b2 - b1)), _angle(r1, r2), steps, depth)
+    lin, ang = float(np.linalg.norm(b2 - b1)), _angle(r1, r2)
+    if not in_grasp(gripper, obj, R[:, 0]):
+        word = "slipped"
+    elif depth.deepest > p.max_penetration:
+        word = "penetrated"
+    elif lin > p.max_motion or ang > p.max_rotation:
+        word = "moved"
+    else:
+        word = "held"
+    return TrialResult(word, gripper.width(), close_lin, close_ang, lin, ang, steps, initial,
+                       depth.deepest)

@@ -6,7 +6,7 @@ from .table import TableSchema, column
 
 SCHEMA = TableSchema(
     name="grasp_sim",
-    version=1,
+    version=2,
     doc="One row per grasp tried in pybullet (gravity off; close under a force limit, then "
         "GraspGen's five tugs of 1 g x object mass in the grasp frame): the outcome and the "
         "object's motion, as ACRONYM records it. Joins the grasps table on (object_id, grasp_id); "
@@ -19,12 +19,18 @@ SCHEMA = TableSchema(
                "spread: drawn at random across the rfc range (one per rfc stratum; an unbiased "
                "sample for calibration)"),
         column("gripper", string, "parallel_jaw (the grasps stage's) | panda (Franka hand)"),
-        column("outcome", string, "held | slipped (held after closing, lost under the tugs) | "
+        column("outcome", string, "held | moved (both pads still on it at the end, but it moved "
+               "more than grasp_sim.max_motion or turned more than max_rotation relative to the "
+               "hand under the load) | penetrated (gripper and object overlapped deeper than "
+               "grasp_sim.max_penetration while closing or holding) | "
+               "slipped (held after closing, lost under the tugs) | "
                "pushed_out (both pads touched it while closing, then it was squeezed out) | "
                "no_contact (the pads never both touched it) | initial_collision (the open gripper already "
                "penetrates the hulls; nothing simulated)"),
         column("success", pa.bool_(), "outcome == held: both pads touch the object from the "
-               "inside at the end (GraspGen's criterion)"),
+               "inside at the end (GraspGen's criterion), it stayed within max_motion and "
+               "max_rotation of where the hand closed on it, and nothing overlapped deeper than "
+               "max_penetration"),
         column("final_width", f64, "opening between the pads at the end; NaN for "
                "initial_collision", "m"),
         column("close_linear_motion", f64, "object centre-of-mass displacement during closing "
@@ -37,6 +43,8 @@ SCHEMA = TableSchema(
                "the same span", "rad"),
         column("initial_penetration", f64, "deepest overlap of the open gripper, as placed, with "
                "the hulls (pybullet's closest points; includes its ~1 mm hull margin)", "m"),
+        column("max_penetration", f64, "deepest overlap of gripper and object over the "
+               "simulated steps (pybullet's contact distance; 0 for initial_collision)", "m"),
         column("base_pose", mat4, "(4, 4) the gripper's base frame in the object frame: the "
                "grasp `pose` @ the gripper's base_in_grasp (parallel_jaw: 0.04 m back along "
                "the approach, axes kept; panda: the panda_hand frame, 0.105 m back, turned "

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from ..geometry.gripper import ParallelJaw
 from ..geometry.mass import ACRONYM_DENSITY, ACRONYM_FRICTION, mass_properties
@@ -34,9 +34,37 @@ from ..schemas import arrow as A
 from .base import BadInput, ObjectInput, Params, Stage
 
 
+# Named protocols (docs/grasp-sim-protocol.md gives each number's source). A preset fills the
+# parameters a recipe leaves out; a parameter the recipe sets wins over it.
+PROTOCOLS: dict[str, dict] = {
+    # GraspGen / GraspDataGen (NVlabs 2025, scripts/graspgen/grasp_sim.py): 1 kg object,
+    # friction 1, 250 Hz, close and hold 1 s, five 0.5 s tugs of 1 g x mass, Franka hand. The
+    # grip force is the finger joints' effort limit of pybullet_data's panda.urdf (20 N).
+    "graspgen": dict(gripper="panda", test_mass=1.0, friction=1.0, time_step=1 / 250,
+                     grip_force=20.0, close_s=1.0, tug_s=0.5, tug_accel=9.81,
+                     tug_directions=[list(d) for d in GRASPGEN_TUGS], shake_s=0.0),
+    # ACRONYM (Eppner et al. 2021, FleX; code never released): density 150, friction 1, close
+    # then shake, Franka hand; the shake's amplitude, frequency and length are not published.
+    "acronym": dict(gripper="panda", test_mass=None, density=ACRONYM_DENSITY, friction=1.0,
+                    time_step=1 / 240, grip_force=20.0, close_s=1.0, tug_directions=[],
+                    shake_s=1.0),
+    # grasp_sim version 1 (before issue 23): the grasps stage's 5 cm jaw, ACRONYM's density
+    # with GraspGen's tugs, 5 N
+    "legacy": dict(gripper="parallel_jaw", test_mass=None, density=ACRONYM_DENSITY,
+                   friction=1.0, time_step=1 / 240, grip_force=5.0, close_s=1.0, tug_s=0.5,
+                   tug_accel=9.81, tug_directions=[list(d) for d in GRASPGEN_TUGS], shake_s=0.0),
+}
+
+
 class GraspSimParams(Params):
+    protocol: Literal["graspgen", "acronym", "legacy"] = Field(
+        "graspgen",
+        description="the named protocol whose numbers fill every parameter below that the "
+                    "recipe leaves out (docs/grasp-sim-protocol.md): graspgen (the default, "
+                    "GraspGen's 1 kg and five tugs), acronym (density 150 and a shake), legacy "
+                    "(grasp_sim version 1)")
     gripper: Literal["parallel_jaw", "panda"] = Field(
-        "parallel_jaw", description="parallel_jaw: the grasps stage's gripper (its sizes below); "
+        "panda", description="parallel_jaw: the grasps stage's gripper (its sizes below); "
                                     "panda: the Franka hand of pybullet_data (0.08 m opening)")
     top_k: int = Field(10, ge=0, description="try the object's top_k grasps by rfc")
     num_spread: int = Field(10, ge=0, description="and this many more drawn across the rfc range")
@@ -48,7 +76,10 @@ class GraspSimParams(Params):
     tip_past_center: float = Field(0.01, ge=0, description="m (= grasps.tip_past_center)")
     palm_thickness: float = Field(0.01, gt=0, description="m (= grasps.palm_thickness)")
     # Object and contact
-    density: float = Field(ACRONYM_DENSITY, gt=0, description="kg/m^3 (ACRONYM 150)")
+    test_mass: float | None = Field(1.0, gt=0, description="kg, every object's mass in the "
+                                    "trial (GraspGen 1.0); None: density x volume")
+    density: float = Field(ACRONYM_DENSITY, gt=0, description="kg/m^3 when test_mass is None "
+                                                              "(ACRONYM 150)")
     friction: float = Field(ACRONYM_FRICTION, ge=0, description="Coulomb friction of object "
                                                                 "on pad (ACRONYM 1.0)")
     pad_spinning_friction: float = Field(
@@ -63,7 +94,7 @@ class GraspSimParams(Params):
                                "held fingers' inertia does not enter the outcome, and pybullet "
                                "converges when they weigh about what the object does)")
     # Solver
-    time_step: float = Field(1 / 240, gt=0, description="s, the longest step (pybullet 1/240)")
+    time_step: float = Field(1 / 250, gt=0, description="s, the longest step (GraspGen 1/250)")
     solver_iterations: int = Field(20, ge=1, description="pybullet solver iterations per step")
     max_grip_dv: float = Field(4.0, gt=0, description="m/s; light objects get a shorter step: "
                                                       "dt <= max_grip_dv x mass / grip_force")
@@ -73,7 +104,8 @@ class GraspSimParams(Params):
     preshape_clearance: float | None = Field(0.005, ge=0, description="m; start the fingers "
                                              "this far outside the contacts (None: fully open)")
     close_speed: float = Field(0.1, gt=0, description="m/s per finger while approaching")
-    grip_force: float = Field(5.0, gt=0, description="N per finger once both touch")
+    grip_force: float = Field(20.0, gt=0, description="N per finger once both touch (panda.urdf's "
+                                                      "finger effort limit)")
     grip_ramp_s: float = Field(0.05, ge=0, description="s for the grip force to ramp up")
     close_s: float = Field(1.0, gt=0, description="s, the longest closing (GraspGen 1.0)")
     stall_speed: float = Field(0.002, gt=0, description="m/s; slower fingers have stalled")
@@ -94,8 +126,32 @@ class GraspSimParams(Params):
     rest_speed: float = Field(0.01, gt=0, description="m/s; slower (between checks) is at rest")
     rest_spin: float = Field(0.5, gt=0, description="rad/s; slower turning is at rest")
     rest_checks: int = Field(2, ge=1, description="checks at rest in a row that end a tug")
+    max_penetration: float = Field(0.002, gt=0, description="m; a deeper overlap of gripper and "
+                                   "object while closing or holding: penetrated, not held")
+    max_motion: float = Field(0.01, gt=0, description="m; the object's centre of mass moving "
+                              "more than this relative to the hand under the load: moved, not held")
+    max_rotation: float = Field(0.26, gt=0, description="rad; the object turning more than this "
+                                "relative to the hand under the load: moved, not held")
 
-    def protocol(self) -> Protocol:
+    @model_validator(mode="before")
+    @classmethod
+    def _fill_from_protocol(cls, data):
+        if not isinstance(data, dict):
+            return data
+        name = data.get("protocol", "graspgen")
+        if name not in PROTOCOLS:
+            return data  # the Literal names the choices
+        return {**PROTOCOLS[name], **data}
+
+    def mass_of(self, vertices, faces, volume: float | None = None):
+        """The trial's mass properties of a watertight mesh: test_mass (the mesh's shape and
+        centre of mass, its inertia scaled to that mass), or density x volume."""
+        if self.test_mass is None:
+            return mass_properties(vertices, faces, self.density, volume)
+        vol = mass_properties(vertices, faces, 1.0, volume).mass
+        return mass_properties(vertices, faces, self.test_mass / vol, volume)
+
+    def trial_protocol(self) -> Protocol:
         names = [f.name for f in dataclasses.fields(Protocol)]
         kw = {n: getattr(self, n) for n in names}
         kw["tug_directions"] = tuple(tuple(float(x) for x in d) for d in self.tug_directions)
@@ -156,7 +212,7 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
     if not hulls:
         raise BadInput("collision row has no hulls")
     try:
-        mass = mass_properties(mesh["vertices"], mesh["faces"], p.density, float(mesh["volume"]))
+        mass = p.mass_of(mesh["vertices"], mesh["faces"], float(mesh["volume"]))
     except ValueError as e:
         raise BadInput(f"meshes row: {e}") from None
     grasp_id = np.asarray(A.to_numpy(g.column("grasp_id")), np.int64)
@@ -171,7 +227,7 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
                  f"{p.max_width:g} m (is it equal to grasps.max_width?)")
     solver = p.solver()
     with tempfile.TemporaryDirectory(dir=obj.scratch) as folder:
-        results = run_trials(hulls, mass, poses, widths, model, p.protocol(), solver, p.contact(),
+        results = run_trials(hulls, mass, poses, widths, model, p.trial_protocol(), solver, p.contact(),
                              Path(folder), p.max_hull_vertices)
     dt = solver.for_object(mass.mass, p.grip_force).time_step
     bases = base_pose(poses, model)
@@ -180,10 +236,11 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
                  final_width=float(r.final_width), close_linear_motion=r.close_linear,
                  close_angular_motion=r.close_angular, shake_linear_motion=r.shake_linear,
                  shake_angular_motion=r.shake_angular, initial_penetration=float(r.penetration),
+                 max_penetration=float(r.max_penetration),
                  base_pose=b, mass=float(mass.mass), time_step=float(dt), sim_steps=int(r.steps))
             for i, w, r, b in zip(idx, why, results, bases)]
 
 
 STAGE = Stage(name="grasp_sim", table="grasp_sim", reads=("meshes", "collision", "grasps"),
-              params=GraspSimParams, process=grasp_sim,
-              doc="physics trials of grasps in pybullet (gravity off, close, GraspGen's tugs)")
+              params=GraspSimParams, process=grasp_sim, version=2,
+              doc="physics trials of grasps in pybullet (GraspGen's protocol by default: Franka hand, 1 kg, five tugs)")

@@ -17,7 +17,6 @@ import numpy as np
 import pyarrow.dataset as ds
 
 from ..geometry.gripper import find_approach, grasp_pose
-from ..geometry.mass import mass_properties
 from ..geometry.raycast import RayCaster
 from ..geometry.urdf import hulls_of
 from ..stages.grasp_sim import GraspSimParams
@@ -60,7 +59,7 @@ class SimTrier:
         """(ray caster, mass properties, hulls) of a target, made once for all its pools."""
         if self._target[0] != T.object_id:
             v, f = np.asarray(T.vertices, np.float64), np.asarray(T.faces, np.int64)
-            self._target = (T.object_id, (RayCaster(v, f), mass_properties(v, f, self.sim.density),
+            self._target = (T.object_id, (RayCaster(v, f), self.sim.mass_of(v, f),
                                           self.hulls(T.object_id)))
         return self._target[1]
 
@@ -81,7 +80,7 @@ class SimTrier:
         poses = grasp_pose(centers[tried], axes[tried], approach)
         with tempfile.TemporaryDirectory() as folder:
             results = run_trials(hulls, mass, poses, widths[tried],
-                                 gripper_model(self.sim.gripper, self.sim.jaw()), self.sim.protocol(),
+                                 gripper_model(self.sim.gripper, self.sim.jaw()), self.sim.trial_protocol(),
                                  self.sim.solver(), self.sim.contact(), Path(folder), self.sim.max_hull_vertices)
         self.trials += len(tried)
         ok[tried] = [float(r.held) for r in results]
