@@ -22,7 +22,8 @@ from .world import Solver, World
 
 def run_trials(hulls: list, mass: MassProperties, poses: np.ndarray, widths: np.ndarray,
                model: GripperModel, protocol: Protocol, solver: Solver, contact: Contact,
-               folder: Path, max_hull_vertices: int = 0) -> list[TrialResult]:
+               folder: Path, max_hull_vertices: int = 0,
+               frictions: np.ndarray | None = None) -> list[TrialResult]:
     """Trials of grasps on one object.
 
     hulls : list of (vertices (v, 3), faces (f, 3)) convex hulls, object frame, m
@@ -31,6 +32,7 @@ def run_trials(hulls: list, mass: MassProperties, poses: np.ndarray, widths: np.
     widths : (n,) contact distances, m
     folder : where the hulls' OBJ files go (pybullet reads hulls from files)
     max_hull_vertices : simplify each hull to at most this many vertices (0: keep all)
+    frictions : (n,) the object's friction in each trial (None: contact.friction in all)
     """
     poses = np.asarray(poses, np.float64).reshape(-1, 4, 4)
     bases = base_pose(poses, model)
@@ -43,8 +45,9 @@ def run_trials(hulls: list, mass: MassProperties, poses: np.ndarray, widths: np.
         # the placement tests see the full hulls (see run_trial's probe)
         probe = None if max_hull_vertices <= 0 else probe_body(
             world.client, hull_shape(world.client, hulls, Path(folder) / "full"))
-        for pose, base, width in zip(poses, bases, np.asarray(widths, np.float64)):
-            obj = build_object(world.client, shape, mass, contact.friction)
+        mus = np.full(len(poses), contact.friction) if frictions is None else np.asarray(frictions)
+        for pose, base, width, mu in zip(poses, bases, np.asarray(widths, np.float64), mus):
+            obj = build_object(world.client, shape, mass, float(mu))
             gripper = build_gripper(world.client, shapes, model, base, 1.0,
                                     contact.pad_spinning_friction, contact.hold_force)
             out.append(run_trial(world, gripper, obj, pose, float(width), protocol, probe))

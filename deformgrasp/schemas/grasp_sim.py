@@ -45,6 +45,13 @@ SCHEMA = TableSchema(
                "the hulls (pybullet's closest points; includes its ~1 mm hull margin)", "m"),
         column("max_penetration", f64, "deepest overlap of gripper and object over the "
                "simulated steps (pybullet's contact distance; 0 for initial_collision)", "m"),
+        column("robust_success", f64, "the fraction of grasp_sim.robust_trials trials held, each "
+               "with the grasp pose and friction drawn from rfc's own noise model (the grasps "
+               "stage's sigmas; geometry.pose_noise), seeded by (recipe seed, object id, "
+               "grasp id); NaN for grasps beyond grasp_sim.robust_grasps"),
+        column("robust_success_se", f64, "its standard error, sqrt(p (1 - p) / K) (0 when all "
+               "K agree: then read it as under 1 / K)"),
+        column("robust_trials", i64, "K, the noisy trials behind robust_success (0: none)"),
         column("base_pose", mat4, "(4, 4) the gripper's base frame in the object frame: the "
                "grasp `pose` @ the gripper's base_in_grasp (parallel_jaw: 0.04 m back along "
                "the approach, axes kept; panda: the panda_hand frame, 0.105 m back, turned "

@@ -27,6 +27,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from ..geometry.gripper import ParallelJaw
+from ..geometry.grasp_quality import Sigmas
 from ..geometry.mass import ACRONYM_DENSITY, ACRONYM_FRICTION, mass_properties
 from ..geometry.urdf import hulls_of
 from ..physics.protocol import GRASPGEN_TUGS, Contact, Protocol, Solver
@@ -68,6 +69,17 @@ class GraspSimParams(Params):
                                     "panda: the Franka hand of pybullet_data (0.08 m opening)")
     top_k: int = Field(10, ge=0, description="try the object's top_k grasps by rfc")
     num_spread: int = Field(10, ge=0, description="and this many more drawn across the rfc range")
+    # robust_success: K trials of a grasp under rfc's noise (geometry.pose_noise)
+    robust_trials: int = Field(8, ge=0, description="K, noisy trials per robust grasp (0: no "
+                               "robust_success)")
+    robust_grasps: int = Field(20, ge=0, description="the first this many of the grasps tried "
+                               "(top_k first, then spread) also get robust_success")
+    sigma_gripper_trans: float = Field(0.005, ge=0, description="m (= grasps.sigma_gripper_trans)")
+    sigma_gripper_rot: float = Field(0.001, ge=0, description="rad (= grasps.sigma_gripper_rot)")
+    sigma_object_trans: float = Field(0.01, ge=0, description="m (= grasps.sigma_object_trans)")
+    sigma_object_rot: float = Field(0.01, ge=0, description="rad (= grasps.sigma_object_rot)")
+    sigma_friction: float = Field(0.1, ge=0, description="(= grasps.sigma_friction), std of "
+                                  "the trial's friction")
     # The parallel jaw: the grasps stage's sizes (its defaults; keep them equal to grasps.*)
     max_width: float = Field(0.05, gt=0, description="opening, m (= grasps.max_width)")
     finger_thickness: float = Field(0.01, gt=0, description="m (= grasps.finger_thickness)")
@@ -164,6 +176,10 @@ class GraspSimParams(Params):
         return Contact(self.friction, self.pad_spinning_friction, self.hold_force,
                        self.finger_mass_ratio)
 
+    def sigmas(self) -> Sigmas:
+        return Sigmas(self.sigma_gripper_trans, self.sigma_gripper_rot, self.sigma_object_trans,
+                      self.sigma_object_rot, self.sigma_friction)
+
     def jaw(self) -> ParallelJaw:
         return ParallelJaw(self.max_width, self.finger_thickness, self.finger_width,
                            self.finger_length, self.tip_past_center, self.palm_thickness)
@@ -198,6 +214,23 @@ def select_grasps(rfc: np.ndarray, grasp_id: np.ndarray, top_k: int, num_spread:
     return idx, np.array(["top_k"] * len(top) + ["spread"] * len(spread), dtype=object)
 
 
+def robust_draws(poses: np.ndarray, grasp_ids: np.ndarray, seed: int, p: GraspSimParams):
+    """robust_trials noisy copies of each grasp frame and their frictions (geometry.pose_noise),
+    each grasp's drawn from its own generator seeded by (the object's seed, which is the
+    recipe seed's and the object id's, grasp id): a grasp's draws do not depend on which
+    other grasps were tried. Returns poses (n * K, 4, 4) in grasp order, frictions (n * K,)."""
+    from ..geometry.pose_noise import perturbed_poses
+
+    k = p.robust_trials
+    out, mus = [np.zeros((0, 4, 4))], [np.zeros(0)]
+    for pose, gid in zip(poses, grasp_ids):
+        q, m = perturbed_poses(pose, p.sigmas(), k, np.random.default_rng([seed, int(gid)]),
+                               p.friction)
+        out.append(q)
+        mus.append(m)
+    return np.concatenate(out), np.concatenate(mus)
+
+
 def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
     # pybullet is imported where trials run: it prints a banner on import, and every command
     # imports the stage registry (this module)
@@ -226,9 +259,19 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
         obj.warn(f"{int((widths > p.max_width).sum())} grasps are wider than grasp_sim.max_width="
                  f"{p.max_width:g} m (is it equal to grasps.max_width?)")
     solver = p.solver()
+    n_robust = min(p.robust_grasps, len(idx)) if p.robust_trials > 0 else 0
+    noisy, mus = robust_draws(poses[:n_robust], grasp_id[idx[:n_robust]], obj.seed, p)
     with tempfile.TemporaryDirectory(dir=obj.scratch) as folder:
-        results = run_trials(hulls, mass, poses, widths, model, p.trial_protocol(), solver, p.contact(),
-                             Path(folder), p.max_hull_vertices)
+        results = run_trials(hulls, mass, np.concatenate([poses, noisy]),
+                             np.concatenate([widths, np.repeat(widths[:n_robust], p.robust_trials)]),
+                             model, p.trial_protocol(), solver, p.contact(), Path(folder),
+                             p.max_hull_vertices,
+                             np.concatenate([np.full(len(poses), p.friction), mus]))
+    results, robust = results[:len(poses)], results[len(poses):]
+    held = np.array([r.held for r in robust], float).reshape(n_robust, max(p.robust_trials, 1))
+    rs = np.full(len(idx), np.nan)
+    rs[:n_robust] = held.mean(axis=1) if n_robust else rs[:0]
+    se = np.sqrt(rs * (1 - rs) / max(p.robust_trials, 1))
     dt = solver.for_object(mass.mass, p.grip_force).time_step
     bases = base_pose(poses, model)
     return [dict(object_id=obj.object_id, grasp_id=int(grasp_id[i]), selected_by=str(w),
@@ -237,8 +280,10 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
                  close_angular_motion=r.close_angular, shake_linear_motion=r.shake_linear,
                  shake_angular_motion=r.shake_angular, initial_penetration=float(r.penetration),
                  max_penetration=float(r.max_penetration),
+                 robust_success=float(rs[j]), robust_success_se=float(se[j]),
+                 robust_trials=int(p.robust_trials if j < n_robust else 0),
                  base_pose=b, mass=float(mass.mass), time_step=float(dt), sim_steps=int(r.steps))
-            for i, w, r, b in zip(idx, why, results, bases)]
+            for j, (i, w, r, b) in enumerate(zip(idx, why, results, bases))]
 
 
 STAGE = Stage(name="grasp_sim", table="grasp_sim", reads=("meshes", "collision", "grasps"),
