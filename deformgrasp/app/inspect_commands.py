@@ -12,7 +12,7 @@ from ..reader import open_dataset
 from ..schemas import TABLES
 from ..schemas.docs import schema_markdown, shape_text
 from ..stages import REGISTRY
-from ..viz import calibration
+from ..viz import calibration, scores
 from ..viz.grasps import draw_grasps
 from ..viz.views import contact_sheet
 from .console import app, fail, out_console, recipe_or_fail
@@ -104,13 +104,28 @@ def show(object_id: str = typer.Argument(..., help="object id (see the objects t
 def report(out: Path = typer.Option(Path("dataset"), "--out", "-o", help="output folder"),
            to: Path = typer.Option(Path("report"), "--to", help="folder for the PNGs")):
     """What the analytic scores are worth against the grasp_sim trials: success per rfc bin, ROC AUC,
-    top-1/5/10 success, by collision_free; writes the calibration curve and the outcome histogram."""
+    top-1/5/10 success, by collision_free; writes the calibration curve and the outcome histogram.
+    Then every score (rfc, the grasp_sim features, `quality` fitted on the train split) per split:
+    ROC AUC with a bootstrap interval by object, Spearman against robust_success; the best
+    score's calibration plot and quality.json (the fit's coefficients)."""
     try:
         rep = calibration.calibration_report(calibration.load(out))
     except (FileNotFoundError, ValueError, KeyError) as e:
         fail(str(e).strip("'\""))
     out_console.print(calibration.format_report(rep), highlight=False, markup=False)
     to.mkdir(parents=True, exist_ok=True)
-    for p in (calibration.draw_calibration(rep, to / "calibration.png"),
-              calibration.draw_outcomes(rep, to / "outcomes.png")):
+    made = [calibration.draw_calibration(rep, to / "calibration.png"),
+            calibration.draw_outcomes(rep, to / "outcomes.png")]
+    # the grasp_sim features and `quality`, fitted on train (grasp_sim version 2 and later)
+    try:
+        srep = scores.scores_report(scores.load(out))
+    except (FileNotFoundError, ValueError, KeyError) as e:
+        out_console.print(f"no score table: {str(e).strip(chr(39) + chr(34))}", highlight=False,
+                          markup=False)
+    else:
+        out_console.print(scores.format_scores(srep), highlight=False, markup=False)
+        best = scores.best_score(srep)
+        made += [scores.draw_score_calibration(srep, to / f"calibration_{best}.png", best),
+                 scores.write_fit(srep, to / "quality.json", out)]
+    for p in made:
         out_console.print(str(p))

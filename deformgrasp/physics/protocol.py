@@ -81,6 +81,7 @@ class TrialResult:
     steps: int  # simulation steps run
     penetration: float  # m, deepest overlap of the open gripper with the hulls as placed
     max_penetration: float = 0.0  # m, deepest overlap of gripper and object over the simulation
+    clearance: float = float("nan")  # m, closest distance of the open gripper as placed (< 0: overlap)
 
     @property
     def held(self) -> bool:

@@ -68,6 +68,16 @@ def penetration(gripper: GripperBody, body: int) -> float:
     return max([0.0] + [-pt[8] for pt in pts])
 
 
+CLEARANCE_RANGE = 0.02  # m, how far clearance() looks
+
+
+def clearance(gripper: GripperBody, body: int) -> float:
+    """Closest distance (m) between the gripper and a body as placed: negative where they
+    overlap, CLEARANCE_RANGE when nothing is nearer than that."""
+    pts = pb.getClosestPoints(gripper.body, body, CLEARANCE_RANGE, physicsClientId=gripper.client)
+    return min([CLEARANCE_RANGE] + [pt[8] for pt in pts])
+
+
 def in_grasp(gripper: GripperBody, obj: ObjectBody, closing_axis: np.ndarray) -> bool:
     """Both pads touch the object from the inside (the module docstring, step 4)."""
     for finger, sign in zip(gripper.fingers, (-1.0, 1.0)):
@@ -215,9 +225,11 @@ def run_trial(world, gripper: GripperBody, obj: ObjectBody, grasp_pose: np.ndarr
     """
     R = np.asarray(grasp_pose, np.float64)[:3, :3]
     probe = obj.body if probe is None else probe
-    initial = penetration(gripper, probe)
+    gap = clearance(gripper, probe)
+    initial = max(0.0, -gap)
     if initial > p.penetration_tol:
-        return TrialResult("initial_collision", float("nan"), 0.0, 0.0, 0.0, 0.0, 0, initial, initial)
+        return TrialResult("initial_collision", float("nan"), 0.0, 0.0, 0.0, 0.0, 0, initial,
+                           initial, gap)
     if p.preshape_clearance is not None:
         preshape(gripper, probe, width, p.preshape_clearance)
     depth = Depth()
@@ -228,12 +240,12 @@ def run_trial(world, gripper: GripperBody, obj: ObjectBody, grasp_pose: np.ndarr
     if met or not in_grasp(gripper, obj, R[:, 0]):
         word = "pushed_out" if touched else "no_contact"
         return TrialResult(word, gripper.width(), close_lin, close_ang, 0.0, 0.0, steps, initial,
-                           depth.deepest)
+                           depth.deepest, gap)
     if depth.deepest > p.max_penetration:
         # the pads went into the object while closing: the solver did not resolve the
         # contact, and whatever follows is not a grasp of this shape
         return TrialResult("penetrated", gripper.width(), close_lin, close_ang, 0.0, 0.0, steps,
-                           initial, depth.deepest)
+                           initial, depth.deepest, gap)
     b1, r1 = _object_in_base(gripper, obj)
     steps += _tug_and_shake(world, gripper, obj, R, p, depth)
     b2, r2 = _object_in_base(gripper, obj)
@@ -247,4 +259,4 @@ def run_trial(world, gripper: GripperBody, obj: ObjectBody, grasp_pose: np.ndarr
     else:
         word = "held"
     return TrialResult(word, gripper.width(), close_lin, close_ang, lin, ang, steps, initial,
-                       depth.deepest)
+                       depth.deepest, gap)

@@ -52,6 +52,17 @@ SCHEMA = TableSchema(
         column("robust_success_se", f64, "its standard error, sqrt(p (1 - p) / K) (0 when all "
                "K agree: then read it as under 1 / K)"),
         column("robust_trials", i64, "K, the noisy trials behind robust_success (0: none)"),
+        column("ferrari_canny", f64, "the grasps stage's Ferrari-Canny epsilon of this grasp "
+               "(its defaults) about the trial's centre of mass, computed for every tried grasp"),
+        column("com_lever", f64, "distance from the centre of mass to the contact line: the "
+               "lever arm of a load through the centre of mass", "m"),
+        column("com_depth", f64, "the centre of mass along the approach from the grasp centre "
+               "(positive: beyond it, away from the palm)", "m"),
+        column("width_ratio", f64, "the grasp's contact width / the gripper's opening"),
+        column("normal_cos", f64, "the smaller |contact normal . closing axis| of the two "
+               "contacts (1: faces square to the pads)"),
+        column("clearance", f64, "the open gripper's closest distance to the hulls as placed "
+               "(negative: overlap), searched up to 2 cm (2 cm: nothing nearer)", "m"),
         column("base_pose", mat4, "(4, 4) the gripper's base frame in the object frame: the "
                "grasp `pose` @ the gripper's base_in_grasp (parallel_jaw: 0.04 m back along "
                "the approach, axes kept; panda: the panda_hand frame, 0.105 m back, turned "

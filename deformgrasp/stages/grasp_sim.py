@@ -47,7 +47,7 @@ PROTOCOLS: dict[str, dict] = {
     # ACRONYM (Eppner et al. 2021, FleX; code never released): density 150, friction 1, close
     # then shake, Franka hand; the shake's amplitude, frequency and length are not published.
     "acronym": dict(gripper="panda", test_mass=None, density=ACRONYM_DENSITY, friction=1.0,
-                    time_step=1 / 240, grip_force=20.0, close_s=1.0, tug_directions=[],
+                    time_step=1 / 240, max_grip_dv=1.0, grip_force=20.0, close_s=1.0, tug_directions=[],
                     shake_s=1.0),
     # grasp_sim version 1 (before issue 23): the grasps stage's 5 cm jaw, ACRONYM's density
     # with GraspGen's tugs, 5 N
@@ -231,6 +231,41 @@ def robust_draws(poses: np.ndarray, grasp_ids: np.ndarray, seed: int, p: GraspSi
     return np.concatenate(out), np.concatenate(mus)
 
 
+def grasp_features(g, idx: np.ndarray, mass, mesh_vertices: np.ndarray, max_opening: float) -> dict:
+    """Physical features of the tried grasps (each (m,) float64; docs/grasp-sim-protocol.md):
+
+    ferrari_canny : the grasps stage's epsilon (geometry.grasp_quality.ferrari_canny with its
+        defaults: soft fingers of 5 mm, 8 cone edges, torques scaled by 1 / median extent)
+        about the trial's centre of mass, for every tried grasp (0.4 ms each)
+    com_lever : m, distance from the centre of mass to the contact line (the line through
+        both contacts): the lever arm a load through the centre of mass has about the grasp
+    com_depth : m, the centre of mass along the approach from the grasp centre (positive:
+        beyond it, away from the palm)
+    width_ratio : the grasp's contact width over the gripper's opening
+    normal_cos : the smaller of the two contacts' |normal . closing axis| (1: both faces
+        square to the pads; at or below cos(atan(mu)) the grasp is outside the friction cone)
+    """
+    from ..geometry.grasp_quality import ferrari_canny
+
+    col = lambda name: np.asarray(A.to_numpy(g.column(name)), np.float64)[idx]  # noqa: E731
+    ca, cb = col("contact_a").reshape(-1, 3), col("contact_b").reshape(-1, 3)
+    na, nb = col("normal_a").reshape(-1, 3), col("normal_b").reshape(-1, 3)
+    pose = col("pose").reshape(-1, 4, 4)
+    mu = float(np.nanmedian(col("friction"))) if len(idx) else 1.0
+    extents = np.ptp(np.asarray(mesh_vertices, np.float64), axis=0)
+    eps = ferrari_canny(ca, cb, na, nb, mu, torque_scaling=1.0 / float(np.median(extents)),
+                        center_of_mass=mass.com) if len(idx) else np.zeros(0)
+    axis, centre = pose[:, :3, 0], pose[:, :3, 3]
+    d = mass.com[None, :] - centre
+    along = np.einsum("ij,ij->i", d, axis)[:, None] * axis
+    normal_cos = np.minimum(np.abs(np.einsum("ij,ij->i", na, axis)),
+                            np.abs(np.einsum("ij,ij->i", nb, axis)))
+    return dict(ferrari_canny=np.asarray(eps, np.float64),
+                com_lever=np.linalg.norm(d - along, axis=1),
+                com_depth=np.einsum("ij,ij->i", d, pose[:, :3, 2]),
+                width_ratio=col("width") / max_opening, normal_cos=normal_cos)
+
+
 def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
     # pybullet is imported where trials run: it prints a banner on import, and every command
     # imports the stage registry (this module)
@@ -273,6 +308,7 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
     rs[:n_robust] = held.mean(axis=1) if n_robust else rs[:0]
     se = np.sqrt(rs * (1 - rs) / max(p.robust_trials, 1))
     dt = solver.for_object(mass.mass, p.grip_force).time_step
+    feats = grasp_features(g, idx, mass, mesh["vertices"], model.max_opening)
     bases = base_pose(poses, model)
     return [dict(object_id=obj.object_id, grasp_id=int(grasp_id[i]), selected_by=str(w),
                  gripper=p.gripper, outcome=r.outcome, success=r.held,
@@ -282,6 +318,8 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
                  max_penetration=float(r.max_penetration),
                  robust_success=float(rs[j]), robust_success_se=float(se[j]),
                  robust_trials=int(p.robust_trials if j < n_robust else 0),
+                 clearance=float(r.clearance),
+                 **{k: float(v[j]) for k, v in feats.items()},
                  base_pose=b, mass=float(mass.mass), time_step=float(dt), sim_steps=int(r.steps))
             for j, (i, w, r, b) in enumerate(zip(idx, why, results, bases))]
 
