@@ -36,3 +36,36 @@ def test_a_grasps_draws_depend_on_the_seed_and_its_id_not_on_the_other_grasps():
     other, _ = S.robust_draws(poses[1:], np.array([7]), 12, p)
     assert not np.array_equal(other, alone)
     assert not np.array_equal(both[:4], both[4:])  # same pose, another grasp id: other draws
+
+
+def test_robust_grasps_take_top_k_and_spread_rows_in_turn():
+    why = np.array(["top_k"] * 4 + ["spread"] * 2, dtype=object)
+    assert S.robust_rows(why, 5).tolist() == [0, 4, 1, 5, 2]
+    assert S.robust_rows(why, 0).tolist() == []
+    assert S.robust_rows(why[:3], 9).tolist() == [0, 1, 2]
+
+
+def test_the_stage_writes_robust_success_for_the_chosen_grasps(tmp_path):
+    import trimesh
+    from test_geometry_tables import meshes_table
+    from test_grasp_sim import hull_row
+
+    from deformgrasp.schemas import get
+    from deformgrasp.schemas.rows import rows_to_table
+    from deformgrasp.stages import grasps as grasps_stage
+    from deformgrasp.stages import run_one
+
+    box = trimesh.creation.box((0.04, 0.05, 0.06))
+    meshes = meshes_table("box", box)
+    g = run_one(grasps_stage.STAGE, {"object_id": "box"}, tables={"meshes": meshes})
+    tables = {"meshes": meshes, "collision": rows_to_table(get("collision"), [hull_row(box)]),
+              "grasps": rows_to_table(get("grasps"), g)}
+    params = S.GraspSimParams(top_k=3, num_spread=3, robust_trials=3, robust_grasps=4)
+    rows = run_one(S.STAGE, {"object_id": "box"}, tables=tables, params=params, seed=2)
+    robust = [r for r in rows if r["robust_trials"]]
+    assert len(robust) == 4 and all(r["robust_trials"] == 3 for r in robust)
+    for r in robust:
+        p = r["robust_success"]
+        assert p in (0.0, 1 / 3, 2 / 3, 1.0)
+        assert r["robust_success_se"] == np.sqrt(p * (1 - p) / 3)
+    assert all(np.isnan(r["robust_success"]) for r in rows if not r["robust_trials"])

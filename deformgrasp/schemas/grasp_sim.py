@@ -48,7 +48,8 @@ SCHEMA = TableSchema(
         column("robust_success", f64, "the fraction of grasp_sim.robust_trials trials held, each "
                "with the grasp pose and friction drawn from rfc's own noise model (the grasps "
                "stage's sigmas; geometry.pose_noise), seeded by (recipe seed, object id, "
-               "grasp id); NaN for grasps beyond grasp_sim.robust_grasps"),
+               "grasp id); NaN for the grasps not chosen for it (grasp_sim.robust_grasps: top_k and "
+               "spread rows in turn)"),
         column("robust_success_se", f64, "its standard error, sqrt(p (1 - p) / K) (0 when all "
                "K agree: then read it as under 1 / K)"),
         column("robust_trials", i64, "K, the noisy trials behind robust_success (0: none)"),

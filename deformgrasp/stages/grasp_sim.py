@@ -70,10 +70,11 @@ class GraspSimParams(Params):
     top_k: int = Field(10, ge=0, description="try the object's top_k grasps by rfc")
     num_spread: int = Field(10, ge=0, description="and this many more drawn across the rfc range")
     # robust_success: K trials of a grasp under rfc's noise (geometry.pose_noise)
-    robust_trials: int = Field(8, ge=0, description="K, noisy trials per robust grasp (0: no "
+    robust_trials: int = Field(4, ge=0, description="K, noisy trials per robust grasp (0: no "
                                "robust_success)")
-    robust_grasps: int = Field(20, ge=0, description="the first this many of the grasps tried "
-                               "(top_k first, then spread) also get robust_success")
+    robust_grasps: int = Field(5, ge=0, description="this many of the grasps tried also get "
+                               "robust_success: top_k and spread rows in turn (K and this "
+                               "keep the main job within 17 minutes on 2 cores)")
     sigma_gripper_trans: float = Field(0.005, ge=0, description="m (= grasps.sigma_gripper_trans)")
     sigma_gripper_rot: float = Field(0.001, ge=0, description="rad (= grasps.sigma_gripper_rot)")
     sigma_object_trans: float = Field(0.01, ge=0, description="m (= grasps.sigma_object_trans)")
@@ -214,6 +215,18 @@ def select_grasps(rfc: np.ndarray, grasp_id: np.ndarray, top_k: int, num_spread:
     return idx, np.array(["top_k"] * len(top) + ["spread"] * len(spread), dtype=object)
 
 
+def robust_rows(why: np.ndarray, n: int) -> np.ndarray:
+    """Positions (in the tried order) of the n grasps that get robust_success: top_k and
+    spread rows taken in turn (the best by rfc, a random one across the rfc range, the second
+    best, ...), so that the robust label covers the rfc range and not only the top."""
+    top = [i for i, w in enumerate(why) if w == "top_k"]
+    spread = [i for i, w in enumerate(why) if w != "top_k"]
+    turns = [i for pair in zip(top, spread) for i in pair]
+    longer = top if len(top) > len(spread) else spread
+    turns += longer[min(len(top), len(spread)):]
+    return np.asarray(turns[:n], np.int64)
+
+
 def robust_draws(poses: np.ndarray, grasp_ids: np.ndarray, seed: int, p: GraspSimParams):
     """robust_trials noisy copies of each grasp frame and their frictions (geometry.pose_noise),
     each grasp's drawn from its own generator seeded by (the object's seed, which is the
@@ -295,18 +308,21 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
                  f"{p.max_width:g} m (is it equal to grasps.max_width?)")
     solver = p.solver()
     n_robust = min(p.robust_grasps, len(idx)) if p.robust_trials > 0 else 0
-    noisy, mus = robust_draws(poses[:n_robust], grasp_id[idx[:n_robust]], obj.seed, p)
+    rob = robust_rows(why, n_robust)
+    noisy, mus = robust_draws(poses[rob], grasp_id[idx[rob]], obj.seed, p)
     with tempfile.TemporaryDirectory(dir=obj.scratch) as folder:
         results = run_trials(hulls, mass, np.concatenate([poses, noisy]),
-                             np.concatenate([widths, np.repeat(widths[:n_robust], p.robust_trials)]),
+                             np.concatenate([widths, np.repeat(widths[rob], p.robust_trials)]),
                              model, p.trial_protocol(), solver, p.contact(), Path(folder),
                              p.max_hull_vertices,
                              np.concatenate([np.full(len(poses), p.friction), mus]))
     results, robust = results[:len(poses)], results[len(poses):]
     held = np.array([r.held for r in robust], float).reshape(n_robust, max(p.robust_trials, 1))
     rs = np.full(len(idx), np.nan)
-    rs[:n_robust] = held.mean(axis=1) if n_robust else rs[:0]
+    rs[rob] = held.mean(axis=1) if n_robust else rs[:0]
     se = np.sqrt(rs * (1 - rs) / max(p.robust_trials, 1))
+    k_of = np.zeros(len(idx), np.int64)
+    k_of[rob] = p.robust_trials
     dt = solver.for_object(mass.mass, p.grip_force).time_step
     feats = grasp_features(g, idx, mass, mesh["vertices"], model.max_opening)
     bases = base_pose(poses, model)
@@ -317,7 +333,7 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
                  shake_angular_motion=r.shake_angular, initial_penetration=float(r.penetration),
                  max_penetration=float(r.max_penetration),
                  robust_success=float(rs[j]), robust_success_se=float(se[j]),
-                 robust_trials=int(p.robust_trials if j < n_robust else 0),
+                 robust_trials=int(k_of[j]),
                  clearance=float(r.clearance),
                  **{k: float(v[j]) for k, v in feats.items()},
                  base_pose=b, mass=float(mass.mass), time_step=float(dt), sim_steps=int(r.steps))
