@@ -78,3 +78,26 @@ def test_report_prints_the_score_table_and_writes_the_fit(tmp_path):
     fit = json.loads((tmp_path / "pics" / "quality.json").read_text())
     assert fit["scores"] == list(Q.SCORES) and len(fit["coefficients"]) == len(Q.SCORES)
     assert list((tmp_path / "pics").glob("calibration_*.png"))
+
+
+def test_grasp_features_of_a_box_grasp_off_its_centre_are_exact():
+    import trimesh
+
+    from deformgrasp.geometry.gripper import grasp_pose
+    from deformgrasp.geometry.mass import mass_properties
+    from deformgrasp.stages import grasp_sim as S
+
+    box = trimesh.creation.box((0.03, 0.04, 0.05))
+    mass = mass_properties(box.vertices, box.faces)
+    c = np.array([[0.0, 0.012, 0.005]])  # 12 mm along y, 5 mm along z off the centre
+    pose = grasp_pose(c, np.array([[1.0, 0, 0]]), np.array([[0, 0, -1.0]]))
+    t = pa.table({"contact_a": [[-0.015, 0.012, 0.005]], "contact_b": [[0.015, 0.012, 0.005]],
+                  "normal_a": [[-1.0, 0, 0]], "normal_b": [[1.0, 0, 0]],
+                  "pose": [pose[0].reshape(-1).tolist()], "friction": [0.5], "width": [0.03]})
+    f = S.grasp_features(t, np.array([0]), mass, box.vertices, 0.08)
+    assert f["com_lever"][0] == pytest.approx(np.hypot(0.012, 0.005))
+    # the approach is -z: the centre of mass, 5 mm below the grasp centre, is 5 mm beyond it
+    assert f["com_depth"][0] == pytest.approx(-0.005 * -1.0)
+    assert f["width_ratio"][0] == pytest.approx(0.03 / 0.08)
+    assert f["normal_cos"][0] == pytest.approx(1.0)
+    assert f["ferrari_canny"][0] > 0
