@@ -120,7 +120,7 @@ stages:
     top_k: 10  # try the object's top_k grasps by rfc
     num_spread: 10  # and this many more drawn across the rfc range
     robust_trials: 4  # K, noisy trials per robust grasp (0: no robust_success)
-    robust_grasps: 5  # this many of the grasps tried also get robust_success: top_k and spread rows in turn (K and this keep the main job within 17 minutes on 2 cores)
+    robust_grasps: 4  # this many of the grasps tried also get robust_success: top_k and spread rows in turn (K and this keep the main job within 17 minutes on 2 cores)
     sigma_gripper_trans: 0.005  # m (= grasps.sigma_gripper_trans)
     sigma_gripper_rot: 0.001  # rad (= grasps.sigma_gripper_rot)
     sigma_object_trans: 0.01  # m (= grasps.sigma_object_trans)

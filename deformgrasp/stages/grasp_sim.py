@@ -72,7 +72,7 @@ class GraspSimParams(Params):
     # robust_success: K trials of a grasp under rfc's noise (geometry.pose_noise)
     robust_trials: int = Field(4, ge=0, description="K, noisy trials per robust grasp (0: no "
                                "robust_success)")
-    robust_grasps: int = Field(5, ge=0, description="this many of the grasps tried also get "
+    robust_grasps: int = Field(4, ge=0, description="this many of the grasps tried also get "
                                "robust_success: top_k and spread rows in turn (K and this "
                                "keep the main job within 17 minutes on 2 cores)")
     sigma_gripper_trans: float = Field(0.005, ge=0, description="m (= grasps.sigma_gripper_trans)")
