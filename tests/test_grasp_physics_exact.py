@@ -113,3 +113,31 @@ def test_fingers_pushed_shut_on_nothing_stay_at_their_stops_at_every_step(grippe
     assert min(widths) >= 0.0
     assert widths[-1] == pytest.approx(0.0, abs=1e-6)  # shut, on the stops
     assert max(qs) <= model.max_opening / 2
+
+
+def test_pybullet_collides_16_children_of_a_compound_and_more_hulls_are_refused(tmp_path):
+    # 20 cubes in a row as one compound; a small sphere at each: only the first 16 collide.
+    # This is why an object of more hulls must not reach a trial (its fingers passed through
+    # the walls of ACRONYM's mug decomposed into 79 hulls).
+    cubes = []
+    for k in range(20):
+        b = trimesh.creation.box((0.01, 0.01, 0.01))
+        b.apply_translation([0.02 * k, 0, 0])
+        cubes.append((np.asarray(b.vertices), np.asarray(b.faces)))
+    with World() as w:
+        c = w.client
+        shape = pb.createCollisionShapeArray(
+            shapeTypes=[pb.GEOM_BOX] * 20, halfExtents=[[0.005] * 3] * 20,
+            collisionFramePositions=[[0.02 * k, 0, 0] for k in range(20)], physicsClientId=c)
+        body = pb.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape, physicsClientId=c)
+        ball = pb.createCollisionShape(pb.GEOM_SPHERE, radius=0.004, physicsClientId=c)
+        seen = []
+        for k in range(20):
+            probe = pb.createMultiBody(baseMass=0, baseCollisionShapeIndex=ball,
+                                       basePosition=[0.02 * k, 0, 0], physicsClientId=c)
+            seen.append(bool(pb.getClosestPoints(body, probe, 0.0, physicsClientId=c)))
+            pb.removeBody(probe, physicsClientId=c)
+        assert seen == [True] * 16 + [False] * 4
+        assert hull_shape(c, cubes[:16], tmp_path) >= 0
+        with pytest.raises(ValueError, match="only the first 16"):
+            hull_shape(c, cubes[:17], tmp_path)

@@ -26,6 +26,7 @@ import trimesh
 
 from ..geometry.mass import MassProperties, rotation_to_quaternion
 from ..geometry.urdf import write_obj
+from .protocol import MAX_COMPOUND_HULLS
 
 
 def farthest_points(points: np.ndarray, k: int) -> np.ndarray:
@@ -82,6 +83,10 @@ def hull_shape(client: int, hulls: list, folder: Path) -> int:
     """
     if not hulls:
         raise ValueError("the collision row has no hulls")
+    if len(hulls) > MAX_COMPOUND_HULLS:
+        raise ValueError(f"{len(hulls)} hulls: pybullet collides only the first "
+                         f"{MAX_COMPOUND_HULLS} of a compound shape (set "
+                         f"collision.max_convex_hull to {MAX_COMPOUND_HULLS} or fewer)")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     files = []

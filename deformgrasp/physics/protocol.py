@@ -36,6 +36,11 @@ class Solver:
         return dataclasses.replace(self, time_step=dt, max_grip_dv=None)
 
 
+# pybullet keeps at most this many children of one compound shape (createCollisionShapeArray
+# drops the rest without a word: measured, tests/test_grasp_physics_exact.py); the collision
+# stage's default cap (collision.max_convex_hull) is the same 16.
+MAX_COMPOUND_HULLS = 16
+
 GRASPGEN_TUGS = ((0.0, 0.0, 1.0), (0.0, 2.0, 1.0), (0.0, -2.0, 1.0), (2.0, 0.0, 1.0), (-2.0, 0.0, 1.0))
 
 

@@ -30,6 +30,7 @@ from ..geometry.gripper import ParallelJaw
 from ..geometry.grasp_quality import Sigmas
 from ..geometry.mass import ACRONYM_DENSITY, ACRONYM_FRICTION, mass_properties
 from ..geometry.urdf import hulls_of
+from ..physics.protocol import MAX_COMPOUND_HULLS
 from ..physics.protocol import GRASPGEN_TUGS, Contact, Protocol, Solver
 from ..schemas import arrow as A
 from .base import BadInput, ObjectInput, Params, Stage
@@ -292,6 +293,10 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
     hulls = hulls_of(obj.row("collision"))
     if not hulls:
         raise BadInput("collision row has no hulls")
+    if len(hulls) > MAX_COMPOUND_HULLS:
+        raise BadInput(f"collision row has {len(hulls)} hulls; pybullet collides only the first "
+                       f"{MAX_COMPOUND_HULLS} of a body (set collision.max_convex_hull to "
+                       f"{MAX_COMPOUND_HULLS} or fewer)")
     try:
         mass = p.mass_of(mesh["vertices"], mesh["faces"], float(mesh["volume"]))
     except ValueError as e:
