@@ -20,14 +20,19 @@ Protocol (GraspGen's, gravity off; the numbers are `Protocol` fields):
    mass for `tug_s`. An optional shake (ACRONYM's; `shake_s` = 0 turns it off) then moves the
    hand sinusoidally along the grasp frame's (y + z) / sqrt(2), `shake_amplitude` at
    `shake_frequency`.
-4. Judge: the object is held when both pads touch it from the inside at the end: each finger
+4. Judge: the object is held when both pads touch it from the inside at the end (each finger
    has a contact with positive normal force whose normal is within 84 deg of the closing axis
-   and points at that finger.
+   and points at that finger), it moved at most `max_motion` and turned at most
+   `max_rotation` relative to the gripper base over step 3, and gripper and object never
+   overlapped deeper than `max_penetration` (checked every step of steps 2 and 3).
+Every step, a finger past a joint stop is put back on it (`GripperBody.clamp_to_stops`).
 
 Outcome words: `initial_collision` (step 1); `no_contact` (the pads never both touched the
 object: they closed on nothing, or on one side only, pushing it away); `pushed_out` (both pads
 touched it, but after closing they no longer do: it was squeezed out, as a wedge steeper than
-the friction cone is); `slipped` (held after closing, lost by the end); `held`.
+the friction cone is); `penetrated` (an overlap deeper than `max_penetration`); `slipped` (held
+after closing, lost by the end); `moved` (still between the pads, but moved or turned past the
+limits); `held`.
 
 Ending early (`early_stop`, off in the benchmark's reference setting), only where the outcome
 is certain: closing ends when the fingers meet; a tug ends once the object has been at rest

@@ -13,8 +13,13 @@ from each non-empty bin, then the count is topped up at random from what is left
 rows are a random sample within each rfc bin, so the report's calibration curve can be read
 on them without the selection that chose the top_k.
 
-Cost: about 6-10 ms of CPU per trial (benchmarks/bench_grasp_sim.py), plus ~30 ms per object
-(a pybullet world, the hull files, mass properties); 20 trials per object by default.
+robust_success (`robust_trials`, `robust_grasps`): 4 more trials of 4 of those grasps, each
+under rfc's pose and friction noise (geometry.pose_noise). Features of every tried grasp
+(`grasp_features`) for `deformgrasp report`'s scores.
+
+Cost, measured on 60 bundled objects at the default (docs/grasp-sim-protocol.md): about 0.75
+core-s per object (20 nominal trials, ~0.47 s; 16 robust trials at ~14 ms each), against 0.27
+for version 1.
 """
 from __future__ import annotations
 
@@ -50,8 +55,8 @@ PROTOCOLS: dict[str, dict] = {
     "acronym": dict(gripper="panda", test_mass=None, density=ACRONYM_DENSITY, friction=1.0,
                     time_step=1 / 240, max_grip_dv=1.0, grip_force=20.0, close_s=1.0, tug_directions=[],
                     shake_s=1.0),
-    # grasp_sim version 1 (before issue 23): the grasps stage's 5 cm jaw, ACRONYM's density
-    # with GraspGen's tugs, 5 N
+    # grasp_sim version 1's numbers (before issue 23): the grasps stage's 5 cm jaw, ACRONYM's
+    # density with GraspGen's tugs, 5 N (judged as version 2 judges: stops, moved, penetrated)
     "legacy": dict(gripper="parallel_jaw", test_mass=None, density=ACRONYM_DENSITY,
                    friction=1.0, time_step=1 / 240, grip_force=5.0, close_s=1.0, tug_s=0.5,
                    tug_accel=9.81, tug_directions=[list(d) for d in GRASPGEN_TUGS], shake_s=0.0),
