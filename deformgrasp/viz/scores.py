@@ -221,7 +221,8 @@ def draw_score_calibration(rep: dict, path: Path, name: str) -> Path:
         ax.plot(xs, ys, "o-", label=f"{group} (n={len(s)})")
     if name == "quality":
         ax.plot([0, 1], [0, 1], "k:", lw=1, label="calibrated")
-    ax.set(xlabel=f"{name} (test split, per decile)", ylabel="held rate", ylim=(-0.02, 1.02),
+    shown = f"-{name}" if SCORES.get(name, 1.0) < 0 else name  # oriented: higher is better
+    ax.set(xlabel=f"{shown} (test split, mean per decile)", ylabel="held rate", ylim=(-0.02, 1.02),
            title=f"calibration of {name}")
     ax.legend(fontsize=8)
     fig.tight_layout()
