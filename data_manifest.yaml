@@ -141,7 +141,7 @@ stages:
     finger_mass_ratio: 1.0  # finger mass / object mass (a numerical choice: force-driven, held fingers' inertia does not enter the outcome, and pybullet converges when they weigh about what the object does)
     time_step: 0.004  # s, the longest step (GraspGen 1/250)
     solver_iterations: 20  # pybullet solver iterations per step
-    max_grip_dv: 4.0  # m/s; light objects get a shorter step: dt <= max_grip_dv x mass / grip_force
+    max_grip_dv: 1.0  # m/s; light objects get a shorter step: dt <= max_grip_dv x mass / grip_force (at 4.0, 13 g under 20 N: pads 2 mm deep)
     penetration_tol: 0.001  # m; deeper initial overlap of the open gripper: initial_collision
     preshape_clearance: 0.005  # m; start the fingers this far outside the contacts (None: fully open)
     close_speed: 0.1  # m/s per finger while approaching

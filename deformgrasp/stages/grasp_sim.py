@@ -48,18 +48,18 @@ PROTOCOLS: dict[str, dict] = {
     # friction 1, 250 Hz, close and hold 1 s, five 0.5 s tugs of 1 g x mass, Franka hand. The
     # grip force is the finger joints' effort limit of pybullet_data's panda.urdf (20 N).
     "graspgen": dict(gripper="panda", test_mass=1.0, friction=1.0, time_step=1 / 250,
-                     grip_force=20.0, close_s=1.0, tug_s=0.5, tug_accel=9.81,
+                     max_grip_dv=1.0, grip_force=20.0, close_s=1.0, tug_s=0.5, tug_accel=9.81,
                      tug_directions=[list(d) for d in GRASPGEN_TUGS], shake_s=0.0),
     # ACRONYM (Eppner et al. 2021, FleX; code never released): density 150, friction 1, close
     # then shake, Franka hand; the shake's amplitude, frequency and length are not published.
     "acronym": dict(gripper="panda", test_mass=None, density=ACRONYM_DENSITY, friction=1.0,
-                    time_step=1 / 240, max_grip_dv=1.0, grip_force=20.0, close_s=1.0, tug_directions=[],
-                    shake_s=1.0),
+                    time_step=1 / 240, max_grip_dv=1.0, grip_force=20.0, close_s=1.0,
+                    tug_directions=[], shake_s=1.0),
     # grasp_sim version 1's numbers (before issue 23): the grasps stage's 5 cm jaw, ACRONYM's
     # density with GraspGen's tugs, 5 N (judged as version 2 judges: stops, moved, penetrated)
     "legacy": dict(gripper="parallel_jaw", test_mass=None, density=ACRONYM_DENSITY,
-                   friction=1.0, time_step=1 / 240, grip_force=5.0, close_s=1.0, tug_s=0.5,
-                   tug_accel=9.81, tug_directions=[list(d) for d in GRASPGEN_TUGS], shake_s=0.0),
+                   friction=1.0, time_step=1 / 240, max_grip_dv=4.0, grip_force=5.0,
+                   close_s=1.0, tug_s=0.5, tug_accel=9.81, tug_directions=[list(d) for d in GRASPGEN_TUGS], shake_s=0.0),
 }
 
 
@@ -115,8 +115,9 @@ class GraspSimParams(Params):
     # Solver
     time_step: float = Field(1 / 250, gt=0, description="s, the longest step (GraspGen 1/250)")
     solver_iterations: int = Field(20, ge=1, description="pybullet solver iterations per step")
-    max_grip_dv: float = Field(4.0, gt=0, description="m/s; light objects get a shorter step: "
-                                                      "dt <= max_grip_dv x mass / grip_force")
+    max_grip_dv: float = Field(1.0, gt=0, description="m/s; light objects get a shorter step: "
+                                                      "dt <= max_grip_dv x mass / grip_force (at "
+                                                      "4.0, 13 g under 20 N: pads 2 mm deep)")
     # Protocol (deformgrasp.physics.trial.Protocol documents each step)
     penetration_tol: float = Field(0.001, ge=0, description="m; deeper initial overlap of the "
                                                             "open gripper: initial_collision")
