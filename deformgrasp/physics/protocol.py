@@ -36,6 +36,11 @@ class Solver:
         return dataclasses.replace(self, time_step=dt, max_grip_dv=None)
 
 
+# pybullet keeps at most this many children of one compound shape (createCollisionShapeArray
+# drops the rest without a word: measured, tests/test_grasp_physics_exact.py); the collision
+# stage's default cap (collision.max_convex_hull) is the same 16.
+MAX_COMPOUND_HULLS = 16
+
 GRASPGEN_TUGS = ((0.0, 0.0, 1.0), (0.0, 2.0, 1.0), (0.0, -2.0, 1.0), (2.0, 0.0, 1.0), (-2.0, 0.0, 1.0))
 
 
@@ -65,6 +70,9 @@ class Protocol:
     rest_speed: float = 0.01
     rest_spin: float = 0.5
     rest_checks: int = 2
+    max_penetration: float = 0.002
+    max_motion: float = 0.01
+    max_rotation: float = 0.26
 
 
 @dataclass(frozen=True)
@@ -77,6 +85,8 @@ class TrialResult:
     shake_angular: float  # rad
     steps: int  # simulation steps run
     penetration: float  # m, deepest overlap of the open gripper with the hulls as placed
+    max_penetration: float = 0.0  # m, deepest overlap of gripper and object over the simulation
+    clearance: float = float("nan")  # m, closest distance of the open gripper as placed (< 0: overlap)
 
     @property
     def held(self) -> bool:
