@@ -201,3 +201,11 @@ def test_the_view_faces_the_contacts_and_marks_them_visible():
     uv, _ = camera.project(contacts, p.K, p.T)
     for u, v in np.round(uv).astype(int):
         assert (p.image[v, u] == 255).all() and (p.image[v - 5:v + 6, u - 5:u + 6] < 60).all(-1).sum() >= 12
+
+
+def test_every_trial_outcome_has_its_own_colour():
+    """A new outcome of the trials (physics.protocol.OUTCOMES) must get a legend colour of its own, not a KeyError."""
+    from deformgrasp.physics.protocol import OUTCOMES
+
+    assert set(OUTCOME_RGB) == set(OUTCOMES) | {None}
+    assert len(set(OUTCOME_RGB.values())) == len(OUTCOME_RGB)

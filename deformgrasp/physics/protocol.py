@@ -75,6 +75,11 @@ class Protocol:
     max_rotation: float = 0.26
 
 
+# Every outcome a trial can have (TrialResult.outcome), held first, then by how far the grasp got; the
+# grasp_sim schema documents each. Pictures and reports take their legends from here.
+OUTCOMES = ("held", "moved", "penetrated", "slipped", "pushed_out", "no_contact", "initial_collision")
+
+
 @dataclass(frozen=True)
 class TrialResult:
     outcome: str

@@ -22,7 +22,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-OUTCOMES = ("held", "moved", "penetrated", "slipped", "pushed_out", "no_contact", "initial_collision")
+from ..physics.protocol import OUTCOMES
+
 GROUPS = ("all", "collision_free", "not collision_free")
 _GRASP_COLS = ["object_id", "grasp_id", "rfc", "ferrari_canny", "collision_free"]
 _SIM_COLS = ["object_id", "grasp_id", "outcome", "success", "selected_by"]

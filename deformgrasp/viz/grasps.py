@@ -35,6 +35,8 @@ from ..schemas.arrow import to_numpy
 # grasp_sim's outcomes (schemas/grasp_sim.py), in legend order; None = no trial
 OUTCOME_RGB = {
     "held": (40, 160, 60),
+    "moved": (200, 190, 30),
+    "penetrated": (120, 60, 30),
     "slipped": (240, 140, 20),
     "pushed_out": (150, 70, 200),
     "initial_collision": (215, 40, 40),
