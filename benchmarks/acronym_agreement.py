@@ -1,6 +1,6 @@
 """grasp_sim's trial against ACRONYM's FleX label on ACRONYM's own grasps: Cohen's kappa.
 
-    python benchmarks/acronym_agreement.py GRASPS.h5 MESH.obj [--quick] [--protocol NAME]
+    python benchmarks/acronym_agreement.py [GRASPS.h5 MESH.obj] [--quick] [--protocol NAME]
         [--mass h5|protocol] [--set key=value ...]
 
 Reads an ACRONYM grasp file (Eppner et al., ICRA 2021; the keys are in
@@ -20,7 +20,9 @@ with the file's centre of mass, and the inertia scaled to it.
 
 Prints the confusion table (rows: ACRONYM, columns: ours), the held rates, our outcome words
 against ACRONYM's label, and a last line `kappa K`. --quick tries a seeded sample of 200
-grasps (under 3 minutes on one core here) for CI.
+grasps (under 3 minutes on one core here) for CI. Without GRASPS.h5 MESH.obj it takes ACRONYM's
+example mug from ../shared/fixtures/acronym beside the clone; where that is missing (a user's
+clone) it says so and ends on `kappa n/a`.
 """
 from __future__ import annotations
 
@@ -80,10 +82,13 @@ def hulls_of_mesh(mesh: trimesh.Trimesh, threshold: float | None = None,
     return decompose(mesh.vertices, mesh.faces, options, c.timeout_s)
 
 
+EXAMPLE = Path(__file__).resolve().parent.parent.parent / "shared" / "fixtures" / "acronym"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("grasps", type=Path)
-    ap.add_argument("mesh", type=Path)
+    ap.add_argument("grasps", type=Path, nargs="?", default=EXAMPLE / "mug.h5")
+    ap.add_argument("mesh", type=Path, nargs="?", default=EXAMPLE / "mug.obj")
     ap.add_argument("--quick", action="store_true", help="a seeded sample of 200 grasps")
     ap.add_argument("--protocol", default=None, help="grasp_sim.protocol (default: the stage's)")
     ap.add_argument("--mass", choices=("h5", "protocol"), default="h5")
@@ -94,6 +99,11 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="another grasp_sim parameter, as `deformgrasp --set grasp_sim.KEY=VALUE`")
     a = ap.parse_args(argv)
+    if a.grasps == EXAMPLE / "mug.h5" and not EXAMPLE.is_dir():
+        print(f"acronym_agreement: ACRONYM's example grasps are not at {EXAMPLE} (they sit beside the clone "
+              "in CI); pass GRASPS.h5 MESH.obj")
+        print("kappa n/a")
+        return 0
     for p in (a.grasps, a.mesh):
         if not p.is_file():
             print(f"acronym_agreement: {p} is not a file", file=sys.stderr)

@@ -33,6 +33,14 @@ def test_a_missing_file_is_one_sentence_and_exit_2(tmp_path, capsys):
     assert "is not a file" in capsys.readouterr().err
 
 
+def test_without_files_or_the_example_beside_the_clone_it_says_so_and_ends_on_kappa_na(tmp_path, capsys, monkeypatch):
+    A = _script()
+    monkeypatch.setattr(A, "EXAMPLE", tmp_path / "acronym")  # as in a user's clone: no ../shared
+    assert A.main(["--quick"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "pass GRASPS.h5 MESH.obj" in out[0] and out[-1] == "kappa n/a"
+
+
 @pytest.mark.skipif(not (SHARED / "mug.h5").exists(), reason="../shared/fixtures/acronym is missing")
 def test_acronyms_hand_poses_put_our_panda_fingers_on_its_closing_axis():
     from deformgrasp.physics.grippers import base_pose, panda, translate
