@@ -15,7 +15,8 @@ DOCS = [ROOT / "docs" / "results.md", ROOT / "benchmarks" / "RESULTS.md"]
 
 # A figure: a decimal, a percentage, a ratio or a quantity with its unit. Plain integers
 # ("issue 16", "10 stages", a date) are not figures.
-FIGURE = re.compile(r"\d+\.\d+|\b\d+(?:\.\d+)?\s?(?:%|x\b|×|ms\b|s\b|min\b|GB\b|MB\b|KiB\b|px\b|core-[sh]\b)")
+UNIT = r"(?:%|x\b|×|ms\b|s\b|min\b|GB\b|MB\b|KiB\b|px\b|core-[sh]\b)"
+FIGURE = re.compile(r"\d+\.\d+|\b\d+(?:\.\d+)?\s?" + UNIT)
 # A commit: 7-40 hex digits holding both a digit and a letter (so neither a number nor a word).
 COMMIT = re.compile(r"\b(?=[0-9a-f]*\d)(?=[0-9a-f]*[a-f])[0-9a-f]{7,40}\b")
 COMMAND_START = ("deformgrasp ", "python benchmarks/", "benchmarks/")
@@ -70,7 +71,7 @@ def source_at(commit: str | None, script: str) -> str | None:
         path = ROOT / "benchmarks" / script
         return path.read_text() if path.exists() else ""
     got = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:benchmarks/{script}"],
-                         capture_output=True, text=True)
+                         check=False, capture_output=True, text=True)
     return got.stdout if got.returncode == 0 else None
 
 
@@ -89,16 +90,18 @@ def missing_flags(text: str) -> list[str]:
             if not commit and "_results" in source:
                 source += shared
             rest = re.split(r"&&|\||;", rest)[0]
-            found += [f"{span}: {flag} not in benchmarks/{script}" + (f" at {commit}" if commit else "")
-                      for flag in FLAG.findall(rest) if f'"{flag}"' not in source and f"'{flag}'" not in source]
+            where = f"benchmarks/{script}" + (f" at {commit}" if commit else "")
+            found += [f"{span}: {flag} not in {where}" for flag in FLAG.findall(rest)
+                      if f'"{flag}"' not in source and f"'{flag}'" not in source]
     return found
 
 
 def missing_cli_options(text: str) -> list[str]:
-    """`deformgrasp CMD --option` mentions whose option no command module of deformgrasp/app defines."""
+    """`deformgrasp CMD --option` mentions whose option no module of deformgrasp/app defines."""
     app = "".join(p.read_text() for p in (ROOT / "deformgrasp" / "app").glob("*.py"))
     return [f"{span}: {flag} is no option of the CLI" for span in commands(text)
-            if span.startswith("deformgrasp ") for flag in FLAG.findall(span) if f'"{flag}"' not in app]
+            if span.startswith("deformgrasp ")
+            for flag in FLAG.findall(span) if f'"{flag}"' not in app]
 
 
 @pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
@@ -118,8 +121,10 @@ def test_every_cli_option_named_exists(doc):
 
 def test_the_checks_can_fail():
     text = ("## a\n\n1.83x on two workers.\n\n## b\n\nMeasured on commit 7b499ea: 2.5 s "
-            "(`python benchmarks/bench_pipeline.py --limit 40`, `deformgrasp run --no-such-option`).\n")
+            "(`python benchmarks/bench_pipeline.py --limit 40`, "
+            "`deformgrasp run --no-such-option`).\n")
     assert problems(text) == ["## a: a figure and no commit", "## a: a figure and no command"]
-    assert missing_flags(text) == ["python benchmarks/bench_pipeline.py --limit 40: --limit not in "
-                                   "benchmarks/bench_pipeline.py"]
-    assert missing_cli_options(text) == ["deformgrasp run --no-such-option: --no-such-option is no option of the CLI"]
+    limit = "python benchmarks/bench_pipeline.py --limit 40"
+    assert missing_flags(text) == [f"{limit}: --limit not in benchmarks/bench_pipeline.py"]
+    option = "deformgrasp run --no-such-option"
+    assert missing_cli_options(text) == [f"{option}: --no-such-option is no option of the CLI"]
