@@ -106,9 +106,12 @@ def export(format: Format = typer.Option(..., "--format", help="acronym: ACRONYM
             v, f, volume = meshes["vertices"][j], meshes["faces"][j], float(meshes["volume"][j])
             rel = f"meshes/{oid}.obj"
             acronym.write_obj(to / rel, v, f)
+            # the density that gives the mass the labels were simulated with (GraspGen's fixed test mass, or
+            # ACRONYM's density), so object/mass is the trial's
+            density = params.density if params.test_mass is None else params.test_mass / volume
             acronym.write_object_file(
                 to / f"{oid}.h5", grasps=og, outcomes=labels, vertices=v, faces=f, volume=volume,
-                density=params.density, friction=params.friction, mesh_file=rel, sim=motions,
+                density=density, friction=params.friction, mesh_file=rel, sim=motions,
                 attrs={"object_id": oid, "labels_simulated_with": params.gripper,
                        "written_by": "deformgrasp export --format acronym"})
             written += 1

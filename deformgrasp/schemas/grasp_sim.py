@@ -68,7 +68,8 @@ SCHEMA = TableSchema(
                "grasp `pose` @ the gripper's base_in_grasp (parallel_jaw: 0.04 m back along "
                "the approach, axes kept; panda: the panda_hand frame, 0.105 m back, turned "
                "-90 deg about the approach)", "m, object frame"),
-        column("mass", f64, "object mass = grasp_sim.density x the meshes row's volume", "kg"),
+        column("mass", f64, "the trial's object mass: grasp_sim.test_mass, or grasp_sim.density x the "
+               "meshes row's volume where test_mass is null", "kg"),
         column("time_step", f64, "simulation step used for this object (shortened for light "
                "objects, see grasp_sim.max_grip_dv)", "s"),
         column("sim_steps", i64, "simulation steps run (a trial ends once its outcome is "
