@@ -27,6 +27,9 @@ stages:
     size_mode: auto  # rules: size_rules/default_min_side; source: objects.source_scale; auto: source for parametric, else rules
     size_rules: {hammer: 0.3, knife: 0.25, mug: 0.12, remote: 0.2, remote_control: 0.2}  # category -> longest bbox side in metres
     default_min_side: 0.04  # smallest bbox side in metres for categories without a rule (Dex-Net obj_target_scale)
+    target_distance: 0.004  # refine the flood fill (resolution doubled) while the 95th-percentile distance from visible source samples to it is over this share of the diagonal (the goal is 0.005)
+    max_resolution: 512  # finest flood-fill resolution the refinement may use
+    max_grid_nodes: 16000000  # the refinement stops before a grid larger than this
     fidelity_samples: 20000  # surface samples per direction for the fidelity figures
   voxels:  # solid + surface occupancy grids of the watertight mesh (32^3 by default)
     resolutions: [32]  # grid sizes n (n^3 voxels), one row each; 32 as in 3D-R2N2 and DeformNet

@@ -156,3 +156,21 @@ def test_thin_walled_open_cups_become_rows_that_load_closed(tmp_path, faces):
     v, f = open_cup_of_faces(faces)  # the 1000-face one was refused: a cap face after the flood fill
     row = watertight_row(tmp_path, trimesh.Trimesh(v, f, process=False), f"cup{faces}", category="mug")
     assert_loads_closed(row, f"cup{faces}")
+
+
+def test_two_lobes_meeting_at_an_edge_are_parted_so_merging_cannot_glue_them():
+    # What real ShapeNet chairs and rifles gave the flood fill: after decimation two lobes of the solid
+    # met along an edge with distinct but coincident vertices; welding them made an edge of four faces
+    # (weld_and_split cannot mend that) and the stage refused the object.
+    from deformgrasp.geometry.load_safe import load_problems, weld_and_split
+    from deformgrasp.geometry.watertight import separate
+
+    a = trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]])
+    b = trimesh.creation.box(bounds=[[1, 1, 0], [2, 2, 1]])  # shares the edge x = y = 1 with a
+    v = np.concatenate([a.vertices, b.vertices])
+    f = np.concatenate([a.faces, b.faces + len(a.vertices)])
+    assert not check_volume(v, f) and load_problems(v, f, 1e-3)
+    assert load_problems(*weld_and_split(v, f, 1e-3), 1e-3)  # the old repair: still not a volume on load
+    parted = separate(v, v, f, 1e-3)
+    assert not load_problems(parted, f, 1e-3) and not check_volume(parted, f)
+    assert np.abs(parted - v).max() <= 2e-3  # a step of two gaps at most

@@ -24,6 +24,11 @@ def _edges_heights(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e, area2 / np.maximum(e.max(axis=1), 1e-300)
 
 
+def face_heights(t: np.ndarray) -> np.ndarray:
+    """Triangles (k, 3, 3) -> (k,) each one's height over its longest edge: the thickness the load rule measures."""
+    return _edges_heights(t)[1]
+
+
 def load_problems(vertices: np.ndarray, faces: np.ndarray, tol: float) -> list[str]:
     """Why these arrays would not load as a closed volume the ordinary way; empty when they do.
 

@@ -196,7 +196,73 @@ def project_back(vertices: np.ndarray, faces: np.ndarray, dist, offset: float, r
     return vertices + alpha[:, None] * (target - vertices), int((alpha < 1).sum())
 
 
-def _finish(ov: np.ndarray, of: np.ndarray, dist, pitch: float, max_faces: int, half_thickness: float):
+def _too_close(v: np.ndarray, f: np.ndarray, gap: float) -> np.ndarray:
+    """Indices of the vertices in a pair closer than gap or in a face lower than gap (over its longest edge):
+    what a loader's vertex merging could collapse."""
+    from scipy.spatial import cKDTree
+
+    from .load_safe import face_heights
+
+    pairs = cKDTree(v).query_pairs(gap, output_type="ndarray")
+    thin = f[face_heights(v[f]) < gap]
+    return np.unique(np.concatenate([pairs.ravel(), thin.ravel()]).astype(np.int64))
+
+
+def separate(moved: np.ndarray, unmoved: np.ndarray, faces: np.ndarray, gap: float, rounds: int = 6) -> np.ndarray:
+    """The moved-back vertices with none closer than `gap` to another and no face lower than `gap`.
+
+    Projecting onto the source can bring two offset-surface vertices to nearly one point (both
+    sides of a sliver, a crease the source folds over), and a loader that merges close vertices
+    (trimesh's default) then glues them: on real ShapeNet chairs and rifles that made an edge of
+    four faces, and the row was refused. The vertices involved are moved back only part of the
+    way (halved each round, and left where marching cubes put them at the last), which keeps them
+    as distinct as the offset surface had them and costs the fidelity of a few vertices only.
+    moved, unmoved : (n, 3) after and before `project_back`; faces : (m, 3); gap : a length.
+    """
+    alpha = np.ones(len(moved))
+    v = moved
+    for i in range(rounds):
+        bad = _too_close(v, faces, gap)
+        if not len(bad):
+            return v
+        alpha[bad] = 0.5 * alpha[bad] if i < rounds - 2 else 0.0
+        v = unmoved + alpha[:, None] * (moved - unmoved)
+    for _ in range(3):
+        # Still too close where the unmoved surface was (manifold3d's simplify keeps distinct vertices at
+        # one point where two lobes meet at an edge or a point): each goes a step into its own faces.
+        bad = _too_close(v, faces, gap)
+        if not len(bad):
+            break
+        v = v.copy()
+        v[bad] = _into_own_faces(v, faces, bad, 2 * gap)
+    return v
+
+
+def _into_own_faces(v: np.ndarray, f: np.ndarray, which: np.ndarray, step: float) -> np.ndarray:
+    """(k, 3) vertices `which` each moved `step` (at most a tenth of its shortest edge) towards the centroid of its
+    own faces: two coincident vertices of different lobes part, each into its lobe."""
+    from scipy.sparse import coo_matrix
+
+    n = len(v)
+    rows = np.repeat(np.arange(len(f)), 3)
+    inc = coo_matrix((np.ones(3 * len(f)), (f.ravel(), rows)), shape=(n, len(f))).tocsr()[which]
+    cent = v[f].mean(axis=1)
+    counts = np.maximum(np.asarray(inc.sum(axis=1)).ravel(), 1)
+    toward = inc @ cent / counts[:, None] - v[which]
+    # shortest edge at each vertex: the smallest distance to a corner of its faces other than itself
+    short = np.full(len(which), np.inf)
+    for k, i in enumerate(which):
+        ring = f[inc[k].indices].ravel()
+        ring = ring[ring != i]
+        if len(ring):
+            short[k] = float(np.linalg.norm(v[ring] - v[i], axis=1).min())
+    length = np.maximum(np.linalg.norm(toward, axis=1), 1e-300)
+    step = np.minimum(step, 0.1 * short)
+    return v[which] + (step / length)[:, None] * toward
+
+
+def _finish(ov: np.ndarray, of: np.ndarray, dist, pitch: float, max_faces: int, half_thickness: float,
+            min_gap: float = 0.0):
     """The offset surface within the face budget and moved back, or (None, problems).
 
     Tries, in order and only as far as needed: the marching-cubes mesh itself (when within
@@ -219,6 +285,8 @@ def _finish(ov: np.ndarray, of: np.ndarray, dist, pitch: float, max_faces: int, 
     problems = ["marching cubes output is not manifold" if len(of) <= max_faces else "decimation broke the solid"]
     for dv, df in candidates():
         pv, moved = project_back(dv, df, dist, half_thickness * pitch)
+        if min_gap > 0:
+            pv = separate(pv, dv, df, min_gap)
         problems = check_volume(pv, df)
         if not problems:
             return (pv, df, moved), []
@@ -229,7 +297,9 @@ def _finish(ov: np.ndarray, of: np.ndarray, dist, pitch: float, max_faces: int, 
 
 def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 128, max_faces: int = 20000,
                     barrier: float = 0.55, half_thickness: float = 0.25, sample_spacing: float = 0.7,
-                    max_input_faces: int | None = 2_000_000, min_resolution: int = 32, keep_closed: bool = True):
+                    max_input_faces: int | None = 2_000_000, min_resolution: int = 32, keep_closed: bool = True,
+                    min_gap: float = 1e-5, target_distance: float | None = None, max_resolution: int = 512,
+                    max_grid_nodes: int = 16_000_000):
     """A closed, consistently wound, positive-volume version of any triangle mesh.
 
     vertices : (n, 3) float, any units; faces : (m, 3) int.
@@ -240,6 +310,12 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 1
     sample_spacing : surface sample spacing in cells for the distance queries on dense meshes.
     keep_closed : False skips the paths that keep an already closed input (kept, unioned), for a
         caller whose closed result failed its own checks: the flood fill runs.
+    min_gap : the flood fill's result has no two vertices closer, and no face lower, than this share
+        of the bbox diagonal (`separate`), so a loader's vertex merging cannot glue it.
+    target_distance : when set, the flood fill is refined (resolution doubled, up to `max_resolution`
+        and `max_grid_nodes` grid nodes) while the 95th-percentile distance from source samples
+        visible from outside to the result is over this share of the diagonal; the closest result
+        is kept. None: one resolution.
     Returns vertices (n', 3) float64, faces (m', 3) int64 in the input's units and frame,
     and info: dict(method, resolution, num_input_faces, num_components, moved_back_partly).
     Raises MeshInputError when the input cannot be used; RuntimeError if nothing valid came out.
@@ -255,15 +331,18 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, resolution: int = 1
         if diag > 0:
             uv, uf, info = _make_watertight_unit((v - centre) / diag, faces, resolution, max_faces, barrier,
                                                  half_thickness, sample_spacing, max_input_faces, min_resolution,
-                                                 keep_closed)
+                                                 keep_closed, min_gap, target_distance, max_resolution,
+                                                 max_grid_nodes)
             return uv * diag + centre, uf, info
     # what cannot be scaled (empty, NaN, all one point) is refused by clean_mesh with its reason
     return _make_watertight_unit(v, faces, resolution, max_faces, barrier, half_thickness, sample_spacing,
-                                 max_input_faces, min_resolution, keep_closed)
+                                 max_input_faces, min_resolution, keep_closed, min_gap, target_distance, max_resolution,
+                                 max_grid_nodes)
 
 
 def _make_watertight_unit(vertices, faces, resolution, max_faces, barrier, half_thickness, sample_spacing,
-                          max_input_faces, min_resolution, keep_closed):
+                          max_input_faces, min_resolution, keep_closed, min_gap=0.0, target_distance=None,
+                          max_resolution=512, max_grid_nodes=16_000_000):
     """make_watertight on an input already scaled to a unit diagonal."""
     import trimesh
 
@@ -295,16 +374,55 @@ def _make_watertight_unit(vertices, faces, resolution, max_faces, barrier, half_
     # area. Where that is beyond any decimation budget (triangle soups), start coarser.
     while res // 2 >= min_resolution and 4 * mesh.area / (float((hi - lo).max()) / res) ** 2 > 50 * max_faces:
         res //= 2
+    best = None
+    probe = None
+    while True:
+        out, res = _flood_fill(v, f, lo, hi, res, max_faces, barrier, half_thickness, sample_spacing,
+                               min_resolution, min_gap)
+        if target_distance is None:
+            best = out + (None,)
+            break
+        if probe is None:
+            probe = _visible_probe(v, f)
+        p95 = float(np.percentile(mesh_distance(probe, out[0], out[1]), 95)) if len(probe) else 0.0
+        if best is None or p95 < best[3]:
+            best = out + (p95,)
+        # Finer where the figure misses: gaps narrower than 2 x barrier cells (a bench's slats, a chair's
+        # back) close at this pitch and seal visible surface inside; half the pitch passes half the gap.
+        if p95 <= target_distance or 2 * res > max_resolution or _grid_nodes(lo, hi, 2 * res) > max_grid_nodes:
+            break
+        res *= 2
+    pv, pf, info_res, p95 = best
+    return pv, pf, dict(info, **info_res)
+
+
+def _grid_nodes(lo, hi, res: int) -> int:
+    """Nodes of the flood fill's grid at this resolution (the padded node grid `node_grid` makes)."""
+    pitch = float((hi - lo).max()) / res
+    return int(np.prod(np.ceil((hi - lo) / pitch) + 7))
+
+
+def _visible_probe(v, f, count: int = 4000) -> np.ndarray:
+    """(k, 3) area-uniform samples of the source (seeded) that see out of it (`visible_from_outside`)."""
+    from .sampling import sample_surface
+    from .visibility import visible_from_outside
+
+    pts, _, _ = sample_surface(v, f, count, np.random.default_rng(0))
+    return pts[visible_from_outside(v, f, pts)]
+
+
+def _flood_fill(v, f, lo, hi, res, max_faces, barrier, half_thickness, sample_spacing, min_resolution, min_gap):
+    """((vertices, faces, info), resolution used): the flood fill at `res`, coarser where no valid volume came out."""
     while True:
         pitch = float((hi - lo).max()) / res
         dist = surface_distance(v, f, lo, hi, pitch, sample_spacing)
         ov, of = offset_surface(dist, lo, hi, pitch, barrier)
         if _volume(ov, of) < 0:
             of = of[:, ::-1].copy()  # a winding convention of marching cubes, not a defect
-        out, problems = _finish(ov, of, dist, pitch, max_faces, half_thickness)
+        out, problems = _finish(ov, of, dist, pitch, max_faces, half_thickness, min_gap)
         if out is not None:
             pv, pf, moved = out
-            return pv, pf, dict(info, method=f"flood_fill_{res}", resolution=res, moved_back_partly=moved)
+            return (pv, pf, dict(method=f"flood_fill_{res}", resolution=res, moved_back_partly=moved)), res
         if res // 2 < min_resolution:
             raise RuntimeError(f"no valid volume down to resolution {res}: {'; '.join(problems)}")
         res //= 2
@@ -332,9 +450,17 @@ def surface_fidelity(ref_vertices: np.ndarray, ref_faces: np.ndarray, vertices: 
       reverse  mean distance from result samples to the reference surface;
       visible  `forward` over the samples that are not hidden;
       hidden_fraction  share of the reference area that is hidden;
-      max_forward, diagonal (in input units).
+      max_forward, diagonal (in input units);
+      visible_p95  95th percentile distance from the reference samples *visible from outside*
+        (`visible_from_outside`: some ray from them escapes the reference) to the result: the
+        headline figure, what a camera or a finger meets;
+      reverse_p95  95th percentile distance from result samples to the reference (what was added);
+      hidden_p95   95th percentile distance of the reference samples seen from nowhere (0 when none);
+      hidden_area  share of the reference area seen from nowhere (inner surface, sealed parts).
     """
     import trimesh
+
+    from .visibility import visible_from_outside
 
     ref = trimesh.Trimesh(ref_vertices, ref_faces, process=False)
     res = trimesh.Trimesh(vertices, faces, process=False)
@@ -352,4 +478,10 @@ def surface_fidelity(ref_vertices: np.ndarray, ref_faces: np.ndarray, vertices: 
                 hidden[deep] = contains(res, pts[deep])
             out["hidden_fraction"] = float(hidden.mean())
             out["visible"] = float(d[~hidden].mean() / diag) if (~hidden).any() else 0.0
+            seen = visible_from_outside(ref.vertices, ref.faces, pts)
+            out["visible_p95"] = float(np.percentile(d[seen], 95) / diag) if seen.any() else 0.0
+            out["hidden_p95"] = float(np.percentile(d[~seen], 95) / diag) if (~seen).any() else 0.0
+            out["hidden_area"] = float(1.0 - seen.mean())
+        else:
+            out["reverse_p95"] = float(np.percentile(d, 95) / diag)
     return out

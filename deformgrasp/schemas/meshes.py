@@ -4,7 +4,7 @@ from .table import TableSchema, column
 
 SCHEMA = TableSchema(
     name="meshes",
-    version=1,
+    version=2,
     doc="The closed solid every later stage uses: manifold, consistently wound, positive volume "
         "(trimesh is_volume and accepted by manifold3d), in metres in the object frame.",
     columns=[
@@ -24,6 +24,15 @@ SCHEMA = TableSchema(
         column("fidelity_visible", f64, "`fidelity` over source samples not hidden inside the solid"),
         column("hidden_fraction", f64, "share of the source area deeper than 0.5% of the diagonal inside the solid "
                                        "(internal faces and parts, dropped on purpose)"),
+        column("distance_visible_p95", f64, "headline fidelity: 95th percentile distance from source-surface samples "
+                                            "visible from outside (some ray from them escapes the source) to this "
+                                            "surface, over the source bbox diagonal"),
+        column("distance_reverse_p95", f64, "95th percentile distance from samples of this surface to the source "
+                                            "surface, over the diagonal (what the conversion added)"),
+        column("distance_hidden_p95", f64, "95th percentile distance from the source samples seen from no direction "
+                                           "(inner surface, sealed parts) to this surface, over the diagonal; 0 when none"),
+        column("hidden_area", f64, "share of the source area seen from no direction (96 rays per sample); out of "
+                                   "the headline figure"),
         column("num_input_faces", i64, "faces of the source mesh as loaded"),
         column("num_components", i64, "face-connected parts of the cleaned source mesh"),
     ],

@@ -38,6 +38,12 @@ class WatertightParams(Params):
                                          description="category -> longest bbox side in metres")
     default_min_side: float = Field(0.04, gt=0, description="smallest bbox side in metres for categories without a rule "
                                     "(Dex-Net obj_target_scale)")
+    target_distance: float = Field(0.004, gt=0, description="refine the flood fill (resolution doubled) while the "
+                                   "95th-percentile distance from visible source samples to it is over this share "
+                                   "of the diagonal (the goal is 0.005)")
+    max_resolution: int = Field(512, ge=16, le=1024, description="finest flood-fill resolution the refinement may use")
+    # 16M nodes is 256^3 for a cube, 512 x 64 x 160 for a flat bench: ~0.5 GB of grid arrays at most
+    max_grid_nodes: int = Field(16_000_000, ge=1000, description="the refinement stops before a grid larger than this")
     fidelity_samples: int = Field(20000, ge=100, description="surface samples per direction for the fidelity figures")
 
 
@@ -73,11 +79,23 @@ def closed_for_every_loader(src, obj: ObjectInput, params: WatertightParams):
     pinched vertices (`load_safe`); when that cannot make the row safe, convert again by the flood
     fill; what still fails is a BadInput, so a violating row is never written."""
     problems: list[str] = []
+    sv = np.asarray(src.vertices, np.float64)
+    if sv.ndim == 2 and sv.shape[1] == 3 and len(sv) and np.isfinite(sv).all() and np.ptp(sv, axis=0).max() > 0:
+        # The flood fill keeps its vertices LOAD_TOL_M apart, with room to spare, at the size the row
+        # will have (the rule's scale from the source's bbox; the result's differs by a fraction of a cell).
+        ext = np.ptp(sv, axis=0)
+        metres = metric_scale(ext, obj.object.get("category", ""), obj.object.get("source", ""),
+                              float(obj.object.get("source_scale", 1.0) or 1.0), params) * float(np.linalg.norm(ext))
+        min_gap = max(1e-5, 4 * LOAD_TOL_M / metres)
+    else:
+        min_gap = 1e-5  # make_watertight refuses it with its reason
     for keep_closed in (True, False):
         v, f, info = make_watertight(src.vertices, src.faces, resolution=params.resolution,
                                      max_faces=params.max_faces, barrier=params.barrier,
                                      half_thickness=params.half_thickness, max_input_faces=params.max_input_faces,
-                                     keep_closed=keep_closed)
+                                     keep_closed=keep_closed, min_gap=min_gap,
+                                     target_distance=params.target_distance, max_resolution=params.max_resolution,
+                                     max_grid_nodes=params.max_grid_nodes)
         scale = metric_scale(v.max(axis=0) - v.min(axis=0), obj.object.get("category", ""),
                              obj.object.get("source", ""), float(obj.object.get("source_scale", 1.0) or 1.0), params)
         verts, offset, problems = _as_stored(v, f, scale)
@@ -111,7 +129,9 @@ def watertight(obj: ObjectInput, params: WatertightParams) -> list[dict]:
                  area=float(m.area), extents=m.extents.astype(np.float32), scale=scale, offset=offset.astype(np.float64),
                  method=info["method"], resolution=int(info["resolution"]), fidelity=fid["forward"],
                  fidelity_reverse=fid["reverse"], fidelity_visible=fid["visible"],
-                 hidden_fraction=fid["hidden_fraction"], num_input_faces=int(info["num_input_faces"]),
+                 hidden_fraction=fid["hidden_fraction"], distance_visible_p95=fid["visible_p95"],
+                 distance_reverse_p95=fid["reverse_p95"], distance_hidden_p95=fid["hidden_p95"],
+                 hidden_area=fid["hidden_area"], num_input_faces=int(info["num_input_faces"]),
                  num_components=int(info["num_components"]))]
 
 
@@ -119,6 +139,9 @@ def watertight(obj: ObjectInput, params: WatertightParams) -> list[dict]:
 # v3: every row stays closed under trimesh's default load (LOAD_TOL_M); the work is done at unit size.
 # v4: the fidelity figures use exact distances (libigl), not the k-d tree's upper bounds; a cap face (thin,
 #     no short edge) is flipped away instead of refusing the object (the 975-face open cup).
-STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=4,
+# v5: the flood fill keeps its vertices apart at the row's size (`separate`): no real ShapeNet chair or rifle is
+#     refused for merging on load any more; 95th-percentile distances over the source surface visible from outside
+#     (distance_visible_p95, distance_reverse_p95, distance_hidden_p95, hidden_area).
+STAGE = Stage(name="watertight", table="meshes", reads=(), params=WatertightParams, process=watertight, version=5,
               doc="close every source mesh into a manifold solid (kept, unioned, or flood fill at 128^3), "
                   "size it in metres, centre it")

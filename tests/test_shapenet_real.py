@@ -1,0 +1,68 @@
+"""Real ShapeNetCore v2 models (../shared/fixtures/shapenet): every model becomes a closed, faithful row, and its
+collision hulls cover it. A third of the models, picked by the pipeline's own shard hash (fixed, so the same third
+every run), keeps the test within a few minutes on one core; `DEFORMGRASP_SHAPENET_ALL=1` runs every model."""
+from __future__ import annotations
+
+import os
+import statistics
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+REPO = Path(__file__).resolve().parent.parent
+SHAPENET = REPO.parent / "shared" / "fixtures" / "shapenet"
+# the figures the watertight stage promises on real ShapeNet (issue 24), as shares of the bbox diagonal
+WORST_P95, MEDIAN_P95 = 0.005, 0.003
+
+
+@pytest.fixture(scope="module")
+def shapenet_run(tmp_path_factory):
+    if not SHAPENET.is_dir():
+        pytest.skip(f"real ShapeNet fixtures not found at {SHAPENET} (they sit beside the clone in CI)")
+    from deformgrasp.app.recipe import load_recipe
+    from deformgrasp.app.wiring import run_recipe
+    from deformgrasp.pipeline.job import Selection
+    from deformgrasp.reader import open_dataset
+
+    out = tmp_path_factory.mktemp("shapenet") / "ds"
+    every = os.environ.get("DEFORMGRASP_SHAPENET_ALL") == "1"
+    sel = Selection() if every else Selection(num_shards=3, shard_index=0)
+    recipe = load_recipe(None, [], source=f"shapenet:{SHAPENET}")
+    run_recipe(out, recipe, stages=["ingest", "watertight", "collision"], sel=sel)
+    ds = open_dataset(out)
+    return ds, sel
+
+
+def test_every_real_model_gets_a_row_that_is_a_volume_under_both_loads(shapenet_run):
+    ds, sel = shapenet_run
+    objects = ds.to_table("objects").to_pylist()
+    assert len(objects) >= 5  # a third of 27 (or all)
+    rows = {r["object_id"]: r for r in ds.to_table("meshes").to_pylist()}
+    assert set(rows) == {o["object_id"] for o in objects}, "a real model got no meshes row"
+    for oid, r in rows.items():
+        v, f = np.asarray(r["vertices"], np.float64), np.asarray(r["faces"])
+        assert trimesh.Trimesh(v, f).is_volume, f"{oid}: not a volume under trimesh's default load"
+        assert trimesh.Trimesh(v, f, process=False).is_volume, f"{oid}: not a volume as stored"
+
+
+def test_real_models_keep_their_visible_surface_and_add_nothing(shapenet_run):
+    ds, _ = shapenet_run
+    rows = ds.to_table("meshes").to_pylist()
+    for key in ("distance_visible_p95", "distance_reverse_p95"):
+        values = [r[key] for r in rows]
+        worst = max(rows, key=lambda r: r[key])
+        assert worst[key] <= WORST_P95, f"{worst['object_id']}: {key} {worst[key]:.4f} of the diagonal"
+        assert statistics.median(values) <= MEDIAN_P95, f"median {key} {statistics.median(values):.4f}"
+    # the hidden surface is reported on its own and stays out of the headline figure
+    assert all(0.0 <= r["hidden_area"] < 1.0 for r in rows)
+
+
+def test_real_models_collision_hulls_cover_the_mesh(shapenet_run):
+    ds, _ = shapenet_run
+    rows = ds.to_table("collision").to_pylist()
+    assert len(rows) == ds.to_table("meshes").num_rows
+    for r in rows:
+        assert r["coverage"] >= 0.99, f"{r['object_id']}: coverage {r['coverage']:.3f}"
+        assert 1 <= r["num_hulls"] <= 16
