@@ -30,6 +30,8 @@ stages:
     target_distance: 0.004  # refine the flood fill (resolution doubled) while the 95th-percentile distance from visible source samples to it is over this share of the diagonal (the goal is 0.005)
     max_resolution: 512  # finest flood-fill resolution the refinement may use
     max_grid_nodes: 16000000  # the refinement stops before a grid larger than this
+    max_longest_side: 0.3  # categories without a rule: the longest bbox side in metres is at most this, so a thin object is not blown up by default_min_side
+    min_thickness: 0.01  # a source thinner than this share of its longest side (along its principal axes) is refused: a sheet has no volume; 0 keeps them
     fidelity_samples: 20000  # surface samples per direction for the fidelity figures
   voxels:  # solid + surface occupancy grids of the watertight mesh (32^3 by default)
     resolutions: [32]  # grid sizes n (n^3 voxels), one row each; 32 as in 3D-R2N2 and DeformNet
