@@ -26,6 +26,7 @@ stages:
     half_thickness: 0.25  # cells kept between result and source; sheets get twice it thick
     size_mode: auto  # rules: size_rules/default_min_side; source: objects.source_scale; auto: source for parametric, else rules
     size_rules: {hammer: 0.3, knife: 0.25, mug: 0.12, remote: 0.2, remote_control: 0.2}  # category -> longest bbox side in metres
+    synset_sizes: {02691156: 0.3, '02747177': 0.6, 02773838: 0.4, 02801938: 0.4, 02808440: 1.6, 02818832: 2.0, 02828884: 1.5, 02843684: 0.3, 02871439: 1.8, 02876657: 0.3, 02880940: 0.16, 02924116: 0.25, 02933112: 1.0, 02942699: 0.13, 02946921: 0.12, 02954340: 0.28, 02958343: 0.2, 02992529: 0.15, '03001627': 0.9, '03046257': 0.3, 03085013: 0.45, 03207941: 0.85, '03211117': 0.55, '03261776': 0.18, 03325088: 0.3, '03337140': 1.3, '03467517': 1.0, '03513137': 0.3, 03593526: 0.3, '03624134': 0.25, 03636649: 0.6, 03642806: 0.35, 03691459: 0.4, 03710193: 1.2, 03759954: 0.2, 03761084: 0.5, 03790512: 0.2, 03797390: 0.12, 03928116: 1.5, 03938244: 0.6, 03948459: 0.2, 03991062: 0.3, '04004475': 0.45, 04074963: 0.2, 04090263: 1.0, 04099429: 0.4, 04225987: 0.8, '04256520': 2.0, '04330267': 0.75, 04379243: 1.5, 04401088: 0.15, '04460130': 0.4, 04468005: 0.3, '04530566': 0.4, 04554684: 0.85}  # ShapeNet synset -> longest bbox side in metres (real-world sizes, docs/sizes.md), for objects whose category has no size_rules entry; {} scales them to the gripper
     default_min_side: 0.04  # smallest bbox side in metres for categories without a rule (Dex-Net obj_target_scale)
     target_distance: 0.004  # refine the flood fill (resolution doubled) while the 95th-percentile distance from visible source samples to it is over this share of the diagonal (the goal is 0.005)
     max_resolution: 512  # finest flood-fill resolution the refinement may use
@@ -104,11 +105,11 @@ stages:
     keep_only_preferred: false  # drop grasps not on the preferred part instead of marking them
   collision:  # convex decomposition for physics and URDF: the source's convex parts when the mesh is their union, else CoACD (child process, time-limited); merged greedily to the hull cap
     input_faces: 2000  # decimate the watertight mesh to this many faces for CoACD
-    threshold: 0.08  # CoACD concavity threshold (smaller: more, tighter hulls)
+    threshold: 0.15  # CoACD concavity threshold (smaller: more, tighter hulls)
     max_convex_hull: 16  # cap on hull count after merging; -1: no cap
     resolution: 500  # CoACD surface sampling resolution
     mcts_nodes: 8  # CoACD MCTS child nodes
-    mcts_iterations: 30  # CoACD MCTS iterations
+    mcts_iterations: 20  # CoACD MCTS iterations
     mcts_max_depth: 2  # CoACD MCTS depth
     max_ch_vertex: 256  # max vertices per hull
     timeout_s: 120.0  # wall-clock limit of one CoACD run; over it, voxel boxes are used

@@ -66,3 +66,13 @@ def test_real_models_collision_hulls_cover_the_mesh(shapenet_run):
     for r in rows:
         assert r["coverage"] >= 0.99, f"{r['object_id']}: coverage {r['coverage']:.3f}"
         assert 1 <= r["num_hulls"] <= 16
+
+
+def test_real_models_come_out_at_their_synset_real_size(shapenet_run):
+    from deformgrasp.sources.shapenet_sizes import SHAPENET_SIZES
+
+    ds, _ = shapenet_run
+    synset = {o["object_id"]: o["synset"] for o in ds.to_table("objects").to_pylist()}
+    for r in ds.to_table("meshes").to_pylist():
+        longest = float(np.max(r["extents"]))
+        assert longest == pytest.approx(SHAPENET_SIZES[synset[r["object_id"]]][1], rel=0.02), r["object_id"]

@@ -377,8 +377,10 @@ def _make_watertight_unit(vertices, faces, resolution, max_faces, barrier, half_
     best = None
     probe = None
     while True:
+        # Refined grids use the exact voxel lists: at half the pitch a cell holds a quarter of the triangles, and
+        # the lattice samples of long sliver triangles (a 35k-face bench) took 10x longer than the lists.
         out, res = _flood_fill(v, f, lo, hi, res, max_faces, barrier, half_thickness, sample_spacing,
-                               min_resolution, min_gap)
+                               min_resolution, min_gap, exact=best is not None)
         if target_distance is None:
             best = out + (None,)
             break
@@ -411,11 +413,13 @@ def _visible_probe(v, f, count: int = 4000) -> np.ndarray:
     return pts[visible_from_outside(v, f, pts)]
 
 
-def _flood_fill(v, f, lo, hi, res, max_faces, barrier, half_thickness, sample_spacing, min_resolution, min_gap):
-    """((vertices, faces, info), resolution used): the flood fill at `res`, coarser where no valid volume came out."""
+def _flood_fill(v, f, lo, hi, res, max_faces, barrier, half_thickness, sample_spacing, min_resolution, min_gap,
+                exact: bool = False):
+    """((vertices, faces, info), resolution used): the flood fill at `res`, coarser where no valid volume came out.
+    exact: always `VoxelTriangles` (else `surface_distance` picks by triangle density)."""
     while True:
         pitch = float((hi - lo).max()) / res
-        dist = surface_distance(v, f, lo, hi, pitch, sample_spacing)
+        dist = surface_distance(v, f, lo, hi, pitch, sample_spacing, **(dict(dense=np.inf) if exact else {}))
         ov, of = offset_surface(dist, lo, hi, pitch, barrier)
         if _volume(ov, of) < 0:
             of = of[:, ::-1].copy()  # a winding convention of marching cubes, not a defect

@@ -4,7 +4,9 @@ Glue only: loads `obj.source_file` itself (so it is safe without ingest's checks
 `deformgrasp.geometry.watertight.make_watertight`, sizes the result and builds the row.
 
 Size rule (size_mode `rules`): a category in `size_rules` gets that longest bbox side in
-metres; any other object gets its smallest bbox side set to `default_min_side` (0.04 m,
+metres; a ShapeNet model whose category has no rule gets its synset's real-world longest side
+(`synset_sizes`: the table of all 55 ShapeNetCore synsets in `sources/shapenet_sizes.py`,
+docs/sizes.md; ACRONYM's choice of real sizes, not Dex-Net's gripper scale); any other object gets its smallest bbox side set to `default_min_side` (0.04 m,
 Dex-Net's `obj_target_scale`), so it fits the default 0.05 m gripper across at least one
 direction, unless that makes its longest side over `max_longest_side` (0.30 m): a thin object
 (a phone, a plate) gets that longest side instead, not ten times its size. `source` keeps the
@@ -27,6 +29,7 @@ from pydantic import Field, PositiveFloat
 from ..geometry.load_safe import load_problems, weld_and_split
 from ..geometry.watertight import MeshInputError, make_watertight, surface_fidelity
 from ..meshio.geometry import load_mesh
+from ..sources.shapenet_sizes import synset_sizes
 from .base import BadInput, ObjectInput, Params, Stage
 
 
@@ -42,6 +45,9 @@ class WatertightParams(Params):
     size_rules: dict[str, PositiveFloat] = Field(default_factory=lambda: {"remote": 0.20, "remote_control": 0.20, "mug": 0.12,
                                                                  "knife": 0.25, "hammer": 0.30},
                                          description="category -> longest bbox side in metres")
+    synset_sizes: dict[str, PositiveFloat] = Field(default_factory=synset_sizes, description="ShapeNet synset -> longest "
+                                                   "bbox side in metres (real-world sizes, docs/sizes.md), for objects "
+                                                   "whose category has no size_rules entry; {} scales them to the gripper")
     default_min_side: float = Field(0.04, gt=0, description="smallest bbox side in metres for categories without a rule "
                                     "(Dex-Net obj_target_scale)")
     target_distance: float = Field(0.004, gt=0, description="refine the flood fill (resolution doubled) while the "
@@ -57,13 +63,19 @@ class WatertightParams(Params):
     fidelity_samples: int = Field(20000, ge=100, description="surface samples per direction for the fidelity figures")
 
 
-def metric_scale(extents: np.ndarray, category: str, source: str, source_scale: float, params: WatertightParams) -> float:
-    """Metres per source unit under the recipe's size rule. extents : (3,) source-unit bbox sides."""
+def metric_scale(extents: np.ndarray, category: str, source: str, source_scale: float, params: WatertightParams,
+                 synset: str = "") -> float:
+    """Metres per source unit under the recipe's size rule. extents : (3,) source-unit bbox sides.
+
+    Order: the category's `size_rules` entry, else the synset's real-world size (`synset_sizes`), else Dex-Net's
+    smallest side `default_min_side`, with the longest side capped at `max_longest_side`."""
     mode = params.size_mode if params.size_mode != "auto" else ("source" if source == "parametric" else "rules")
     if mode == "source":
         return float(source_scale)
     if category in params.size_rules:
         return float(params.size_rules[category]) / float(np.max(extents))
+    if synset and synset in params.synset_sizes:
+        return float(params.synset_sizes[synset]) / float(np.max(extents))
     to_min_side = float(params.default_min_side) / float(max(np.min(extents), 1e-12 * np.max(extents)))
     return min(to_min_side, float(params.max_longest_side) / float(np.max(extents)))
 
@@ -119,7 +131,8 @@ def closed_for_every_loader(src, obj: ObjectInput, params: WatertightParams):
         # will have (the rule's scale from the source's bbox; the result's differs by a fraction of a cell).
         ext = np.ptp(sv, axis=0)
         metres = metric_scale(ext, obj.object.get("category", ""), obj.object.get("source", ""),
-                              float(obj.object.get("source_scale", 1.0) or 1.0), params) * float(np.linalg.norm(ext))
+                              float(obj.object.get("source_scale", 1.0) or 1.0), params,
+                              str(obj.object.get("synset") or "")) * float(np.linalg.norm(ext))
         min_gap = max(1e-5, 4 * LOAD_TOL_M / metres)
     else:
         min_gap = 1e-5  # make_watertight refuses it with its reason
@@ -131,7 +144,8 @@ def closed_for_every_loader(src, obj: ObjectInput, params: WatertightParams):
                                      target_distance=params.target_distance, max_resolution=params.max_resolution,
                                      max_grid_nodes=params.max_grid_nodes)
         scale = metric_scale(v.max(axis=0) - v.min(axis=0), obj.object.get("category", ""),
-                             obj.object.get("source", ""), float(obj.object.get("source_scale", 1.0) or 1.0), params)
+                             obj.object.get("source", ""), float(obj.object.get("source_scale", 1.0) or 1.0), params,
+                             str(obj.object.get("synset") or ""))
         verts, offset, problems = _as_stored(v, f, scale)
         if problems:
             v, f = weld_and_split(v, f, LOAD_TOL_M / scale)
