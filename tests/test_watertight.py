@@ -273,3 +273,15 @@ def test_fidelity_figures_are_the_same_on_every_call():
     first = surface_fidelity(src.vertices, src.faces, v, f)
     for _ in range(12):  # the old code gave two values in 8 calls
         assert surface_fidelity(src.vertices, src.faces, v, f) == first
+
+
+def test_a_two_sided_sheet_counts_as_one_piece():
+    # ShapeNet draws thin parts two-sided (each face twice, once per winding): no edge has exactly two faces, and
+    # counting by face adjacency gave a 288-face bottle 288 components.
+    from deformgrasp.geometry.watertight import count_pieces
+
+    grid = trimesh.creation.box().faces  # 12 faces of one connected box surface
+    two_sided = np.concatenate([grid, grid[:, ::-1]])
+    far = trimesh.creation.box().faces + 8  # a second box, apart
+    assert count_pieces(two_sided, 8) == 1
+    assert count_pieces(np.concatenate([two_sided, far]), 16) == 2

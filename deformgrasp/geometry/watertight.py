@@ -354,8 +354,7 @@ def _make_watertight_unit(vertices, faces, resolution, max_faces, barrier, half_
     if mesh.is_watertight:
         v, f = clean_mesh(vertices, faces, max_input_faces)
         mesh = trimesh.Trimesh(v, f, process=False)
-    info = dict(num_input_faces=n_in, num_components=int(trimesh.graph.connected_components(
-        mesh.face_adjacency, nodes=np.arange(len(f)), min_len=1).__len__()), moved_back_partly=0)
+    info = dict(num_input_faces=n_in, num_components=count_pieces(f, len(v)), moved_back_partly=0)
 
     closed = as_closed(mesh) if keep_closed else None
     if closed is None and keep_closed:
@@ -432,6 +431,25 @@ def _flood_fill(v, f, lo, hi, res, max_faces, barrier, half_thickness, sample_sp
         res //= 2
 
 
+def count_pieces(faces: np.ndarray, num_vertices: int) -> int:
+    """Connected pieces of a (welded) triangle mesh: faces joined through shared vertices.
+
+    Not trimesh's face adjacency, which leaves out every edge of more than two faces: ShapeNet draws sheets
+    two-sided (each face twice, once per winding), so no edge had exactly two faces and a 288-face bottle
+    counted 288 pieces."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = np.asarray(faces, np.int64)
+    if not len(f):
+        return 0
+    a = np.concatenate([f[:, 0], f[:, 1]])
+    b = np.concatenate([f[:, 1], f[:, 2]])
+    _, label = connected_components(coo_matrix((np.ones(len(a)), (a, b)), shape=(num_vertices, num_vertices)),
+                                    directed=False)
+    return int(len(np.unique(label[np.unique(f)])))
+
+
 def _volume(v, f) -> float:
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
@@ -440,12 +458,14 @@ def _volume(v, f) -> float:
 # ------------------------------------------------------------------------ fidelity
 
 def surface_fidelity(ref_vertices: np.ndarray, ref_faces: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
-                     count: int = 20000, seed: int = 0, hidden_margin: float = 0.005) -> dict:
+                     count: int = 20000, seed: int = 0, hidden_margin: float = 0.005,
+                     visibility_samples: int = 5000) -> dict:
     """Mean surface distances between a reference mesh and a solid made from it, over the reference bbox diagonal.
 
     ref_vertices, ref_faces : the original (n, 3), (m, 3); vertices, faces : the result (a volume).
     count : area-uniform samples per direction; seed : their seed (deterministic). Each
         sample's distance to the other surface is exact (`mesh_distance`).
+    visibility_samples : the first this many reference samples carry the visibility figures (rays are their cost).
     hidden_margin : a reference sample inside the result deeper than this (fraction of the
         diagonal) is internal structure the conversion drops on purpose (internal faces,
         parts inside parts).
@@ -482,9 +502,13 @@ def surface_fidelity(ref_vertices: np.ndarray, ref_faces: np.ndarray, vertices: 
                 hidden[deep] = contains(res, pts[deep])
             out["hidden_fraction"] = float(hidden.mean())
             out["visible"] = float(d[~hidden].mean() / diag) if (~hidden).any() else 0.0
-            seen = visible_from_outside(ref.vertices, ref.faces, pts)
-            out["visible_p95"] = float(np.percentile(d[seen], 95) / diag) if seen.any() else 0.0
-            out["hidden_p95"] = float(np.percentile(d[~seen], 95) / diag) if (~seen).any() else 0.0
+            # the first visibility_samples of the (iid) samples: a fair subset, and the rays are the cost (a hidden
+            # sample tries every direction; on the bundled unions of touching blocks 20,000 made the stage 1.5x slower)
+            k = min(len(pts), visibility_samples)
+            seen = visible_from_outside(ref.vertices, ref.faces, pts[:k])
+            dk = d[:k]
+            out["visible_p95"] = float(np.percentile(dk[seen], 95) / diag) if seen.any() else 0.0
+            out["hidden_p95"] = float(np.percentile(dk[~seen], 95) / diag) if (~seen).any() else 0.0
             out["hidden_area"] = float(1.0 - seen.mean())
         else:
             out["reverse_p95"] = float(np.percentile(d, 95) / diag)

@@ -34,7 +34,7 @@ SCHEMA = TableSchema(
         column("hidden_area", f64, "share of the source area seen from no direction (96 rays per sample); out of "
                                    "the headline figure"),
         column("num_input_faces", i64, "faces of the source mesh as loaded"),
-        column("num_components", i64, "face-connected parts of the cleaned source mesh"),
+        column("num_components", i64, "pieces of the cleaned (welded) source mesh: faces joined through shared vertices"),
     ],
     notes="Object frame: metres, source axes, origin at the bbox centre of this mesh; "
           "object = source * scale + offset. Rows are deterministic (no timings).",
