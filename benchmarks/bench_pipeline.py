@@ -2,7 +2,7 @@
 
     python benchmarks/bench_pipeline.py [--sample 48] [--seed 0] [--stages watertight,collision]
                                         [--against REF|PATH] [--faces 1000,10000,100000,1000000]
-                                        [--workers] [--json FILE]
+                                        [--workers] [--json FILE] [--source shapenet:PATH]
 
 Per stage it prints mean, median, p90 and max wall seconds per object, and core-seconds
 (CPU of this process and of its CoACD child) per object, over `--sample` bundled objects
@@ -16,6 +16,10 @@ temporary worktree, or a path), each object alternately in the two, one at a tim
 see the same machine load: on a shared machine compare the ratios, not the seconds. It also
 compares the quality figures of the rows (meshes: fidelity; collision: coverage, hull
 count, hull volume over mesh volume) on the same objects.
+
+`--source shapenet:PATH` times real ShapeNet models instead (every model under PATH, or a seeded
+`--sample` of them when there are more) and projects whole-ShapeNetCore (51,300 models) core-hours
+from the mean core-seconds per model of each stage.
 
 `--faces` times the geometry stages on a thin-walled open cup with a handle (the ShapeNet
 mug case, made in code) tessellated to each face count, and projects the core-hours of a
@@ -63,7 +67,8 @@ def _stage_chain(names):
 def _quality(table: str, row: dict) -> dict:
     if table == "meshes":
         return dict(method=str(row["method"]), faces=int(len(row["faces"])), fidelity=float(row["fidelity"]),
-                    fidelity_visible=float(row["fidelity_visible"]), fidelity_reverse=float(row["fidelity_reverse"]))
+                    fidelity_visible=float(row["fidelity_visible"]), fidelity_reverse=float(row["fidelity_reverse"]),
+                    **{k: float(row[k]) for k in ("distance_visible_p95", "distance_reverse_p95") if k in row})
     if table == "collision":
         return dict(num_hulls=int(row["num_hulls"]), coverage=float(row["coverage"]),
                     volume_ratio=float(row["volume"]) / float(row["mesh_volume"]))
@@ -225,6 +230,7 @@ def print_ratios(new: list, old: list, names, labels) -> None:
 
 def print_quality(new: list, old: list, labels) -> None:
     keys = [("watertight", "fidelity"), ("watertight", "fidelity_visible"), ("watertight", "fidelity_reverse"),
+            ("watertight", "distance_visible_p95"), ("watertight", "distance_reverse_p95"),
             ("watertight", "faces"), ("collision", "coverage"), ("collision", "num_hulls"),
             ("collision", "volume_ratio")]
     print("\nquality on the objects both rows exist for (fidelity: lower is better; coverage: higher;"
@@ -250,11 +256,45 @@ def print_quality(new: list, old: list, labels) -> None:
         print(f"meshes.method {label}: {dict(sorted(methods.items()))}")
 
 
+SHAPENETCORE_MODELS = 51_300  # ShapeNetCore v2, all 55 synsets
+
+
+def shapenet_sample(source: str, n: int, seed: int) -> tuple[list[dict], Path]:
+    """The models of `shapenet:PATH` (all, or n of them drawn with `seed`) and the source root."""
+    from deformgrasp.app.recipe import load_recipe as load
+    from deformgrasp.stages.ingest import enumerate_objects
+
+    rows = sorted(enumerate_objects(load(source=source)), key=lambda r: r["object_id"])
+    if len(rows) > n:
+        rows = [rows[i] for i in np.sort(np.random.default_rng(seed).choice(len(rows), size=n, replace=False))]
+    return rows, Path(source.split(":", 1)[1]).resolve()
+
+
+def print_projection(results: list, names) -> None:
+    """Whole-ShapeNetCore core-hours from the mean core-seconds per model of each stage."""
+    print(f"\nprojection to ShapeNetCore ({SHAPENETCORE_MODELS:,} models) from the mean core-seconds per model")
+    total = 0.0
+    for s in names:
+        c = stats(_col(results, s, "cpu"))
+        if c["n"]:
+            total += c["mean"]
+            print(f"{s:12s} {c['mean']:8.3f} core-s/model  {c['mean'] * SHAPENETCORE_MODELS / 3600:9.1f} core-hours")
+    hours = total * SHAPENETCORE_MODELS / 3600
+    print(f"{'all':12s} {total:8.3f} core-s/model  {hours:9.1f} core-hours: "
+          + ", ".join(f"{hours / n:.1f} h on {n} cores" for n in (16, 64, 256, 1024)))
+
+
 def compare(a) -> None:
     from deformgrasp.stages import REGISTRY
 
     names = [s.name for s in (_stage_chain(a.stages.split(",")) if a.stages else REGISTRY)]
-    sample = bundled_sample(a.sample, a.seed)
+    root = None
+    if a.source:
+        if not a.source.startswith("shapenet:"):
+            sys.exit(f"--source {a.source}: expected shapenet:PATH")
+        sample, root = shapenet_sample(a.source, a.sample, a.seed)
+    else:
+        sample = bundled_sample(a.sample, a.seed)
     ids = [o["object_id"] for o in sample]
     sides, made = [Checkout("this", REPO, names)], None
     if a.against:
@@ -269,16 +309,19 @@ def compare(a) -> None:
         for i, obj in enumerate(sample):
             order = sides if i % 2 == 0 else sides[::-1]  # alternate who goes first
             for c in order:
-                results[c.label].append(c.run(obj))
+                results[c.label].append(c.run(obj, root))
             print(f"  {i + 1}/{len(sample)} {obj['object_id']}", file=sys.stderr, flush=True)
     finally:
         for c in sides:
             c.close()
         if made is not None:  # the temporary worktree of --against REF
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(made)], capture_output=True)
-    print(f"sample: {len(ids)} bundled objects, seed {a.seed}: {' '.join(i.replace('bundled-', '') for i in ids)}")
+    kind = a.source if a.source else "bundled objects"
+    print(f"sample: {len(ids)} {kind}, seed {a.seed}: {' '.join(i.replace('bundled-', '') for i in ids)}")
     for c in sides:
         print_times(f"{c.label}: {c.path}", results[c.label], ids, names)
+        if a.source:
+            print_projection(results[c.label], names)
     if a.against:
         print_ratios(results["this"], results["other"], names, ("this", "other"))
         print_quality(results["this"], results["other"], ("this", "other"))
@@ -295,6 +338,8 @@ def main():
     ap.add_argument("--faces", default="", help="comma-separated face counts for the cost-against-size table")
     ap.add_argument("--workers", action="store_true", help="1 against 2 pipeline workers on the sample")
     ap.add_argument("--json", default="", help="write every per-object figure here")
+    ap.add_argument("--source", default="", help="shapenet:PATH: time real ShapeNet models (all, or --sample of "
+                    "them) and project whole-ShapeNetCore core-hours")
     ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.serve:
