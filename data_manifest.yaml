@@ -105,11 +105,11 @@ stages:
     keep_only_preferred: false  # drop grasps not on the preferred part instead of marking them
   collision:  # convex decomposition for physics and URDF: the source's convex parts when the mesh is their union, else CoACD (child process, time-limited); merged greedily to the hull cap
     input_faces: 2000  # decimate the watertight mesh to this many faces for CoACD
-    threshold: 0.15  # CoACD concavity threshold (smaller: more, tighter hulls)
+    threshold: 0.08  # CoACD concavity threshold (smaller: more, tighter hulls)
     max_convex_hull: 16  # cap on hull count after merging; -1: no cap
     resolution: 500  # CoACD surface sampling resolution
     mcts_nodes: 8  # CoACD MCTS child nodes
-    mcts_iterations: 20  # CoACD MCTS iterations
+    mcts_iterations: 30  # CoACD MCTS iterations
     mcts_max_depth: 2  # CoACD MCTS depth
     max_ch_vertex: 256  # max vertices per hull
     timeout_s: 120.0  # wall-clock limit of one CoACD run; over it, voxel boxes are used
