@@ -31,6 +31,14 @@ def shapenet_run(tmp_path_factory):
     sel = Selection() if every else Selection(num_shards=3, shard_index=0)
     recipe = load_recipe(None, [], source=f"shapenet:{SHAPENET}")
     run_recipe(out, recipe, stages=["ingest", "watertight", "collision"], sel=sel)
+    if not every:  # one shard of three: the run leaves finalizing to the last shard, so finalize what is there
+        from deformgrasp.app.wiring import job_of, resolve_source
+        from deformgrasp.pipeline.finalize import finalize
+        from deformgrasp.pipeline.plan import make_plan
+        from deformgrasp.pipeline.store import Store
+
+        job = job_of(recipe, resolve_source(recipe))
+        assert finalize(Store(out), job, make_plan(job))
     ds = open_dataset(out)
     return ds, sel
 
@@ -40,6 +48,7 @@ def test_every_real_model_gets_a_row_that_is_a_volume_under_both_loads(shapenet_
     objects = ds.to_table("objects").to_pylist()
     assert len(objects) >= 5  # a third of 27 (or all)
     rows = {r["object_id"]: r for r in ds.to_table("meshes").to_pylist()}
+    assert "errors" not in ds or not ds.to_table("errors").num_rows, ds.to_table("errors").to_pylist()
     assert set(rows) == {o["object_id"] for o in objects}, "a real model got no meshes row"
     for oid, r in rows.items():
         v, f = np.asarray(r["vertices"], np.float64), np.asarray(r["faces"])
