@@ -26,6 +26,13 @@ Method (unsigned distance + flood fill, in the spirit of ManifoldPlus):
    moved back to its closest surface point plus `half_thickness` * h along the way it
    came, so a thin sheet becomes a solid 2 * half_thickness * h thick instead of
    vanishing, and the fidelity of a closed shape is that of the projection.
+   Vertices the projection brings within `min_gap` of another (both sides of a sliver, two lobes
+   meeting at an edge) are moved back only part of the way (`separate`), so a loader's vertex
+   merging cannot glue them.
+4. With `target_distance`, the 95th-percentile distance from source samples visible from outside
+   (`visibility`) to the result is measured, and the grid is refined (resolution doubled, up to
+   `max_resolution` and `max_grid_nodes`) while it is over: gaps narrower than 2 * barrier cells
+   (a bench's slats) close and seal visible surface inside. The closest result is kept.
 Every result is re-validated (trimesh `is_volume` and manifold3d, `check_volume`, once
 per attempt); when decimation or projection breaks it the step is relaxed, and a
 coarser grid is the last resort.
