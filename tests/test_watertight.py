@@ -285,3 +285,27 @@ def test_a_two_sided_sheet_counts_as_one_piece():
     far = trimesh.creation.box().faces + 8  # a second box, apart
     assert count_pieces(two_sided, 8) == 1
     assert count_pieces(np.concatenate([two_sided, far]), 16) == 2
+
+
+def test_a_mesh_that_only_closes_on_a_coarser_grid_is_not_refined_back_up():
+    # A soup whose flood fill was valid only at a coarser grid than asked: the refinement once asked for the
+    # finer grid again, fell back to the coarse one, and looped for ever (the fixture soup.stl hung the tests).
+    import deformgrasp.geometry.watertight as W
+
+    calls = []
+    real = W._flood_fill
+
+    def coarse_only(v, f, lo, hi, res, *rest, **kw):
+        calls.append(res)
+        assert len(calls) < 5, f"flood fills asked for: {calls}"  # fail, not hang, on the looping code
+        return real(v, f, lo, hi, min(res, 16), *rest[:4], 16, *rest[5:], **kw)
+
+    s = trimesh.creation.icosphere(2)
+    keep = s.triangles_center[:, 2] < 0.9  # open: the flood fill runs
+    W._flood_fill, saved = coarse_only, W._flood_fill
+    try:
+        v, f, info = W.make_watertight(s.vertices, s.faces[keep], resolution=32, min_resolution=16,
+                                       target_distance=1e-9)
+    finally:
+        W._flood_fill = saved
+    assert calls == [32] and info["resolution"] == 16 and not check_volume(v, f)

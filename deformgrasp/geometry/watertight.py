@@ -385,8 +385,18 @@ def _make_watertight_unit(vertices, faces, resolution, max_faces, barrier, half_
     while True:
         # Refined grids use the exact voxel lists: at half the pitch a cell holds a quarter of the triangles, and
         # the lattice samples of long sliver triangles (a 35k-face bench) took 10x longer than the lists.
-        out, res = _flood_fill(v, f, lo, hi, res, max_faces, barrier, half_thickness, sample_spacing,
-                               min_resolution, min_gap, exact=best is not None)
+        if best is None:
+            asked = res
+            out, res = _flood_fill(v, f, lo, hi, res, max_faces, barrier, half_thickness, sample_spacing,
+                                   min_resolution, min_gap)
+            if res < asked:  # no valid volume at the asked grid (a soup): a finer one is not tried
+                target_distance = None
+        else:
+            try:  # a refined grid never falls back coarser (that is where the loop came from): it stops
+                out, res = _flood_fill(v, f, lo, hi, res, max_faces, barrier, half_thickness, sample_spacing,
+                                       res, min_gap, exact=True)
+            except RuntimeError:
+                break
         if target_distance is None:
             best = out + (None,)
             break
