@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from shapes import open_cup_of_faces  # noqa: E402  (the test suite's meshes made in code)
 
 from _data import sample_selection  # noqa: E402
-from _results import host_cpu_times, steal_share  # noqa: E402
+from _results import children_cpu, host_cpu_times, steal_share  # noqa: E402
 
 SHAPENET_MODELS = 51_000
 
@@ -84,18 +84,7 @@ def _cpu_seconds() -> float:
     import resource
 
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    total = me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
-    try:
-        import psutil
-    except ImportError:
-        return total
-    for c in psutil.Process().children(recursive=True):
-        try:
-            t = c.cpu_times()
-            total += t.user + t.system
-        except psutil.Error:
-            pass
-    return total
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime + children_cpu()
 
 
 def timed_run_chunk(task):

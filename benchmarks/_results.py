@@ -38,6 +38,23 @@ def parser(doc: str, quick: str = "a small run for CI: under 3 minutes on 2 core
     return ap
 
 
+def children_cpu() -> float:
+    """CPU seconds (user + system) of this process's live children, through psutil (dask's dependency):
+    a child that lives on between objects, as CoACD's does, is missed by resource.RUSAGE_CHILDREN."""
+    try:
+        import psutil
+    except ImportError:
+        return 0.0
+    total = 0.0
+    for c in psutil.Process().children(recursive=True):
+        try:
+            t = c.cpu_times()
+            total += t.user + t.system
+        except psutil.Error:
+            pass
+    return total
+
+
 def host_cpu_times() -> list[int] | None:
     """The machine's CPU time counters (the `cpu` line of /proc/stat), or None off Linux."""
     try:

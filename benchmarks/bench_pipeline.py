@@ -51,7 +51,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "benchmarks"))  # _data, _results, _pipeline_scaling (also under --serve)
 
-from _results import Run, parser  # noqa: E402
+from _results import Run, children_cpu, parser  # noqa: E402
 
 
 # ----------------------------------------------------------------- one checkout, one object
@@ -76,19 +76,6 @@ def _quality(table: str, row: dict) -> dict:
         return dict(num_hulls=int(row["num_hulls"]), coverage=float(row["coverage"]),
                     volume_ratio=float(row["volume"]) / float(row["mesh_volume"]))
     return {}
-
-
-def _cpu_of_children() -> float:
-    import psutil  # the CoACD child's CPU: it lives on between objects, so resource.RUSAGE_CHILDREN misses it
-
-    total = 0.0
-    for c in psutil.Process().children(recursive=True):
-        try:
-            t = c.cpu_times()
-            total += t.user + t.system
-        except psutil.Error:
-            pass
-    return total
 
 
 def load_recipe():
@@ -123,7 +110,7 @@ def run_chain(obj: dict, names, source_root: Path, recipe) -> dict:
             rec["error"] = f"skipped: no {','.join(missing)}"
             out[stage.name] = rec
             continue
-        c0, w0, k0 = time.process_time(), time.perf_counter(), _cpu_of_children()
+        c0, w0, k0 = time.process_time(), time.perf_counter(), children_cpu()
         try:
             rows = run_one(stage, row, tables={t: tables[t] for t in stage.reads}, params=params,
                            seed=recipe.seed, source_root=source_root)
@@ -134,7 +121,7 @@ def run_chain(obj: dict, names, source_root: Path, recipe) -> dict:
         except Exception as e:  # a stage's errors row in the pipeline: recorded, the chain goes on
             rec["error"] = f"{type(e).__name__}: {str(e)[:160]}"
         rec["wall"] = time.perf_counter() - w0
-        rec["cpu"] = time.process_time() - c0 + _cpu_of_children() - k0
+        rec["cpu"] = time.process_time() - c0 + children_cpu() - k0
         out[stage.name] = rec
     return out
 

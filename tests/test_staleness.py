@@ -127,10 +127,9 @@ def _wait_for(path: Path, proc: subprocess.Popen, what: str) -> None:
         time.sleep(0.05)
 
 
-@pytest.mark.slow
-def test_a_second_run_of_the_same_shard_is_refused_while_the_first_works_and_a_dead_runs_lock_is_taken_over(
-        tmp_path, src):
-    out = tmp_path / "ds"
+def _run_held_at_m1(tmp_path: Path, src: Path, out: Path):
+    """A run in a child process whose worker holds at spheres/m1.obj's watertight object until the
+    file `release` appears (tests/faults' hook); returns (the process, release)."""
     release = tmp_path / "release"
     ok(run(src, tmp_path / "probe", stages="ingest"))
     m1 = id_of(tmp_path / "probe", "spheres/m1.obj")
@@ -138,6 +137,14 @@ def test_a_second_run_of_the_same_shard_is_refused_while_the_first_works_and_a_d
     first = subprocess.Popen([*CLI, "run", "--source", f"dir:{src}", "--out", str(out), "--stages", STAGES,
                               "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env={**os.environ, **env})
+    return first, release
+
+
+@pytest.mark.slow
+def test_a_second_run_of_the_same_shard_is_refused_while_the_first_works_and_a_dead_runs_lock_is_taken_over(
+        tmp_path, src):
+    out = tmp_path / "ds"
+    first, release = _run_held_at_m1(tmp_path, src, out)
     try:
         _wait_for(release.with_name("release.held"), first, "its watertight stage")
         chunks = sorted(p.name for p in (out / ".deformgrasp" / "chunks").rglob("*.parquet"))
@@ -211,13 +218,7 @@ def test_a_run_whose_rows_another_process_discards_meanwhile_says_so_and_does_no
     """The lock keeps a --force away from a live run; a process that takes no lock (here: one that
     found the lock gone, as a takeover from another host would) still must not make the run lie."""
     out = tmp_path / "ds"
-    release = tmp_path / "release"
-    ok(run(src, tmp_path / "probe", stages="ingest"))
-    m1 = id_of(tmp_path / "probe", "spheres/m1.obj")
-    env = fault_env(DEFORMGRASP_TEST_HOLD_ON=f"watertight:{m1}", DEFORMGRASP_TEST_HOLD_FILE=str(release))
-    first = subprocess.Popen([*CLI, "run", "--source", f"dir:{src}", "--out", str(out), "--stages", STAGES,
-                              "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env={**os.environ, **env})
+    first, release = _run_held_at_m1(tmp_path, src, out)
     try:
         _wait_for(release.with_name("release.held"), first, "its watertight stage")
         (out / ".deformgrasp" / "locks" / "run-00000-of-00001.lock").unlink(missing_ok=True)

@@ -76,3 +76,24 @@ def uniform_in_cube(count: int, corner: np.ndarray, side: float, rng: np.random.
 def near_surface(surface_points: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
     """Surface points (m, 3) jittered by isotropic gaussian noise of std `sigma` per axis."""
     return surface_points + sigma * rng.standard_normal(surface_points.shape)
+
+
+def farthest_point_order(points: np.ndarray, k: int, first: int | None = None) -> np.ndarray:
+    """Indices of k rows of `points` (n, d) far apart, by farthest-point sampling from row `first`
+    (default: the row farthest from the centroid, so the choice depends on the points alone).
+    Returns (min(k, n),) int; all rows, in order, when n <= k; none when k <= 0."""
+    pts = np.asarray(points, np.float64)
+    n = len(pts)
+    if k <= 0:
+        return np.zeros(0, int)
+    if n <= k:
+        return np.arange(n)
+    if first is None:
+        first = int(np.argmax(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))
+    chosen = [first]
+    d = np.linalg.norm(pts - pts[first], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(d))
+        chosen.append(i)
+        d = np.minimum(d, np.linalg.norm(pts - pts[i], axis=1))
+    return np.array(chosen)

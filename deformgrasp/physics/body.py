@@ -25,25 +25,9 @@ import pybullet as pb
 import trimesh
 
 from ..geometry.mass import MassProperties, rotation_to_quaternion
+from ..geometry.sampling import farthest_point_order
 from ..geometry.urdf import write_obj
 from .protocol import MAX_COMPOUND_HULLS
-
-
-def farthest_points(points: np.ndarray, k: int) -> np.ndarray:
-    """Indices of k points chosen by farthest-point sampling, starting from the point farthest
-    from the centroid (deterministic). points : (n, 3) float; returns (min(k, n),) int."""
-    pts = np.asarray(points, np.float64)
-    n = len(pts)
-    if n <= k:
-        return np.arange(n)
-    first = int(np.argmax(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))
-    chosen = [first]
-    d = np.linalg.norm(pts - pts[first], axis=1)
-    for _ in range(k - 1):
-        i = int(np.argmax(d))
-        chosen.append(i)
-        d = np.minimum(d, np.linalg.norm(pts - pts[i], axis=1))
-    return np.asarray(chosen)
 
 
 def simplify_hulls(hulls: list, max_vertices: int) -> list:
@@ -53,7 +37,7 @@ def simplify_hulls(hulls: list, max_vertices: int) -> list:
     for v, f in hulls:
         v = np.asarray(v, np.float64)
         if 0 < max_vertices < len(v):
-            h = trimesh.convex.convex_hull(v[farthest_points(v, max_vertices)])
+            h = trimesh.convex.convex_hull(v[farthest_point_order(v, max_vertices)])
             v, f = np.asarray(h.vertices), np.asarray(h.faces)
         out.append((v, np.asarray(f, np.int64)))
     return out

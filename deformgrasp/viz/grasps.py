@@ -27,6 +27,7 @@ from PIL import Image, ImageDraw, ImageFont
 from ..geometry import camera
 from ..geometry.gripper import ParallelJaw
 from ..geometry.raycast import RayCaster
+from ..geometry.sampling import farthest_point_order
 from ..meshio.parts import VisualPart, parts_from_arrays
 from ..physics.grippers import GripperModel, gripper_model, gripper_surfaces
 from ..render.bullet import ZBUF_HIT, Lighting, Scene
@@ -99,22 +100,6 @@ def sim_lookup(sim: pa.Table | None) -> tuple[dict, dict]:
     return outcome, robust
 
 
-def spread(points: np.ndarray, k: int, first: int = 0) -> np.ndarray:
-    """Indices of k rows of `points` (n, d) far apart (farthest-point order, from row `first`)."""
-    n = len(points)
-    if k <= 0:
-        return np.zeros(0, int)
-    if n <= k:
-        return np.arange(n)
-    chosen = [first]
-    d = np.linalg.norm(points - points[first], axis=1)
-    for _ in range(k - 1):
-        i = int(np.argmax(d))
-        chosen.append(i)
-        d = np.minimum(d, np.linalg.norm(points - points[i], axis=1))
-    return np.array(chosen)
-
-
 def choose(g: dict, outcome: dict, top: int, failures: int, overview: int) -> dict[str, np.ndarray]:
     """Row indices for each part of the sheet: `top` by score, then up to `failures` grasps whose
     trial did not hold (the best-scored of each failure kind in turn, not already in `top`), and
@@ -140,7 +125,7 @@ def choose(g: dict, outcome: dict, top: int, failures: int, overview: int) -> di
     view = []
     for group in (order[tried], order[~tried]):
         if len(group) and len(view) < overview:
-            view += group[spread(palms[group], overview - len(view))].tolist()
+            view += group[farthest_point_order(palms[group], overview - len(view), first=0)].tolist()
     view = np.array(view, int)
     return {"top": best, "failures": np.array(failed, int), "overview": view}
 
