@@ -9,7 +9,7 @@ ratios, and re-measure absolute numbers on a quiet machine.
 Cases:
 - the test cases of tests/test_grasp_sim.py (box, steep and shallow wedge, too-wide box,
   heavy and slick box, off-centre box, cylinder), both grippers;
-- bundled objects: a seeded sample of `--objects` objects (4 with --quick) of a dataset folder
+- bundled objects: a seeded sample of `--objects` objects (2 with --quick) of a dataset folder
   with the meshes, collision and grasps tables (`--data DIR`); without --data the benchmark
   builds that dataset itself (the pipeline on the same seeded sample, in a temporary folder),
   each object with the grasps the stage's default selection tries (top_k + spread, same seed rule).
@@ -134,7 +134,7 @@ def bundled_cases(data: Path, n: int, seed: int = 0) -> tuple[list[Case], dict]:
     ids = sorted(np.random.default_rng(seed).choice(ids, size=min(n, len(ids)), replace=False))
     meshes = _read(data, "meshes", ids, ["object_id", "vertices", "faces", "volume"])
     coll = _read(data, "collision", ids)
-    grasps = _read(data, "grasps", ids, ["object_id", "grasp_id", "pose", "width", "rfc"])
+    grasps = _read(data, "grasps", ids)  # every column: the stage reads contacts, normals and scores too
     p = S.GraspSimParams()
     cases, tables = [], {}
     for oid in ids:
@@ -243,14 +243,14 @@ def levers(bundled: list[Case], ref_b, folder: Path) -> None:
 
 
 def main() -> None:
-    ap = parser(__doc__, quick="4 bundled objects, built in a temporary folder; the reference on the test cases only")
+    ap = parser(__doc__, quick="2 bundled objects, built in a temporary folder; the reference on the test cases only")
     ap.add_argument("--objects", type=int, default=30)
     ap.add_argument("--data", type=Path, default=None, help="a dataset with meshes, collision and grasps "
                     "(default: build one of the sample)")
     ap.add_argument("--levers", action="store_true", help="each lever alone against the reference")
     a = ap.parse_args()
     run = Run(a)
-    n = 4 if a.quick else a.objects
+    n = 2 if a.quick else a.objects  # grasp_sim v2's untuned trials cost 1.8 s each: 4 objects took 3.5 min
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         data = a.data or small_dataset(folder / "dataset", ["ingest", "watertight", "grasps", "collision"], n)
