@@ -29,7 +29,7 @@ def transfer_ms(models, cfg, objs, templates, settings, tests, variant: str) -> 
     from deformgrasp.geometry.raycast import RayCaster
     from deformgrasp.train.deformnet import template_box
     from deformgrasp.train.grasp_transfer import close_on_target, move_grasps
-    from deformgrasp.train.query import Deformation, deform, neighbours, query_of, silhouette_scale
+    from deformgrasp.train.query import Deformation, deform, neighbours, query_of, rigid_scale
     from deformgrasp.train.retrieval import TemplateIndex
     from deformgrasp.train.scoring import score_pool
 
@@ -41,7 +41,7 @@ def transfer_ms(models, cfg, objs, templates, settings, tests, variant: str) -> 
         q = query_of(T, 0)
         S = templates[neighbours(models["retrieval"], index, q, cfg.k_retrieved(), dev, exclude=oid)[0]]
         d = {"deformed": lambda: deform(models["deformnet"], S, q, cfg),
-             "rigid_scale": lambda: silhouette_scale(S, q, cfg),
+             "rigid_scale": lambda: rigid_scale(S, q, cfg),
              "rigid": lambda: Deformation(S.object_id, template_box(S, cfg.box_pad))}[variant]()
         mv = move_grasps(S, cfg.max_template_grasps, d.offsets, d.box, cfg.transfer_axis)
         caster = RayCaster(T.vertices, T.faces)

@@ -181,6 +181,44 @@ def test_silhouette_start_is_the_rigid_scale_fit_and_the_net_starts_there(toy):
                                    atol=1e-7)
 
 
+@pytest.mark.parametrize("refine", [True, False])
+def test_zero_net_deformed_equals_rigid_scale_with_and_without_the_test_time_refine(toy, refine):
+    """The untrained net (output layers zero, silhouette start) IS rigid_scale, so the two evaluation variants
+    (evaluation.query_deformations) must give equal offsets: with silhouette_refine both get the second fit
+    on top, without it neither does. Each equals the NumPy per-axis scaling (silhouette.compose_offsets) of
+    the log scales fitted (the refit's composed on the first's), and with the refine the refit moves the
+    scale, so a rigid_scale fitted once could not pass."""
+    from deformgrasp.train.deformnet import build_model
+    from deformgrasp.train.evaluation import make_context, query_deformations
+    from deformgrasp.train.query import query_of, silhouette_scale
+    from deformgrasp.train.retrieval import RetrievalNet
+    from deformgrasp.train.silhouette import compose_offsets
+
+    cfg = load_config(dict(deform_start="silhouette", silhouette_refine=refine, variants=("deformed", "rigid_scale")))
+    train = sorted(i for i in toy if toy[i].split == "train")
+    torch.manual_seed(0)
+    models = dict(deformnet=build_model(cfg).eval(), retrieval=RetrievalNet(cfg.embed_dim).eval())
+    ctx = make_context(models, {i: toy[i] for i in train}, cfg, {})
+    refit = []
+    for t in sorted(i for i in toy if toy[i].split == "test")[:3]:
+        s = next(j for j in train if toy[j].category == toy[t].category)
+        q = query_of(toy[t], 0)
+        made = query_deformations(ctx, q, [s])
+        (_, dd), (_, dr) = made["deformed"], made["rigid_scale"]
+        np.testing.assert_allclose(dd.offsets, dr.offsets, rtol=1e-4, atol=1e-6, err_msg=t)
+        once = silhouette_scale(toy[s], q, cfg)
+        zero = np.zeros_like(once.offsets)
+        if refine:
+            both = compose_offsets(compose_offsets(zero, once.box, once.info["log_scale"], np.zeros(3)), once.box,
+                                   dr.info["log_scale"], np.zeros(3))
+            refit.append(np.abs(dr.info["log_scale"]).max())
+        else:
+            both = compose_offsets(zero, once.box, once.info["log_scale"], np.zeros(3))
+        np.testing.assert_allclose(dr.offsets, both, atol=1e-6, err_msg=t)
+    if refine:
+        assert max(refit) > 1e-3, refit  # the second fit moved: rigid_scale fitted once would differ
+
+
 def test_family_pairs_keep_every_training_template_in_the_target_family(toy):
     """train_pairs = family: each target's templates (nearest by Chamfer and retrieved) are of its own family;
     with 2 library templates per family and k = 3, `all` must cross families for every target."""

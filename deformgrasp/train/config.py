@@ -84,8 +84,8 @@ class TrainConfig:
     # test-time silhouette refinement (train/silhouette.py) of DeformNet's deformation: per-axis scale of the
     # deformed lattice fitted to the query view's object mask with its known camera. On by default since the
     # silhouette start (160 objects, one seed: Chamfer 0.90 -> 0.80 x rigid_scale's, docs/grasp-transfer.md; it
-    # had lowered the Chamfer but not Table 1 on version 2 of the families). The rigid_scale variant uses the
-    # same fit on the undeformed template, whatever this says.
+    # had lowered the Chamfer but not Table 1 on version 2 of the families). The rigid_scale variant gets the
+    # same second fit on top of its own (query.rigid_scale), so both have the same test-time budget.
     silhouette_refine: bool = True
     silhouette_steps: int = 20  # Levenberg-Marquardt iterations (at most)
     silhouette_scale_prior: float = 1e-2  # weight of sum(log scale)^2, pull towards DeformNet's prediction

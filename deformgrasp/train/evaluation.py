@@ -4,7 +4,9 @@ Owns the per-object loop. For each test object: its query view (query.py: render
 templates retrieval returns from the library, and the transfers of `cfg.variants`:
 - deformed: DeformNet on the nearest of the K (this project's default);
 - rigid: the nearest template's grasps, not moved;
-- rigid_scale: the nearest template scaled per axis to fit the query's silhouette (no network);
+- rigid_scale: the nearest template scaled per axis to fit the query's silhouette (no network); with
+  cfg.silhouette_refine it gets the same second fit that deformed gets on top of DeformNet (query.rigid_scale),
+  so the two have the same test-time optimisation;
 - deformed_random / rigid_random: the same two on one of the K at random (the paper's pick);
 - oracle_scale / oracle_ffd: BOUNDS, not methods (oracle.py): the nearest of the K scaled to the target's
   true bbox, and its FFD lattice fitted to the target's true points. They alone are given the target
@@ -45,7 +47,7 @@ from .deformnet import template_box
 from .grasp_transfer import close_on_target, ffd_np, move_grasps
 from .oracle import oracle_ffd, oracle_scale
 from .pose import place, pose_error
-from .query import Deformation, deform, neighbours, pick, query_of, silhouette_scale
+from .query import Deformation, deform, neighbours, pick, query_of, rigid_scale
 from .report import write_results
 from .retrieval import TemplateIndex
 from .scoring import by_score, ranked_means, score_pool
@@ -174,7 +176,7 @@ def query_deformations(ctx: Context, q, knn: list[str]) -> dict[str, tuple]:
     near, rand = tpl[knn[0]], tpl[pick(knn, "random", q.object_id)]
     make = {"deformed": lambda: (near, deform(ctx.models["deformnet"], near, q, cfg)),
             "rigid": lambda: (near, Deformation(near.object_id, template_box(near, cfg.box_pad))),
-            "rigid_scale": lambda: (near, silhouette_scale(near, q, cfg)),
+            "rigid_scale": lambda: (near, rigid_scale(near, q, cfg)),
             "deformed_random": lambda: (rand, deform(ctx.models["deformnet"], rand, q, cfg)),
             "rigid_random": lambda: (rand, Deformation(rand.object_id, template_box(rand, cfg.box_pad)))}
     return {v: make[v]() for v in cfg.variants if v in make}

@@ -134,6 +134,19 @@ def silhouette_scale(template, query: Query, cfg) -> Deformation:
     return _fit_scale(template, query, cfg, start) if query.mask is not None else start
 
 
+def rigid_scale(template, query: Query, cfg) -> Deformation:
+    """The rigid_scale variant: silhouette_scale, then with cfg.silhouette_refine the same second fit that
+    `deform` gives DeformNet's output (from where the first stopped, so its prior and clamp are centred
+    there), so the baseline gets the deformed variant's test-time budget. With deform_start = silhouette and
+    a zero net the two are then equal (tests/test_train_learning.py); info's seconds are both fits'."""
+    d = silhouette_scale(template, query, cfg)
+    if not (cfg.silhouette_refine and query.mask is not None):
+        return d
+    out = _fit_scale(template, query, cfg, d)
+    out.info.update(seconds=out.info["seconds"] + d.info["seconds"], start_log_scale=d.info["log_scale"])
+    return out
+
+
 def _fit_scale(template, query: Query, cfg, d: Deformation) -> Deformation:
     t0 = time.perf_counter()
     off, info = refine(template.vertices, template.faces, d.offsets, d.box, query.mask, query.K, query.T,
