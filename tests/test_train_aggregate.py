@@ -12,7 +12,7 @@ pytest.importorskip("torch")
 
 
 def _eval_dir(path, seed: int, templates: int, deformed: np.ndarray, rigid: np.ndarray, head="modes",
-              draws=(25, 100)):
+              draws=(25, 100), rigid_scale_fits=None):
     """An evaluate output folder with given per-object template-ranked top-5 figures (others constant)."""
     path.mkdir(parents=True)
     rows = []
@@ -26,8 +26,10 @@ def _eval_dir(path, seed: int, templates: int, deformed: np.ndarray, rigid: np.n
         rows.append(row)
     pq.write_table(pa.Table.from_pylist(rows), path / "results.parquet")
     cfg = dict(seed=seed, templates_per_family=templates, head=head, variants=["deformed", "rigid"])
-    (path / "summary.json").write_text(json.dumps(dict(config=cfg, overrides={},
-                                                       draws=dict(select=draws[0], report=draws[1]))))
+    summary = dict(config=cfg, overrides={}, draws=dict(select=draws[0], report=draws[1]))
+    if rigid_scale_fits is not None:  # None: a summary written before the key existed
+        summary["rigid_scale_fits"] = rigid_scale_fits
+    (path / "summary.json").write_text(json.dumps(summary))
     return path
 
 
@@ -81,6 +83,12 @@ def test_evaluations_on_other_objects_or_a_repeated_seed_are_refused(tmp_path):
     d = _eval_dir(tmp_path / "d", 1, 4, np.ones(4), np.zeros(4), draws=(100, 100))
     with pytest.raises(ValueError, match="different draw counts"):
         aggregate_runs([a, d], tmp_path / "agg")
+    # an evaluation whose rigid_scale got the second fit is not pooled with one from before (no key: one fit)
+    e = _eval_dir(tmp_path / "e", 1, 4, np.ones(4), np.zeros(4), rigid_scale_fits=2)
+    with pytest.raises(ValueError, match="rigid_scale a different number"):
+        aggregate_runs([a, e], tmp_path / "agg")
+    f = _eval_dir(tmp_path / "f", 2, 4, np.ones(4), np.zeros(4), rigid_scale_fits=1)
+    aggregate_runs([a, f], tmp_path / "agg")
 
 
 def test_mean_se_is_sd_over_root_n():

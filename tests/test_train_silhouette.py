@@ -105,7 +105,7 @@ def test_evaluate_with_silhouette_refinement_and_normal_axes(tmp_path):
         evaluate(ck, ds, tmp_path / "bad", log_fn=lambda s: None, overrides={"lam": 1.0})
     s = evaluate(ck, ds, tmp_path / "eval", log_fn=lambda s: None,
                  overrides={"silhouette_refine": True, "transfer_axis": "normal", "variants": ["deformed", "rigid"]})
-    assert s["overrides"]["silhouette_refine"] is True
+    assert s["overrides"]["silhouette_refine"] is True and s["rigid_scale_fits"] == 2  # aggregate pools by it
     assert 0 <= s["deformed_oracle_top50"] <= s["deformed_oracle_top5"] <= s["deformed_oracle_best"] <= 1
     rows = pq.read_table(tmp_path / "eval" / "results.parquet").to_pylist()
     assert all(r["deformed_seconds_fit"] > 0 for r in rows) and all(r["rigid_seconds_fit"] == 0 for r in rows)

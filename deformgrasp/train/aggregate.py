@@ -17,7 +17,8 @@ For every paired comparison (report.COMPARISONS), ranking and metric it gives:
   noise, this does not pretend the objects are independent across seeds).
 A single seed gives sd_seeds NaN and se = se_objects, the paired SE of one evaluation (and no t interval).
 Each row also carries the evaluations' draw counts (summary.json `draws`: select = the dataset's grasps
-rfc_samples, report = eval_rfc_samples), so that a table states what its figures rest on.
+rfc_samples, report = eval_rfc_samples), so that a table states what its figures rest on; a group whose
+draw counts, or whose rigid_scale silhouette fits (summary.json `rigid_scale_fits`), differ is refused.
 Writes aggregate.md, paired.parquet, sources.parquet into the output folder.
 """
 from __future__ import annotations
@@ -41,6 +42,7 @@ def _load(d: Path) -> dict:
     dr = s.get("draws", {})
     return dict(dir=str(d), seed=cfg.get("seed", 0), head=cfg.get("head", "modes"),
                 draws=(dr.get("select"), dr.get("report", cfg.get("eval_rfc_samples"))),
+                rigid_scale_fits=s.get("rigid_scale_fits", 1),  # absent: written before rigid_scale was refitted
                 templates=cfg.get("templates_per_family", 0), overrides=json.dumps(s.get("overrides", {}), sort_keys=True),
                 variants=["generated", *cfg.get("variants", [])], rows=sorted(rows, key=lambda r: r["object_id"]))
 
@@ -75,6 +77,10 @@ def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict]]
     draws = sorted({r["draws"] for r in runs}, key=str)
     if len(draws) > 1:
         raise ValueError(f"the evaluations of group {key} used different draw counts (select, report): {draws}")
+    fits = sorted({r["rigid_scale_fits"] for r in runs})
+    if len(fits) > 1:
+        raise ValueError(f"the evaluations of group {key} fitted rigid_scale a different number of times: {fits} "
+                         "(evaluate them again with one code version)")
     base = dict(head=head, templates_per_family=templates, overrides=overrides,
                 select_draws=draws[0][0], report_draws=draws[0][1])
     sources, paired = [], []

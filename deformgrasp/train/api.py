@@ -226,7 +226,9 @@ def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | No
     settings = dict(grasp_settings(dataset_dir), up_axis=up_axis(dataset_dir))
     summary = evaluate_objects(models, objs, templates, cfg, settings, Path(out_dir), log_fn, try_grasps)
     # the draw counts behind every figure, as used: select = the dataset's grasps rfc_samples (scoring.score_pool)
+    # how many silhouette fits rigid_scale got (query.rigid_scale; evaluations before it was refitted: 1)
     summary.update(draws=dict(select=settings["rfc_samples"], report=cfg.eval_rfc_samples),
+                   rigid_scale_fits=2 if cfg.silhouette_refine else 1,
                    overrides=dict(overrides or {}), checkpoint=str(checkpoint), config=cfg.to_dict(),
                    library_counts=ckpt.get("library_counts", {}), seconds=time.perf_counter() - t0)
     (Path(out_dir) / "summary.json").write_text(json.dumps(summary, indent=1))
