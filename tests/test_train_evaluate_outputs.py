@@ -106,6 +106,48 @@ def test_panels_are_drawn_for_random_test_objects_with_a_fixed_seed(evaluated):
     assert panel_objects(tests, 2, 0) == panel_objects(list(reversed(tests)), 2, 0)
 
 
+def _extremes(rows: list[dict], n: int) -> list[str]:
+    """The objects panel_pick differ must show, by plain sorting: the ceil(n/2) largest deformed - rigid_scale
+    template-ranked top-5 differences, then the n/2 smallest, ties by Chamfer difference, then id."""
+    d = {r["object_id"]: (r["deformed_template_top5"] - r["rigid_scale_template_top5"],
+                          r["rigid_scale_chamfer"] - r["deformed_chamfer"]) for r in rows}
+    wins = sorted(d, key=lambda o: (-d[o][0], -d[o][1], o))[:(n + 1) // 2]
+    return wins + [o for o in sorted(d, key=lambda o: (d[o][0], d[o][1], o)) if o not in wins][:n // 2]
+
+
+def test_panels_picked_by_result_are_the_extremes_of_deformed_minus_rigid_scale(evaluated, tmp_path):
+    """panel_pick differ: the panels are of the objects whose deformed - rigid_scale top-5 (template ranking,
+    report draws) is largest and smallest in results.parquet, both signs, and their PNGs are written."""
+    from deformgrasp.train import evaluate
+    from deformgrasp.train.evaluation import differing_objects, panel_objects
+
+    root, ds, ck, *_ = evaluated
+    with pytest.raises(ValueError, match="both must be in variants"):
+        evaluate(ck, ds, tmp_path / "bad", log_fn=lambda s: None,
+                 overrides={"panel_pick": "differ", "variants": ["deformed", "rigid"]})
+    s = evaluate(ck, ds, tmp_path / "eval", log_fn=lambda s: None,
+                 overrides={"panels": 2, "panel_pick": "differ", "eval_rfc_samples": 32,
+                            "variants": ["deformed", "rigid_scale"]})
+    rows = pq.read_table(tmp_path / "eval" / "results.parquet").to_pylist()
+    diff = np.array([r["deformed_template_top5"] - r["rigid_scale_template_top5"] for r in rows])
+    cham = np.array([r["rigid_scale_chamfer"] - r["deformed_chamfer"] for r in rows])
+    ids = [r["object_id"] for r in rows]
+    # the arg-max and arg-min of the difference column (ties by the Chamfer difference), by numpy
+    assert s["panel_pick"] == "differ" and s["panels"] == _extremes(rows, 2) == [
+        ids[np.lexsort((-cham, -diff))[0]], ids[np.lexsort((cham, diff))[0]]]
+    assert np.ptp(diff) > 0  # the toy's transfers do differ: the check is not of ties alone
+    pngs = sorted(p.stem for p in (tmp_path / "eval" / "panels").glob("*.png"))
+    assert pngs == sorted(s["panels"]) and all((tmp_path / "eval" / "panels" / f"{p}.png").stat().st_size > 5000
+                                              for p in pngs)
+    # the rule itself, on made-up rows with ties and both signs (an odd n gives the extra one to the wins)
+    made = [dict(object_id=f"o{i}", deformed_template_top5=t, rigid_scale_template_top5=0.5, deformed_chamfer=c,
+                 rigid_scale_chamfer=2.0) for i, (t, c) in enumerate([(0.5, 1.0), (0.9, 1.5), (0.9, 1.0), (0.1, 1.0),
+                                                                      (0.1, 3.0), (0.6, 1.0), (float("nan"), 0.0)])]
+    assert differing_objects(made, 3) == _extremes(made[:-1], 3) == ["o2", "o1", "o4"]
+    assert differing_objects(made, 20) == _extremes(made[:-1], 20)  # every finite one once, the NaN left out
+    assert panel_objects([r["object_id"] for r in rows], 2, 0) != [] and differing_objects(made, 0) == []
+
+
 def test_simulation_plug_in_tries_the_first_five_of_each_pool(evaluated):
     root, *_, tried = evaluated
     assert len(tried) == 4 * len(SOURCES) and {n for _, n in tried} == {5}

@@ -17,6 +17,7 @@ QUERY_VARIANTS = ("deformed", "rigid", "rigid_scale", "deformed_random", "rigid_
 # bounds made with the target's TRUE geometry (train/oracle.py): never a method, always named oracle_
 ORACLE_VARIANTS = ("oracle_scale", "oracle_ffd")
 VARIANTS = QUERY_VARIANTS + ORACLE_VARIANTS
+PANEL_PICKS = ("random", "differ")
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,10 @@ class TrainConfig:
     deform_scale: float = 1.0  # a diagnostic: DeformNet's offsets times this (0: rigid, 1: as predicted)
     panels: int = 4  # Figure 1-style PNG panels of this many test objects, drawn at random (panel_seed)
     panel_seed: int = 0
+    # which objects get panels: random (drawn by panel_seed, chosen by no result: an unbiased illustration) or
+    # differ (PICKED BY RESULT, after every object is evaluated: the panels/2 where deformed's template-ranked
+    # top-5 beats rigid_scale's most and the panels/2 where it loses most, ties by Chamfer; the two side by side)
+    panel_pick: str = "random"
     # deformed grasps' closing axis (grasp_transfer.move_grasps): normal = the template axis carried like a surface
     # normal (J^-T axis, J the FFD's Jacobian at the grasp centre); contacts = deformed contact a -> deformed b
     transfer_axis: str = "normal"
@@ -113,6 +118,10 @@ class TrainConfig:
             raise ValueError(f"unknown variant {bad[0]!r}; known: {', '.join(VARIANTS)}")
         if self.pick not in ("nearest", "random"):
             raise ValueError(f"pick must be nearest or random, got {self.pick!r}")
+        if self.panel_pick not in PANEL_PICKS:
+            raise ValueError(f"panel_pick must be one of {', '.join(PANEL_PICKS)}, got {self.panel_pick!r}")
+        if self.panel_pick == "differ" and self.panels > 0 and not {"deformed", "rigid_scale"} <= set(self.variants):
+            raise ValueError("panel_pick: differ compares deformed with rigid_scale: both must be in variants")
         if self.pose_yaw_deg < 0 or self.pose_center_mm < 0:
             raise ValueError("pose_yaw_deg and pose_center_mm are error magnitudes: >= 0")
         if self.templates_per_family < 0:

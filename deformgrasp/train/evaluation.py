@@ -230,6 +230,25 @@ def panel_objects(tests: list[str], n: int, seed: int) -> list[str]:
     return sorted(rng.choice(sorted(tests), min(n, len(tests)), replace=False).tolist()) if tests else []
 
 
+def differing_objects(rows: list[dict], n: int, a: str = "deformed", b: str = "rigid_scale") -> list[str]:
+    """The n objects where variants a and b differ most, PICKED BY RESULT (panel_pick: differ): the first
+    ceil(n/2) where a's template-ranked top-5 (report draws) beats b's most, then the n/2 where it loses most;
+    ties by the Chamfer difference (b's minus a's: positive where a fits better, as the top-5 difference),
+    then by object id. Objects without a finite top-5 difference are not picked."""
+    d = np.array([r[f"{a}_template_top5"] - r[f"{b}_template_top5"] for r in rows], np.float64)
+    c = np.array([r[f"{b}_chamfer"] - r[f"{a}_chamfer"] for r in rows], np.float64)
+    ids = np.array([r["object_id"] for r in rows], dtype=object)
+    ok = np.flatnonzero(np.isfinite(d))
+    c = np.where(np.isfinite(c), c, 0.0)
+    # lexsort sorts by its last key first; object ids as ranks so the order is the same on every machine
+    rank = np.argsort(np.argsort(ids[ok].astype(str), kind="stable"), kind="stable")
+    wins = ok[np.lexsort((rank, -c[ok], -d[ok]))]
+    losses = ok[np.lexsort((rank, c[ok], d[ok]))]
+    picked = list(wins[:(n + 1) // 2])
+    picked += [i for i in losses if i not in picked][:n - len(picked)]
+    return [str(ids[i]) for i in picked]
+
+
 def make_context(models: dict, templates: dict, cfg, settings: dict, try_grasps: TryGrasps | None = None,
                  index: TemplateIndex | None = None) -> Context:
     """The evaluation's shared state for a library (the retrieval index built here unless given)."""
@@ -251,8 +270,11 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
     if cfg.eval_limit > 0:
         tests = panel_objects(tests, cfg.eval_limit, cfg.panel_seed + 1)
     ctx = make_context(models, templates, cfg, settings, try_grasps, index)
-    shown = set(panel_objects(tests, cfg.panels, cfg.panel_seed))
-    rows, kept, pooled = [], [], {}
+    # panel_pick differ picks by result, so every object's pictures are kept until all rows are in
+    # (~0.1 MB an object: grasp pools and a mask; the shapes themselves are `objects`'s)
+    by_result = cfg.panel_pick == "differ" and cfg.panels > 0
+    shown = set(tests) if by_result else set(panel_objects(tests, cfg.panels, cfg.panel_seed))
+    rows, kept, pooled = [], {}, {}
     for oid in tests:
         row, keep = evaluate_one(ctx, objects[oid])
         rows.append(row)
@@ -260,7 +282,9 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
         for src, tr in keep["transfers"].items():
             pooled.setdefault(src, []).append(tr["report"])
         if oid in shown:
-            kept.append(keep)
+            kept[oid] = keep
         log(f"{oid}: top-5 (report draws) generated {row['generated_oracle_top5']:.3f}" + "".join(
             f", {v} {row[f'{v}_oracle_top5']:.3f}/{row[f'{v}_template_top5']:.3f}" for v in cfg.variants))
-    return write_results(out_dir, rows, kept, {k: np.concatenate(v) for k, v in pooled.items()}, cfg, settings)
+    picked = differing_objects(rows, cfg.panels) if by_result else sorted(kept)
+    return write_results(out_dir, rows, [kept[o] for o in picked], {k: np.concatenate(v) for k, v in pooled.items()},
+                         cfg, settings)

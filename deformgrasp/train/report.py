@@ -268,6 +268,18 @@ def flat_summary(t1: list[dict], pr: list[dict], n: int) -> dict:
     return s
 
 
+def panel_title(row: dict, cfg, n: int, k: int) -> dict:
+    """plot_panel's compare and title for the k-th panel (evaluation.differing_objects' order: the wins first):
+    how its object was chosen, said on the picture."""
+    if cfg.panel_pick == "differ":
+        d = row["deformed_template_top5"] - row["rigid_scale_template_top5"]
+        side = "wins" if k < (cfg.panels + 1) // 2 else "loses"
+        return dict(compare="rigid_scale", title=f"PICKED BY RESULT, not at random: of {n} test objects, one of the "
+                    f"{cfg.panels} where deformed and rigid_scale differ most, here where deformed {side} most\n"
+                    f"(template-ranked top-5 on the report draws, deformed − rigid_scale {d:+.3f})")
+    return dict(compare=None, title=f"drawn at random (panel_seed {cfg.panel_seed}), not picked by any result")
+
+
 def write_results(out_dir: Path, rows: list[dict], kept: list[dict], pooled: dict, cfg, settings: dict) -> dict:
     """Write every table, the histogram and the panels under out_dir; return the flat summary."""
     sources = ["generated", *cfg.variants]
@@ -284,10 +296,13 @@ def write_results(out_dir: Path, rows: list[dict], kept: list[dict], pooled: dic
     _parquet(out_dir / "tables" / "measures.parquet", ms)
     plot_histograms(out_dir / "rfc_hist.png", pooled)
     (out_dir / "panels").mkdir(exist_ok=True)
-    for keep in kept:
-        plot_panel(out_dir / "panels" / f"{keep['target'].object_id}.png", keep)
+    by_id = {r["object_id"]: r for r in rows}
+    for k, keep in enumerate(kept):
+        oid = keep["target"].object_id
+        plot_panel(out_dir / "panels" / f"{oid}.png", keep, row=by_id[oid], **panel_title(by_id[oid], cfg, len(rows), k))
     summary = flat_summary(t1, pr, len(rows))
     summary["measures"] = {f"{r['measure']}/{r['source']}": r["value"] for r in ms if r["category"] == "all"}
     summary["panels"] = [k["target"].object_id for k in kept]
+    summary["panel_pick"] = cfg.panel_pick
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
