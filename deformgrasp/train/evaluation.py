@@ -271,7 +271,7 @@ def evaluate_objects(models: dict, objects: dict, templates: dict, cfg, settings
         tests = panel_objects(tests, cfg.eval_limit, cfg.panel_seed + 1)
     ctx = make_context(models, templates, cfg, settings, try_grasps, index)
     # panel_pick differ picks by result, so every object's pictures are kept until all rows are in
-    # (~0.1 MB an object: grasp pools and a mask; the shapes themselves are `objects`'s)
+    # (~0.2 MB an object, measured on the toy with pools of 100 and every variant; the shapes are `objects`'s)
     by_result = cfg.panel_pick == "differ" and cfg.panels > 0
     shown = set(tests) if by_result else set(panel_objects(tests, cfg.panels, cfg.panel_seed))
     rows, kept, pooled = [], {}, {}
