@@ -162,6 +162,55 @@ def test_simulation_plug_in_tries_the_first_five_of_each_pool(evaluated):
     assert "Physical success in pybullet" in (root / "eval" / "results.md").read_text()
 
 
+def test_sim_trials_run_for_every_variant_with_a_pose_error(evaluated, tmp_path):
+    """`evaluate --sim`'s trier (train/sim.SimTrier: pybullet, the grasp_sim stage's protocol) with every variant,
+    the oracles included, and a pose error: each pool's first five go to it, a grasp that did not close is no
+    trial, and every {source}_sim_first1/5 is a fraction. Each toy object's collision row is its convex hull."""
+    import shutil
+
+    import pyarrow as pa
+    import trimesh
+
+    from deformgrasp.train import evaluate
+    from deformgrasp.train.config import VARIANTS
+    from deformgrasp.train.sim import SimTrier
+
+    root, ds, ck, *_ = evaluated
+    ds2 = tmp_path / "ds"
+    shutil.copytree(ds, ds2)
+    rows = []
+    for r in (r for f in sorted((ds / "meshes").glob("*.parquet")) for r in pq.read_table(f).to_pylist()):
+        h = trimesh.Trimesh(np.asarray(r["vertices"], np.float64).reshape(-1, 3),
+                            np.asarray(r["faces"], np.int64).reshape(-1, 3)).convex_hull
+        rows.append(dict(object_id=r["object_id"], vertices=np.asarray(h.vertices, np.float32).tolist(),
+                         faces=np.asarray(h.faces, np.int32).tolist(), hull_vertex_offsets=[0, len(h.vertices)],
+                         hull_face_offsets=[0, len(h.faces)]))
+    (ds2 / "collision").mkdir()
+    pq.write_table(pa.Table.from_pylist(rows), ds2 / "collision" / "test-00000-of-00001.parquet")
+    trier = SimTrier(ds2)
+    # the toy's manifest is a grasps section of before version 4 (max_width 0.085, no gripper): the jaw's
+    assert trier.grasps.gripper == trier.sim.gripper == "parallel_jaw"
+    from deformgrasp.train.sim import _grippers  # a version 4 section keeps its hand; a protocol's own stays
+
+    assert _grippers({"gripper": "panda", "max_width": 0.08}, {}) == ({"gripper": "panda", "max_width": 0.08},
+                                                                      {"gripper": "panda"})
+    assert _grippers({"gripper": "parallel_jaw"}, {"protocol": "legacy"})[1] == {"protocol": "legacy"}
+    calls = []
+
+    def tried(T, centers, axes, widths):
+        calls.append(int(np.sum(np.isfinite(widths) & (np.asarray(widths) > 0))))
+        return trier(T, centers, axes, widths)
+
+    s = evaluate(ck, ds2, tmp_path / "eval", log_fn=lambda s: None, try_grasps=tried,
+                 overrides={"eval_limit": 1, "panels": 0, "eval_rfc_samples": 16, "oracle_steps": 10,
+                            "variants": list(VARIANTS), "pose_yaw_deg": 15.0, "pose_center_mm": 5.0})
+    assert s["objects"] == 1 and len(calls) == len(SOURCES)  # generated + every variant, one object
+    assert trier.trials == sum(calls) > 0
+    (row,) = pq.read_table(tmp_path / "eval" / "results.parquet").to_pylist()
+    for src in SOURCES:
+        assert 0 <= row[f"{src}_sim_first1"] <= 1 and 0 <= row[f"{src}_sim_first5"] <= 1, src
+
+
 def test_report_draws_are_fresh_and_common_to_every_pool():
     from deformgrasp.geometry.raycast import RayCaster
     from deformgrasp.sources import parametric as P

@@ -19,7 +19,7 @@ import pyarrow.dataset as ds
 from ..geometry.gripper import find_approach, grasp_pose
 from ..geometry.raycast import RayCaster
 from ..geometry.urdf import hulls_of
-from ..stages.grasp_sim import GraspSimParams
+from ..stages.grasp_sim import PROTOCOLS, GraspSimParams
 from ..stages.grasps import GraspsParams
 from .data import stage_settings
 
@@ -31,6 +31,19 @@ def _params(model, settings: dict):
     return model(**{k: v for k, v in merged.items() if k in model.model_fields})
 
 
+def _grippers(grasps: dict, sim: dict) -> tuple[dict, dict]:
+    """The two stages' settings with the gripper named: a grasps section that names none is from before grasps
+    version 4, which had only the parallel jaw (as viz.grasps.gripper_of reads it; the Franka hand's default would
+    refuse its 0.085 m max_width or try its grasps with another hand); grasp_sim's, left out, is the grasps'."""
+    named = {**grasps, **(grasps.get("params") or {})}
+    if grasps and "gripper" not in named:
+        grasps = {**grasps, "gripper": "parallel_jaw"}
+    named = {**sim, **(sim.get("params") or {})}
+    if "gripper" not in named and "gripper" not in PROTOCOLS.get(named.get("protocol", "graspgen"), {}):
+        sim = {**sim, "gripper": _params(GraspsParams, grasps).gripper}
+    return grasps, sim
+
+
 class SimTrier:
     """try_grasps for evaluation: (target ObjectData, centers (n, 3), axes (n, 3), widths (n,)) ->
     (n,) 1.0 where the grasp held through the tugs, else 0.0 (also for a grasp that did not close,
@@ -38,8 +51,9 @@ class SimTrier:
 
     def __init__(self, dataset_dir):
         self.dataset_dir = Path(dataset_dir)
-        self.sim = _params(GraspSimParams, stage_settings(dataset_dir, "grasp_sim"))
-        self.grasps = _params(GraspsParams, stage_settings(dataset_dir, "grasps"))
+        grasps, sim = _grippers(stage_settings(dataset_dir, "grasps"), stage_settings(dataset_dir, "grasp_sim"))
+        self.sim = _params(GraspSimParams, sim)
+        self.grasps = _params(GraspsParams, grasps)
         table = self.dataset_dir / "collision"
         if not table.exists():
             raise FileNotFoundError(f"{table} is missing: --sim tries grasps on the targets' CoACD hulls; "
