@@ -155,6 +155,17 @@ def test_an_output_folder_that_cannot_be_written_is_one_sentence(tmp_path, sourc
     assert code == 2 and "cannot write to" in _one_sentence(text), text
 
 
+def test_an_error_that_names_something_in_brackets_reaches_the_user_whole(tmp_path):
+    # rich reads `[word]` as a markup tag: printed as markup, each of these lost its brackets' text
+    folder = tmp_path / "ds[old]"
+    code, text = _cli("status", "--out", str(folder))
+    assert code == 2 and _one_sentence(text).endswith(f"no output folder at {folder}"), text
+    code, text = _cli("recipe", "--set", "stages[grasps].x=1")
+    assert code == 2 and _one_sentence(text).endswith("stages[grasps]: unknown key"), text
+    code, text = _cli("recipe", "--set", "grasps.friction=high", "--set", "grasps.num_grasps=x")
+    assert code == 2 and _one_sentence(text).endswith("[and 1 more]"), text
+
+
 @pytest.mark.parametrize("command", [["errors"], ["status"], ["validate"], ["show", "some-object"]])
 def test_commands_on_a_missing_folder_say_so(tmp_path, command):
     code, text = _cli(*command, "--out", str(tmp_path / "nowhere"))

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -30,7 +31,9 @@ out_console = Console()
 
 
 def fail(msg: str, code: int = 2):
-    console.print(f"[bold red]error:[/] {msg}", highlight=False, soft_wrap=True)
+    # msg is plain text: rich would read its brackets (a key `stages[grasps]`, a folder `ds[old]`,
+    # the recipe's `[and 1 more]`) as markup tags and drop them
+    console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 

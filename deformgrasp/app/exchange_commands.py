@@ -10,7 +10,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import typer
-from rich.markup import escape
 
 from ..core.errors import BadInput
 from ..meshio.geometry import load_mesh
@@ -38,7 +37,7 @@ def _acronym():
     try:
         acronym.h5py_module()
     except ModuleNotFoundError as e:
-        fail(escape(str(e)))  # the message names the extra in brackets, which rich reads as markup
+        fail(str(e))
     return acronym
 
 
