@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from deformgrasp.app.cli import app
 from deformgrasp.app.recipe import RecipeError, load_recipe, recipe_model
+from deformgrasp.app.wiring import run_recipe
 
 BOX = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n"
        "f 1 3 2\nf 1 4 3\nf 5 6 7\nf 5 7 8\nf 1 2 6\nf 1 6 5\nf 2 3 7\nf 2 7 6\nf 3 4 8\nf 3 8 7\nf 4 1 5\nf 4 5 8\n")
@@ -60,6 +61,15 @@ def test_nonsense_run_options_are_refused_before_any_work(tmp_path, source, args
     assert code == 2, text
     assert says in _one_sentence(text)
     assert not (out / "objects").exists()  # nothing was run
+
+
+@pytest.mark.parametrize("bad", [-1, 0])
+def test_run_recipe_from_python_refuses_a_chunk_size_below_one_naming_it(tmp_path, source, bad):
+    # -1 cut no chunks and finalized an empty dataset; 0 silently became the recipe's chunk size
+    out = tmp_path / "ds"
+    with pytest.raises(ValueError, match=rf"^chunk_size must be at least 1, got {bad}$"):
+        run_recipe(out, load_recipe(source=f"dir:{source}"), stages=["ingest"], chunk_size=bad)
+    assert not out.exists()  # refused before any work
 
 
 def _poisoned(value, bad: float):

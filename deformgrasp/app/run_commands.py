@@ -15,7 +15,7 @@ import typer
 from rich.table import Table
 
 from ..pipeline.executors import ExecutorError
-from ..pipeline.job import Selection
+from ..pipeline.job import Selection, check_count
 from ..pipeline.logs import log_to
 from ..pipeline.plan import RunRefused
 from ..pipeline.runner import FailFast, RunSummary
@@ -118,8 +118,10 @@ def execute(stages: Optional[List[str]], o: RunOptions) -> None:
     # "finalized" an empty dataset.
     for flag, value in (("--workers", o.workers), ("--limit", o.limit), ("--chunk-size", o.chunk_size),
                         ("--num-shards", o.num_shards)):
-        if value is not None and value < 1:
-            fail(f"{flag} must be at least 1, got {value}")
+        try:
+            check_count(flag, value)
+        except ValueError as e:
+            fail(str(e))
     if not 0 <= o.shard_index < o.num_shards:
         fail(f"--shard-index {o.shard_index} is outside 0..{o.num_shards - 1} (--num-shards {o.num_shards})")
     sel = Selection(categories=tuple(recipe.categories), limit=o.limit if o.limit is not None else recipe.limit,

@@ -51,6 +51,14 @@ class StepConfig:
         return self.step.name
 
 
+def check_count(name: str, value: int | None) -> None:
+    """A count of things (workers, objects, chunk size) given by a caller: None is "the default"; below 1
+    it means nothing (a chunk size of -1 cut no chunks, and the run "finalized" an empty dataset), so
+    it is a ValueError that names it and the value."""
+    if value is not None and value < 1:
+        raise ValueError(f"{name} must be at least 1, got {value}")
+
+
 @dataclass(frozen=True)
 class Settings:
     """How work is cut and merged: objects per chunk, the per-object time limit, merged shard size."""

@@ -27,7 +27,7 @@ from .executors import Executor, InProcess, WorkerDied
 from .finalize import finalize as do_finalize
 from .finalize import mark_shard_done, shard_marker
 from .inflight import CRASH_LIMIT, forget_stale_markers, record_deaths
-from .job import Job, Selection
+from .job import Job, Selection, check_count
 from .locks import Heartbeat, acquire, holder, live_locks, lock_is_stale, release
 from .merge import SINGLE
 from .plan import RunRefused, StagePlan, check_conflicts, check_unselected, make_plan, plan_of_table, root_plan
@@ -479,6 +479,7 @@ def run(out, job: Job, *, stages: list[str] | None = None, sel: Selection = Sele
         and made again) or "refuse" (RunRefused).
     on_notice : told, before it happens, what the run discards (--force, changed sources); logged too.
     """
+    check_count("chunk_size", chunk_size)
     store = Store(out)
     if job.candidates is not None:  # listed once: the source check and the root stage both need it
         job = replace(job, candidates=functools.cache(job.candidates))
