@@ -54,6 +54,8 @@ def source(tmp_path) -> Path:
     (["--set", "render.light_color=[2,1,1]"], "stages.render.light_color.0"),
     (["--set", "collision.max_convex_hull=0"], "max_convex_hull must be -1 (no cap) or at least 1"),
     (["--set", "watertight.size_rules={mug: -0.1}"], "stages.watertight.size_rules.mug"),
+    (["--set", "grasp_sim.top_k=0", "--set", "grasp_sim.num_spread=0"],
+     "stages.grasp_sim: top_k and num_spread are both 0"),
 ])
 def test_nonsense_run_options_are_refused_before_any_work(tmp_path, source, args, says):
     out = tmp_path / "ds"
@@ -70,6 +72,11 @@ def test_run_recipe_from_python_refuses_a_chunk_size_below_one_naming_it(tmp_pat
     with pytest.raises(ValueError, match=rf"^chunk_size must be at least 1, got {bad}$"):
         run_recipe(out, load_recipe(source=f"dir:{source}"), stages=["ingest"], chunk_size=bad)
     assert not out.exists()  # refused before any work
+
+
+def test_grasp_sim_may_leave_out_either_its_top_k_or_its_spread_grasps():
+    for key in ("top_k", "num_spread"):
+        assert getattr(load_recipe(overrides=[f"grasp_sim.{key}=0"]).stages.grasp_sim, key) == 0
 
 
 def _poisoned(value, bad: float):

@@ -175,6 +175,13 @@ class GraspSimParams(Params):
             return data  # the Literal names the choices
         return {**PROTOCOLS[name], **data}
 
+    @model_validator(mode="after")
+    def _tries_some_grasp(self):
+        if self.top_k == 0 and self.num_spread == 0:
+            raise ValueError("top_k and num_spread are both 0: grasp_sim would try no grasp; set either to at "
+                             "least 1")
+        return self
+
     def mass_of(self, vertices, faces, volume: float | None = None):
         """The trial's mass properties of a watertight mesh: test_mass (the mesh's shape and
         centre of mass, its inertia scaled to that mass), or density x volume."""
@@ -337,8 +344,6 @@ def grasp_sim(obj: ObjectInput, p: GraspSimParams) -> list[dict]:
     g, mesh, hulls, mass = _inputs(obj, p)
     grasp_id = np.asarray(A.to_numpy(g.column("grasp_id")), np.int64)
     idx, why = select_grasps(A.to_numpy(g.column("rfc")), grasp_id, p.top_k, p.num_spread, obj.rng)
-    if len(idx) == 0:
-        raise BadInput("grasp_sim.top_k and grasp_sim.num_spread are both 0: no grasp to try")
     poses = np.asarray(A.to_numpy(g.column("pose")), np.float64).reshape(-1, 4, 4)[idx]
     widths = np.asarray(A.to_numpy(g.column("width")), np.float64)[idx]
     model = gripper_model(p.gripper, p.jaw())
