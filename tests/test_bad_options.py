@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from deformgrasp.app.cli import app
 from deformgrasp.app.recipe import RecipeError, load_recipe, recipe_model
+from deformgrasp.app.wiring import run_recipe
 
 BOX = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n"
        "f 1 3 2\nf 1 4 3\nf 5 6 7\nf 5 7 8\nf 1 2 6\nf 1 6 5\nf 2 3 7\nf 2 7 6\nf 3 4 8\nf 3 8 7\nf 4 1 5\nf 4 5 8\n")
@@ -53,6 +54,8 @@ def source(tmp_path) -> Path:
     (["--set", "render.light_color=[2,1,1]"], "stages.render.light_color.0"),
     (["--set", "collision.max_convex_hull=0"], "max_convex_hull must be -1 (no cap) or at least 1"),
     (["--set", "watertight.size_rules={mug: -0.1}"], "stages.watertight.size_rules.mug"),
+    (["--set", "grasp_sim.top_k=0", "--set", "grasp_sim.num_spread=0"],
+     "stages.grasp_sim: top_k and num_spread are both 0"),
 ])
 def test_nonsense_run_options_are_refused_before_any_work(tmp_path, source, args, says):
     out = tmp_path / "ds"
@@ -60,6 +63,20 @@ def test_nonsense_run_options_are_refused_before_any_work(tmp_path, source, args
     assert code == 2, text
     assert says in _one_sentence(text)
     assert not (out / "objects").exists()  # nothing was run
+
+
+@pytest.mark.parametrize("bad", [-1, 0])
+def test_run_recipe_from_python_refuses_a_chunk_size_below_one_naming_it(tmp_path, source, bad):
+    # -1 cut no chunks and finalized an empty dataset; 0 silently became the recipe's chunk size
+    out = tmp_path / "ds"
+    with pytest.raises(ValueError, match=rf"^chunk_size must be at least 1, got {bad}$"):
+        run_recipe(out, load_recipe(source=f"dir:{source}"), stages=["ingest"], chunk_size=bad)
+    assert not out.exists()  # refused before any work
+
+
+def test_grasp_sim_may_leave_out_either_its_top_k_or_its_spread_grasps():
+    for key in ("top_k", "num_spread"):
+        assert getattr(load_recipe(overrides=[f"grasp_sim.{key}=0"]).stages.grasp_sim, key) == 0
 
 
 def _poisoned(value, bad: float):
@@ -153,6 +170,17 @@ def test_an_output_folder_that_cannot_be_written_is_one_sentence(tmp_path, sourc
         assert code == 2 and f"cannot write to {out}" in _one_sentence(text), text
     code, text = _cli("recipe", "--out", "/proc/deformgrasp-test/recipe.yaml")
     assert code == 2 and "cannot write to" in _one_sentence(text), text
+
+
+def test_an_error_that_names_something_in_brackets_reaches_the_user_whole(tmp_path):
+    # rich reads `[word]` as a markup tag: printed as markup, each of these lost its brackets' text
+    folder = tmp_path / "ds[old]"
+    code, text = _cli("status", "--out", str(folder))
+    assert code == 2 and _one_sentence(text).endswith(f"no output folder at {folder}"), text
+    code, text = _cli("recipe", "--set", "stages[grasps].x=1")
+    assert code == 2 and _one_sentence(text).endswith("stages[grasps]: unknown key"), text
+    code, text = _cli("recipe", "--set", "grasps.friction=high", "--set", "grasps.num_grasps=x")
+    assert code == 2 and _one_sentence(text).endswith("[and 1 more]"), text
 
 
 @pytest.mark.parametrize("command", [["errors"], ["status"], ["validate"], ["show", "some-object"]])
