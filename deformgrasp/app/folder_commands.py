@@ -5,6 +5,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from ..pipeline.damage import quarantine, read_fully
@@ -40,7 +41,7 @@ def status(out: Path = OUT, config: Optional[Path] = CONFIG, set_: Optional[List
         t.add_row(s.stage, s.table, str(s.done), str(s.failed), str(s.pending), str(s.unmerged_chunks), note)
     out_console.print(t)
     for n in notes:
-        out_console.print(f"[yellow]![/] {n}", highlight=False, soft_wrap=True)
+        out_console.print(f"[yellow]![/] {escape(n)}", highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -49,11 +50,11 @@ def validate(out: Path = OUT):
     need_folder(out)
     problems = do_validate(out)
     for p in problems:
-        out_console.print(f"[red]✗[/] {p}", highlight=False, soft_wrap=True)
+        out_console.print(f"[red]✗[/] {escape(p)}", highlight=False, soft_wrap=True)
     if problems:
-        out_console.print(f"{len(problems)} problem(s) in {out}")
+        out_console.print(f"{len(problems)} problem(s) in {escape(str(out))}")
         raise typer.Exit(1)
-    out_console.print(f"[green]✓[/] {out} is valid")
+    out_console.print(f"[green]✓[/] {escape(str(out))} is valid")
 
 
 @app.command()
@@ -85,8 +86,8 @@ def finalize(out: Path = OUT, config: Optional[Path] = CONFIG, set_: Optional[Li
     else:
         fail(f"finalize found damaged files without end in {out}; see the log", 1)
     for m in moved:
-        console.print(f"set aside: {m.path} was damaged ({m.reason}): moved to {m.moved_to}; rerun the run "
-                      f"command to recompute the rows it held", highlight=False, soft_wrap=True)
+        console.print(escape(f"set aside: {m.path} was damaged ({m.reason}): moved to {m.moved_to}; rerun the run "
+                      f"command to recompute the rows it held"), highlight=False, soft_wrap=True)
     out_console.print("finalized" if ok else "another task is finalizing")
 
 

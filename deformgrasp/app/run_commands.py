@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from ..pipeline.executors import ExecutorError
@@ -137,7 +138,7 @@ def execute(stages: Optional[List[str]], o: RunOptions) -> None:
                                  scheduler=o.scheduler, force=set(o.force or ()), retry_failed=o.retry_failed,
                                  fail_fast=o.fail_fast, finalize=not o.no_finalize, on_progress=bars,
                                  chunk_size=o.chunk_size, on_source_change=o.on_source_change,
-                                 on_notice=lambda m: console.print(f"note: {m}", highlight=False, soft_wrap=True))
+                                 on_notice=lambda m: console.print(f"note: {escape(m)}", highlight=False, soft_wrap=True))
     except (SourceError, RunRefused, ExecutorError, KeyError) as e:
         fail(str(e).strip("'\""))
     except FailFast as e:
@@ -158,7 +159,7 @@ def _print_summary(summary: RunSummary, o: RunOptions, logfile: Path) -> None:
                   f"{s.seconds:.1f}")
     console.print(t)
     for moved in summary.set_aside:
-        console.print(f"set aside: {moved.sentence()}", highlight=False, soft_wrap=True)
+        console.print(f"set aside: {escape(moved.sentence())}", highlight=False, soft_wrap=True)
     n, nbytes = summary.temporaries_removed
     if n:
         console.print(f"removed {n} stale temporary file(s) ({nbytes} bytes) left by interrupted writes",
