@@ -107,3 +107,58 @@ def test_template_library_is_per_family_train_only_nested_and_seeded():
     # a new object does not move the others' order
     more = dict(objs, **{"mug-99": O(category="mug", split="train")})
     assert set(template_ids(more, 4, seed=0)) - {"mug-99"} <= set(four) | set(template_ids(objs, 5, seed=0))
+
+
+def _rich_eval_dir(path, seed: int, cham: dict, sim5: dict, overrides: dict):
+    """An evaluate folder of 6 objects (3 mugs, 3 knives) with given per-object Chamfer and sim_first5 per source."""
+    path.mkdir(parents=True)
+    rows = []
+    for i in range(6):
+        row = dict(object_id=f"o{i}", category="mug" if i < 3 else "knife")
+        for src in ("generated", "deformed", "rigid_scale"):
+            for ranking in ("oracle", "template"):
+                for m in ("top50", "top5", "best"):
+                    row[f"{src}_{ranking}_{m}"] = 0.5
+            row[f"{src}_all"] = 0.5
+            row[f"{src}_sim_first1"] = row[f"{src}_sim_first5"] = float(sim5[src][i])
+            if src != "generated":
+                row[f"{src}_chamfer"] = float(cham[src][i])
+        rows.append(row)
+    pq.write_table(pa.Table.from_pylist(rows), path / "results.parquet")
+    cfg = dict(seed=seed, templates_per_family=4, head="modes", variants=["deformed", "rigid_scale"])
+    (path / "summary.json").write_text(json.dumps(dict(config=cfg, overrides=overrides, draws=dict(select=100, report=100))))
+    return path
+
+
+def test_physical_success_chamfer_and_chamfer_ratio_over_seeds(tmp_path):
+    """sim_first5 (ranking robot) and Chamfer get the same seed statistics; the Chamfer ratio is per seed the ratio
+    of the family's mean Chamfers, and its t interval is over those per-seed ratios. Evaluations that differ only
+    in threads / panels / which variants pool as seeds of one group."""
+    from scipy import stats
+
+    from deformgrasp.train.aggregate import aggregate_runs
+
+    rng = np.random.default_rng(1)
+    dirs, ratio_mug, d_sim = [], [], []
+    for s in range(3):
+        cham = dict(deformed=rng.uniform(1, 2, 6) * 1e-4, rigid_scale=rng.uniform(1.5, 3, 6) * 1e-4)
+        sim5 = dict(generated=rng.integers(0, 6, 6) / 5, deformed=rng.integers(0, 6, 6) / 5,
+                    rigid_scale=rng.integers(0, 6, 6) / 5)
+        ratio_mug.append(cham["deformed"][:3].mean() / cham["rigid_scale"][:3].mean())
+        d_sim.append((sim5["deformed"] - sim5["rigid_scale"]).mean())
+        dirs.append(_rich_eval_dir(tmp_path / f"s{s}", s, cham, sim5, dict(threads=1, panels=s, variants=["deformed"])))
+    out = aggregate_runs(dirs, tmp_path / "agg")
+    assert {r["overrides"] for r in out["paired"]} == {"{}"}  # one group of 3 seeds
+    p = {(r["category"], r["comparison"], r["ranking"], r["metric"]): r for r in out["paired"]}
+    r = p[("all", "deformed - rigid_scale", "robot", "sim_first5")]
+    assert r["seeds"] == 3 and r["mean"] == pytest.approx(np.mean(d_sim))
+    assert (r["t_lo"], r["t_hi"]) == pytest.approx(tuple(stats.ttest_1samp(d_sim, 0.0).confidence_interval(0.95)))
+    src = {(r["category"], r["source"], r["ranking"], r["metric"]): r for r in out["sources"]}
+    assert ("all", "generated", "geometry", "chamfer") not in src
+    assert src[("mug", "rigid_scale", "geometry", "chamfer")]["n"] == 3
+    q = {(r["category"], r["ratio"]): r for r in out["ratios"]}[("mug", "deformed / rigid_scale")]
+    assert q["mean"] == pytest.approx(np.mean(ratio_mug)) and q["seeds"] == 3
+    assert (q["t_lo"], q["t_hi"]) == pytest.approx(tuple(stats.ttest_1samp(ratio_mug, 0.0).confidence_interval(0.95)))
+    md = (tmp_path / "agg" / "aggregate.md").read_text()
+    assert "## deformed - rigid_scale, robot ranking (physical success" in md and "deformed / rigid_scale" in md
+    assert pq.read_table(tmp_path / "agg" / "ratios.parquet").num_rows == len(out["ratios"])

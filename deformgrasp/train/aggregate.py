@@ -18,7 +18,18 @@ For every paired comparison (report.COMPARISONS), ranking and metric it gives:
 A single seed gives sd_seeds NaN and se = se_objects, the paired SE of one evaluation (and no t interval).
 Each row also carries the evaluations' draw counts (summary.json `draws`: select = the dataset's grasps
 rfc_samples, report = eval_rfc_samples), so that a table states what its figures rest on.
-Writes aggregate.md, paired.parquet, sources.parquet into the output folder.
+
+Besides the rfc rankings (oracle, template), the same statistics are given for:
+- ranking 'robot', metrics sim_first1 / sim_first5: physical success of the first grasps in the robot's
+  order (`evaluate --sim`; only where every seed's evaluation tried them);
+- ranking 'geometry', metric 'chamfer' (sources only): each transfer's Chamfer to the true shape (m^2);
+- ratios.parquet (RATIOS, e.g. deformed / rigid_scale): per seed the ratio of the two sources' mean Chamfer
+  over the group's objects (a family's means for a family), then over the seeds its mean, sd_seeds and the
+  same t interval (t_lo, t_hi); there is no per-object SE for a ratio of means.
+Overrides that change no figure (PRESENTATION: threads, which variants, the panels) are left out of the
+group key, so an evaluation re-run with other panels or a subset of the variants pools with its seeds;
+a group's sources are the variants every one of its evaluations ran.
+Writes aggregate.md, paired.parquet, sources.parquet, ratios.parquet into the output folder.
 """
 from __future__ import annotations
 
@@ -30,8 +41,16 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from scipy.stats import t as student_t
 
-from .report import COMPARISONS, RANKINGS, column
+from .report import COMPARISONS, RANKINGS, SIM_METRICS, column, sim_column
 from .scoring import METRICS, mean_se
+
+# test-time overrides that change no figure: every draw and pick is seeded by the object, not by the order of
+# the variants or the threads (evaluation.py), so they do not split a group of seeds
+PRESENTATION = ("threads", "panels", "panel_seed", "variants")
+# Chamfer ratios reported per family: the fit against the scale-only baseline (issue 25's goal: <= 0.7), and
+# what the lattice leaves of the best scale (the room a deformation has)
+RATIOS = (("deformed", "rigid_scale"), ("oracle_ffd", "oracle_scale"))
+_EMPTY_RATIOS = pa.schema([("category", pa.string()), ("ratio", pa.string()), ("mean", pa.float64())])
 
 
 def _load(d: Path) -> dict:
@@ -41,7 +60,9 @@ def _load(d: Path) -> dict:
     dr = s.get("draws", {})
     return dict(dir=str(d), seed=cfg.get("seed", 0), head=cfg.get("head", "modes"),
                 draws=(dr.get("select"), dr.get("report", cfg.get("eval_rfc_samples"))),
-                templates=cfg.get("templates_per_family", 0), overrides=json.dumps(s.get("overrides", {}), sort_keys=True),
+                templates=cfg.get("templates_per_family", 0),
+                overrides=json.dumps({k: v for k, v in s.get("overrides", {}).items() if k not in PRESENTATION},
+                                     sort_keys=True),
                 variants=["generated", *cfg.get("variants", [])], rows=sorted(rows, key=lambda r: r["object_id"]))
 
 
@@ -53,20 +74,30 @@ def _stats(per_seed: list[np.ndarray]) -> dict:
     """per_seed : one (objects,) array of per-object values per seed, same objects in the same order."""
     means = np.array([np.nanmean(x) for x in per_seed])
     m, se_obj = mean_se(np.nanmean(np.stack(per_seed), 0))
-    sd = float(np.std(means, ddof=1)) if len(means) > 1 else float("nan")
-    S = len(means)
+    t = _seed_t(means)
+    S, sd = t["seeds"], t["sd_seeds"]
     se = float(np.hypot(se_obj, sd / np.sqrt(S))) if S > 1 else se_obj
+    return dict(t, mean=m, se_objects=se_obj, se=se, z=m / se if se > 0 else float("nan"))
+
+
+def _seed_t(means: np.ndarray) -> dict:
+    """means : (S,) per-seed means. Their spread and the t-based 95% interval over them (the module docstring)."""
+    S = len(means)
+    sd = float(np.std(means, ddof=1)) if S > 1 else float("nan")
     lo = hi = p_t = float("nan")
     if S > 1 and np.isfinite(sd):
         half = float(student_t.ppf(0.975, S - 1)) * sd / np.sqrt(S)
         lo, hi = float(means.mean() - half), float(means.mean() + half)
         p_t = float(2 * student_t.sf(abs(means.mean()) / (sd / np.sqrt(S)), S - 1)) if sd > 0 else \
             (0.0 if means.mean() != 0 else 1.0)
-    return dict(mean=m, sd_seeds=sd, se_objects=se_obj, se=se, z=m / se if se > 0 else float("nan"),
-                t_lo=lo, t_hi=hi, p_t=p_t, seeds=S, seed_means=[float(x) for x in means])
+    return dict(sd_seeds=sd, t_lo=lo, t_hi=hi, p_t=p_t, seeds=S, seed_means=[float(x) for x in means])
 
 
-def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict]]:
+def _chamfer(rows: list[dict], src: str) -> np.ndarray:
+    return np.array([r.get(f"{src}_chamfer", np.nan) for r in rows], np.float64)
+
+
+def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict], list[dict]]:
     ids = [r["object_id"] for r in runs[0]["rows"]]
     for r in runs[1:]:
         if [x["object_id"] for x in r["rows"]] != ids:
@@ -77,7 +108,7 @@ def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict]]
         raise ValueError(f"the evaluations of group {key} used different draw counts (select, report): {draws}")
     base = dict(head=head, templates_per_family=templates, overrides=overrides,
                 select_draws=draws[0][0], report_draws=draws[0][1])
-    sources, paired = [], []
+    sources, paired, ratios = [], [], []
     srcs = [s for s in runs[0]["variants"] if all(s in r["variants"] for r in runs)]
     for cat in _cats(runs[0]["rows"]):
         sel = [[x for x in r["rows"] if cat == "all" or x["category"] == cat] for r in runs]
@@ -95,7 +126,27 @@ def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict]]
                         st = _stats([column(rs, a, ranking, metric) - column(rs, b, ranking, metric) for rs in sel])
                         paired.append(dict(base, category=cat, comparison=f"{a} - {b}", ranking=ranking, metric=metric,
                                            **st, n=len(sel[0])))
-    return sources, paired
+        # physical success in the robot's order, where every seed's evaluation tried it (evaluate --sim)
+        tried = [s for s in srcs if all(np.isfinite(sim_column(rs, s, "sim_first5")).any() for rs in sel)]
+        for metric in SIM_METRICS:
+            for s in tried:
+                st = _stats([sim_column(rs, s, metric) for rs in sel])
+                sources.append(dict(base, category=cat, source=s, ranking="robot", metric=metric, **st, n=len(sel[0])))
+            for a, b in COMPARISONS:
+                if a in tried and b in tried:
+                    st = _stats([sim_column(rs, a, metric) - sim_column(rs, b, metric) for rs in sel])
+                    paired.append(dict(base, category=cat, comparison=f"{a} - {b}", ranking="robot", metric=metric,
+                                       **st, n=len(sel[0])))
+        fitted = [s for s in srcs if s != "generated" and all(np.isfinite(_chamfer(rs, s)).all() for rs in sel)]
+        for s in fitted:
+            st = _stats([_chamfer(rs, s) for rs in sel])
+            sources.append(dict(base, category=cat, source=s, ranking="geometry", metric="chamfer", **st, n=len(sel[0])))
+        for a, b in RATIOS:
+            if a in fitted and b in fitted:
+                per_seed = np.array([_chamfer(rs, a).mean() / _chamfer(rs, b).mean() for rs in sel])
+                ratios.append(dict(base, category=cat, ratio=f"{a} / {b}", metric="chamfer", mean=float(per_seed.mean()),
+                                   **_seed_t(per_seed), n=len(sel[0])))
+    return sources, paired, ratios
 
 
 def _cell(r: dict | None) -> str:
@@ -108,7 +159,7 @@ def _cell(r: dict | None) -> str:
     return f"{r['mean']:+.3f} ± {r['se']:.3f}{sd}{star}{ci}{dag}"
 
 
-def _markdown(paired: list[dict], sources: list[dict]) -> str:
+def _markdown(paired: list[dict], sources: list[dict], ratios: list[dict] = ()) -> str:
     get = {(r["head"], r["templates_per_family"], r["overrides"], r["category"], r["comparison"], r["ranking"],
             r["metric"]): r for r in paired}
     groups = sorted({(r["head"], r["templates_per_family"], r["overrides"]) for r in paired}, key=lambda g: (g[0], g[2], g[1]))
@@ -119,18 +170,22 @@ def _markdown(paired: list[dict], sources: list[dict]) -> str:
          "See deformgrasp/train/aggregate.py.", "",
          "Draws per grasp (select: rank the oracle top-k, the dataset's grasps rfc_samples; report: every figure): "
          + ", ".join(sorted({f"{r['select_draws']} / {r['report_draws']}" for r in paired})) + ".", ""]
+    heads = {"oracle": (METRICS, "top-50 | top-5 | best | all"), "template": (METRICS, "top-50 | top-5 | best | all"),
+             "robot": (SIM_METRICS, "sim first 1 | sim first 5")}
     for comp in dict.fromkeys(r["comparison"] for r in paired):
-        for ranking in RANKINGS:
-            L += [f"## {comp}, {ranking} ranking", "", "| head | templates/family | overrides | seeds | top-50 | top-5 | best | all |",
-                  "|---|---|---|---|---|---|---|---|"]
+        for ranking, (metrics, names) in heads.items():
+            rows = []
             for g in groups:
-                cells = [get.get((*g, "all", comp, ranking, m)) for m in METRICS]
+                cells = [get.get((*g, "all", comp, ranking, m)) for m in metrics]
                 if all(c is None for c in cells):
                     continue
                 seeds = next(c["seeds"] for c in cells if c is not None)
-                L.append(f"| {g[0]} | {g[1] or 'all'} | {g[2] if g[2] != '{}' else ''} | {seeds} | "
-                         + " | ".join(_cell(c) for c in cells) + " |")
-            L.append("")
+                rows.append(f"| {g[0]} | {g[1] or 'all'} | {g[2] if g[2] != '{}' else ''} | {seeds} | "
+                            + " | ".join(_cell(c) for c in cells) + " |")
+            if rows:
+                L += [f"## {comp}, {ranking} ranking" + (" (physical success, evaluate --sim)" if ranking == "robot" else ""),
+                      "", f"| head | templates/family | overrides | seeds | {names} |",
+                      "|---|---|---|---|" + "---|" * len(metrics), *rows, ""]
     cats = sorted({r["category"] for r in paired} - {"all"})
     def ov(g):
         return g[2] if g[2] != "{}" else ""
@@ -155,6 +210,22 @@ def _markdown(paired: list[dict], sources: list[dict]) -> str:
             cells.append("" if o is None else f"{o['mean']:.3f} ± {o['se']:.3f}"
                          + ("" if t is None else f" / {t['mean']:.3f} ± {t['se']:.3f}"))
         L.append(f"| {g[0]} | {g[1] or 'all'} | {ov(g)} | " + " | ".join(cells) + " |")
+    cham = {(r["head"], r["templates_per_family"], r["overrides"], r["category"], r["source"]): r
+            for r in sources if r["metric"] == "chamfer"}
+    if cham:
+        fams = ["all", *cats]
+        L += ["", "## Chamfer to the true shape (m^2), mean over seeds ± SE, per family; ratios: mean of the per-seed "
+              "ratios of mean Chamfer [t-based 95% interval]", "",
+              "| head | templates/family | overrides | source | " + " | ".join(fams) + " |", "|---|---|---|---|" + "---|" * len(fams)]
+        rget = {(r["head"], r["templates_per_family"], r["overrides"], r["category"], r["ratio"]): r for r in ratios}
+        for g in groups:
+            for s in dict.fromkeys(k[4] for k in cham if k[:3] == g):
+                L.append(f"| {g[0]} | {g[1] or 'all'} | {ov(g)} | {s} | " + " | ".join(
+                    "" if (c := cham.get((*g, f, s))) is None else f"{c['mean']:.3e} ± {c['se']:.1e}" for f in fams) + " |")
+            for q in dict.fromkeys(k[4] for k in rget if k[:3] == g):
+                L.append(f"| {g[0]} | {g[1] or 'all'} | {ov(g)} | {q} | " + " | ".join(
+                    "" if (c := rget.get((*g, f, q))) is None else f"{c['mean']:.3f}"
+                    + ("" if not np.isfinite(c["t_lo"]) else f" [{c['t_lo']:.3f}, {c['t_hi']:.3f}]") for f in fams) + " |")
     return "\n".join(L) + "\n"
 
 
@@ -166,17 +237,19 @@ def aggregate_runs(eval_dirs: list[Path], out_dir: Path) -> dict:
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
         groups.setdefault((r["head"], r["templates"], r["overrides"]), []).append(r)
-    sources, paired = [], []
+    sources, paired, ratios = [], [], []
     for key, rs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][2], kv[0][1])):
         seeds = [r["seed"] for r in rs]
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"two evaluations of group {key} have the same seed: {[r['dir'] for r in rs]}")
-        s, p = _group_tables(key, sorted(rs, key=lambda r: r["seed"]))
+        s, p, q = _group_tables(key, sorted(rs, key=lambda r: r["seed"]))
         sources += s
         paired += p
+        ratios += q
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     pq.write_table(pa.Table.from_pylist(paired), out_dir / "paired.parquet")
     pq.write_table(pa.Table.from_pylist(sources), out_dir / "sources.parquet")
-    (out_dir / "aggregate.md").write_text(_markdown(paired, sources))
-    return dict(paired=paired, sources=sources)
+    pq.write_table(pa.Table.from_pylist(ratios, schema=None if ratios else _EMPTY_RATIOS), out_dir / "ratios.parquet")
+    (out_dir / "aggregate.md").write_text(_markdown(paired, sources, ratios))
+    return dict(paired=paired, sources=sources, ratios=ratios)

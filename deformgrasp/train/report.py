@@ -67,23 +67,24 @@ def table1(rows: list[dict], sources: list[str]) -> list[dict]:
 SIM_METRICS = ("sim_first1", "sim_first5")
 
 
-def _sim(rows: list[dict], src: str, metric: str) -> np.ndarray:
+def sim_column(rows: list[dict], src: str, metric: str) -> np.ndarray:
+    """(n,) physical success per row (NaN where it was not tried): metric is one of SIM_METRICS."""
     return np.array([r.get(f"{src}_{metric}", np.nan) for r in rows], np.float64)
 
 
 def sim_rows(rows: list[dict], sources: list[str]) -> tuple[list[dict], list[dict]]:
     """(table1 rows, paired rows) of physical success in the robot's order (ranking 'robot'), when tried."""
     t1, pr = [], []
-    if not any(np.isfinite(_sim(rows, s, "sim_first5")).any() for s in sources):
+    if not any(np.isfinite(sim_column(rows, s, "sim_first5")).any() for s in sources):
         return t1, pr
     for cat, rs in _groups(rows).items():
         for metric in SIM_METRICS:
             for src in sources:
-                m, se = mean_se(_sim(rs, src, metric))
+                m, se = mean_se(sim_column(rs, src, metric))
                 t1.append(dict(category=cat, source=src, ranking="robot", metric=metric, mean=m, se=se, n=len(rs)))
             for a, b in (("deformed", "rigid"), ("deformed", "rigid_scale"), ("generated", "deformed")):
                 if a in sources and b in sources:
-                    m, se = mean_se(_sim(rs, a, metric) - _sim(rs, b, metric))
+                    m, se = mean_se(sim_column(rs, a, metric) - sim_column(rs, b, metric))
                     pr.append(dict(category=cat, comparison=f"{a} - {b}", ranking="robot", metric=metric, mean=m,
                                    se=se, n=len(rs), z=m / se if se and np.isfinite(se) and se > 0 else float("nan")))
     return t1, pr
