@@ -7,16 +7,8 @@
 set -euo pipefail
 DS=${1:-param-transfer}
 R=${2:-runs}
-mkdir -p "$R/logs" "$R/eval"
-DG="nice -n 10 python -m deformgrasp.app.cli"
-
-timed() {  # timed NAME OUTPUT CMD...: run CMD unless OUTPUT exists, log it, record its wall time
-  local name=$1 output=$2; shift 2
-  [ -e "$output" ] && return 0
-  local t0; t0=$(date +%s)
-  "$@" > "$R/logs/$name.log" 2>&1
-  printf '%s\t%s\n' "$name" "$(( $(date +%s) - t0 ))" >> "$R/times.tsv"
-}
+mkdir -p "$R/eval"
+. "$(dirname "$0")/grasp-transfer-common.sh"  # DG, timed
 
 run() {  # run NAME SEED [--retrieval CKPT] [--set K=V ...]: train NAME, then evaluate it (every variant)
   local name=$1 seed=$2; shift 2
@@ -41,7 +33,8 @@ for name in modes-n4-s0 modes-n16-s0; do
   timed "sim-$name" "$R/sim/$name/summary.json" $DG evaluate "$R/$name/checkpoint.pt" "$DS" "$R/sim/$name" \
     --set threads=1 --sim
 done
-# issue 25 (added after the grid above was run; not yet run on it): the pose axis, every variant placed with a
+# issue 25's grid with 5 seeds and --sim is docs/grasp-transfer-grid.sh; these rows were added after the grid above was
+# run (not yet run on it): the pose axis, every variant placed with a
 # yaw error of 5/15/30 degrees or a centre error of 5/10 mm (drawn per object, pose_seed 0), and the oracles
 POSE_VARIANTS="[deformed,rigid,rigid_scale,deformed_random,rigid_random,oracle_scale,oracle_ffd]"
 for s in 0 1 2 3 4; do

@@ -1,0 +1,13 @@
+# Sourced by docs/grasp-transfer-runs.sh and docs/grasp-transfer-grid.sh (needs R, the runs folder): the CLI, and
+# `timed`, which makes every step resumable (a step whose output exists is skipped) and logs its wall time.
+DG=${DG:-nice -n 10 python -m deformgrasp.app.cli}  # DG=echo: print the commands (a dry run)
+mkdir -p "$R/logs"
+
+timed() {  # timed NAME OUTPUT CMD...: run CMD unless OUTPUT exists, log it, record its wall time (s) in RUNS/times.tsv
+  local name=$1 output=$2; shift 2
+  [ -e "$output" ] && return 0
+  local t0; t0=$(date +%s)
+  "$@" > "$R/logs/$name.log" 2>&1
+  # one short line per append (O_APPEND): runs started side by side (JOBS=2) do not interleave
+  printf '%s\t%s\n' "$name" "$(( $(date +%s) - t0 ))" >> "$R/times.tsv"
+}
