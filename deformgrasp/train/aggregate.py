@@ -17,7 +17,8 @@ For every paired comparison (report.COMPARISONS), ranking and metric it gives:
   noise, this does not pretend the objects are independent across seeds).
 A single seed gives sd_seeds NaN and se = se_objects, the paired SE of one evaluation (and no t interval).
 Each row also carries the evaluations' draw counts (summary.json `draws`: select = the dataset's grasps
-rfc_samples, report = eval_rfc_samples), so that a table states what its figures rest on.
+rfc_samples, report = eval_rfc_samples) and the library's templates per family (`library`, JSON of
+summary.json `library_counts`), so that a table states what its figures rest on.
 
 Besides the rfc rankings (oracle, template), the same statistics are given for:
 - ranking 'robot', metrics sim_first1 / sim_first5: physical success of the first grasps in the robot's
@@ -60,7 +61,7 @@ def _load(d: Path) -> dict:
     dr = s.get("draws", {})
     return dict(dir=str(d), seed=cfg.get("seed", 0), head=cfg.get("head", "modes"),
                 draws=(dr.get("select"), dr.get("report", cfg.get("eval_rfc_samples"))),
-                templates=cfg.get("templates_per_family", 0),
+                templates=cfg.get("templates_per_family", 0), library=json.dumps(s.get("library_counts", {}), sort_keys=True),
                 overrides=json.dumps({k: v for k, v in s.get("overrides", {}).items() if k not in PRESENTATION},
                                      sort_keys=True),
                 variants=["generated", *cfg.get("variants", [])], rows=sorted(rows, key=lambda r: r["object_id"]))
@@ -106,8 +107,10 @@ def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict],
     draws = sorted({r["draws"] for r in runs}, key=str)
     if len(draws) > 1:
         raise ValueError(f"the evaluations of group {key} used different draw counts (select, report): {draws}")
+    # the templates each family got (fewer than templates_per_family where its train split is smaller)
+    libraries = sorted({r["library"] for r in runs})
     base = dict(head=head, templates_per_family=templates, overrides=overrides,
-                select_draws=draws[0][0], report_draws=draws[0][1])
+                select_draws=draws[0][0], report_draws=draws[0][1], library=" | ".join(libraries))
     sources, paired, ratios = [], [], []
     srcs = [s for s in runs[0]["variants"] if all(s in r["variants"] for r in runs)]
     for cat in _cats(runs[0]["rows"]):

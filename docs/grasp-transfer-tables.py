@@ -1,0 +1,327 @@
+"""Issue 25's tables in docs/grasp-transfer.md and README.md, generated from the grid's aggregates, never by hand.
+
+    # after `bash docs/grasp-transfer-grid.sh DATASET RUNS ...`: store the inputs under docs/data, write the tables
+    python docs/grasp-transfer-tables.py RUNS/aggregate RUNS/aggregate-pose --times RUNS/times.tsv --commit SHA
+    python docs/grasp-transfer-tables.py --check   # exit 1 if either file differs from what the stored data gives
+
+It reads what `deformgrasp aggregate` wrote (paired.parquet, sources.parquet, ratios.parquet; the statistics,
+SE and t interval, are computed there, deformgrasp/train/aggregate.py, and only formatted here), copies them
+with times.tsv and the commit into docs/data/grasp-transfer-grid/ (small: the check runs in CI without the
+runs), and rewrites the text between `<!-- grid:begin -->` / `<!-- grid:end -->` in docs/grasp-transfer.md and
+`<!-- grid-readme:begin -->` / `<!-- grid-readme:end -->` in README.md. Under the tables, one line per headline
+comparison names its cell and the result that would have reversed the finding, computed from the same rows.
+Needs pyarrow only (not torch), so that tests/test_docs_grasp_transfer.py's check runs everywhere.
+"""
+from __future__ import annotations
+
+import argparse
+import difflib
+import json
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "docs" / "data" / "grasp-transfer-grid"
+DOC, README = ROOT / "docs" / "grasp-transfer.md", ROOT / "README.md"
+MARKERS = {"doc": ("<!-- grid:begin -->", "<!-- grid:end -->"), "readme": ("<!-- grid-readme:begin -->", "<!-- grid-readme:end -->")}
+TABLES = ("paired", "sources", "ratios")
+SOURCES = ("generated", "deformed", "rigid", "rigid_scale", "deformed_random", "rigid_random", "oracle_scale", "oracle_ffd")
+NAMES = {"generated": "generated on the true shape", "deformed": "deformed (DeformNet, nearest of K)",
+         "rigid": "rigid (nearest of K)", "rigid_scale": "rigid + silhouette scale",
+         "deformed_random": "deformed, random of K (the paper)", "rigid_random": "rigid, random of K",
+         "oracle_scale": "ORACLE scale (true bbox)", "oracle_ffd": "ORACLE FFD (true points)"}
+# the cells a figure is read from: (ranking, metric); robot/sim_first5 = physical success of the first 5 tried
+CELLS = (("oracle", "top5", "top-5 rfc, oracle ranking"), ("template", "top5", "top-5 rfc, template ranking"),
+         ("robot", "sim_first5", "physical, first 5 (robot order)"))
+HEADLINE = ("deformed - rigid_scale", "deformed - rigid")
+PAIRED = (*HEADLINE, "oracle_ffd - oracle_scale")
+CHAMFER_GOAL = 0.7  # issue 25: deformed's Chamfer <= 0.7 x rigid_scale's, per family
+POSE_SOURCES = ("deformed", "rigid", "rigid_scale", "oracle_scale", "oracle_ffd")
+
+
+def _read(agg: Path | None) -> dict[str, list[dict]] | None:
+    if agg is None or not (agg / "paired.parquet").exists():
+        return None
+    return {t: pq.read_table(agg / f"{t}.parquet").to_pylist() if (agg / f"{t}.parquet").exists() else [] for t in TABLES}
+
+
+def store(agg: Path, agg_pose: Path | None, times: Path | None, commit: str, data: Path) -> None:
+    """Copy the aggregate tables (and times.tsv, the commit) that render() reads into data/."""
+    for old in ("aggregate", "aggregate-pose"):  # only what this writes: a stale pose folder must not survive
+        shutil.rmtree(data / old, ignore_errors=True)
+    (data / "times.tsv").unlink(missing_ok=True)
+    for src, dst in ((agg, data / "aggregate"), (agg_pose, data / "aggregate-pose")):
+        if src is not None:
+            dst.mkdir(parents=True)
+            for t in TABLES:
+                if (src / f"{t}.parquet").exists():
+                    shutil.copy(src / f"{t}.parquet", dst / f"{t}.parquet")
+    if times is not None:
+        shutil.copy(times, data / "times.tsv")
+    (data / "commit.txt").write_text(commit.strip() + "\n")
+
+
+def _fin(x) -> bool:
+    return x is not None and isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def _t(r: dict, fmt: str = "+.3f") -> str:
+    return f"[{r['t_lo']:{fmt}}, {r['t_hi']:{fmt}}]" if _fin(r.get("t_lo")) else "[1 seed]"
+
+
+def _excludes0(r: dict) -> bool:
+    return _fin(r.get("t_lo")) and (r["t_lo"] > 0 or r["t_hi"] < 0)
+
+
+def _value(r: dict | None) -> str:
+    return "" if r is None else f"{r['mean']:.3f} ± {r['se']:.3f} {_t(r, '.3f')}"
+
+
+def _diff(r: dict | None) -> str:
+    return "" if r is None else f"{r['mean']:+.3f} ± {r['se']:.3f} {_t(r)}" + (" †" if _excludes0(r) else "")
+
+
+def _index(rows: list[dict], *keys: str) -> dict:
+    return {tuple(r[k] for k in keys): r for r in rows}
+
+
+class Grid:
+    """The true-pose grid (head modes, no figure-changing override) and the pose rows, as aggregate wrote them."""
+
+    def __init__(self, main: dict, pose: dict | None):
+        keep = [r for r in main["paired"] if r["overrides"] == "{}" and r["head"] == "modes"]
+        self.templates = sorted({r["templates_per_family"] for r in keep})
+        self.paired = _index(keep, "templates_per_family", "category", "comparison", "ranking", "metric")
+        self.sources = _index([r for r in main["sources"] if r["overrides"] == "{}" and r["head"] == "modes"],
+                              "templates_per_family", "category", "source", "ranking", "metric")
+        self.ratios = _index([r for r in main["ratios"] if r.get("overrides") == "{}" and r.get("head") == "modes"],
+                             "templates_per_family", "category", "ratio")
+        self.families = sorted({r["category"] for r in keep} - {"all"})
+        self.rows = keep + [r for t in ("sources", "ratios") for r in main[t]
+                            if r.get("overrides") == "{}" and r.get("head") == "modes"]
+        self.pose = [] if pose is None else [r for r in pose["paired"] + pose["sources"] if r["head"] == "modes"]
+
+
+def _pose_label(overrides: str) -> tuple[tuple, str]:
+    o = json.loads(overrides)
+    yaw, ctr = float(o.get("pose_yaw_deg", 0)), float(o.get("pose_center_mm", 0))
+    parts = ([f"yaw {yaw:g}°"] if yaw else []) + ([f"centre {ctr:g} mm"] if ctr else [])
+    return (bool(ctr), yaw, ctr), ", ".join(parts) or "true pose"
+
+
+def table_sources(g: Grid) -> list[str]:
+    cols = [(n, c) for n in g.templates for c in CELLS]
+    L = ["| grasps | " + " | ".join(f"{n} / family: {c[2]}" for n, c in cols) + " |", "|---|" + "---|" * len(cols)]
+    for s in SOURCES:
+        cells = [g.sources.get((n, "all", s, c[0], c[1])) for n, c in cols]
+        if any(cells):
+            L.append(f"| {NAMES[s]} | " + " | ".join(_value(c) for c in cells) + " |")
+    return L
+
+
+def table_paired(g: Grid) -> list[str]:
+    L = ["| comparison | templates / family | seeds | " + " | ".join(c[2] for c in CELLS) + " |",
+         "|---|---|---|" + "---|" * len(CELLS)]
+    for comp in PAIRED:
+        for n in g.templates:
+            cells = [g.paired.get((n, "all", comp, c[0], c[1])) for c in CELLS]
+            if any(cells):
+                seeds = next(c["seeds"] for c in cells if c)
+                L.append(f"| {comp} | {n} | {seeds} | " + " | ".join(_diff(c) for c in cells) + " |")
+    return L
+
+
+def table_chamfer(g: Grid) -> list[str]:
+    fams = ["all", *g.families]
+    L = ["| templates / family | Chamfer (m²) | " + " | ".join(fams) + " |", "|---|---|" + "---|" * len(fams)]
+    for n in g.templates:
+        for s in SOURCES:
+            cells = [g.sources.get((n, f, s, "geometry", "chamfer")) for f in fams]
+            if any(cells):
+                L.append(f"| {n} | {NAMES[s]} | " + " | ".join(
+                    "" if c is None else f"{c['mean']:.2e} ± {c['se']:.1e}" for c in cells) + " |")
+        for q in ("deformed / rigid_scale", "oracle_ffd / oracle_scale"):
+            cells = [g.ratios.get((n, f, q)) for f in fams]
+            if any(cells):
+                L.append(f"| {n} | ratio {q} | " + " | ".join("" if c is None else f"{c['mean']:.2f} {_t(c, '.2f')}" + (
+                    " ‡" if q.startswith("deformed") and _fin(c.get("t_hi")) and c["t_hi"] <= CHAMFER_GOAL else "")
+                    for c in cells) + " |")
+    return L
+
+
+def table_pose(g: Grid) -> list[str]:
+    if not g.pose:
+        return ["No pose rows in the data (the grid's RUNS/aggregate-pose)."]
+    n_pose = sorted({r["templates_per_family"] for r in g.pose})
+    groups = sorted({(r["templates_per_family"], r["overrides"]) for r in g.pose},
+                    key=lambda k: (k[0], _pose_label(k[1])[0]))
+    src = _index([r for r in g.pose if "source" in r], "templates_per_family", "overrides", "category", "source",
+                 "ranking", "metric")
+    pr = _index([r for r in g.pose if "comparison" in r], "templates_per_family", "overrides", "category", "comparison",
+                "ranking", "metric")
+    L = ["| templates / family | pose error | seeds | " + " | ".join(NAMES[s] for s in POSE_SOURCES)
+         + " | deformed - rigid_scale |", "|---|---|---|" + "---|" * (len(POSE_SOURCES) + 1)]
+    rows = [(n, "{}", "true pose", g.sources, g.paired, (n,)) for n in n_pose] + [
+        (n, o, _pose_label(o)[1], src, pr, (n, o)) for n, o in groups]
+    for n, o, label, s_get, p_get, key in rows:
+        cells = [s_get.get((*key, "all", s, "template", "top5")) for s in POSE_SOURCES]
+        d = p_get.get((*key, "all", "deformed - rigid_scale", "template", "top5"))
+        seeds = next((c["seeds"] for c in [*cells, d] if c), "")
+        L.append(f"| {n} | {label} | {seeds} | " + " | ".join(
+            "" if c is None else f"{c['mean']:.3f} ± {c['se']:.3f}" for c in cells) + f" | {_diff(d)} |")
+    return L
+
+
+def _times(path: Path) -> list[str]:
+    if not path.exists():
+        return ["Wall times: no times.tsv in the data."]
+    kinds: dict[str, list[int]] = {}
+    for line in path.read_text().splitlines():
+        name, _, sec = line.partition("\t")
+        kind = {"train": "trainings", "eval": "evaluations at the true pose with --sim",
+                "pose": "pose-error evaluations"}.get(name.split("-")[0], "other steps")
+        kinds.setdefault(kind, []).append(int(sec))
+    return ["Wall times (RUNS/times.tsv, one torch thread per run; the machine's load is not recorded): " + "; ".join(
+        f"{len(v)} {k}, {sum(v):,} s in all ({min(v):,}–{max(v):,} s each)" for k, v in kinds.items()) + "."]
+
+
+def _facts(g: Grid, data: Path) -> list[str]:
+    seeds = sorted({r["seeds"] for r in g.rows})
+    draws = sorted({(r["select_draws"], r["report_draws"]) for r in g.rows})
+    n_all = {r["n"] for r in g.rows if r["category"] == "all"}
+    fam_n = {f: next(r["n"] for r in g.rows if r["category"] == f) for f in g.families}
+    libs = {}
+    for r in g.rows:
+        libs.setdefault(r["templates_per_family"], set()).add(r.get("library", ""))
+    lib_txt = "; ".join(f"{n}: " + ", ".join(f"{k} {v}" for k, v in json.loads(sorted(libs[n])[0] or "{}").items())
+                        for n in g.templates)
+    return [f"Seeds per cell: {', '.join(map(str, seeds))}"
+            + ("" if len(seeds) == 1 else " (each table gives its cells' count)") + ". "
+            + f"Test objects: {', '.join(map(str, sorted(n_all)))} ("
+            + ", ".join(f"{f} {k}" for f, k in fam_n.items()) + "). "
+            + "Draws per grasp (select, which ranks the oracle top-k / report, which gives every figure): "
+            + ", ".join(f"{a} / {b}" for a, b in draws) + f". Templates per family as drawn: {lib_txt}.",
+            "", *_times(data / "times.tsv")]
+
+
+def _claim(cell: str, r: dict | None) -> str | None:
+    if r is None:
+        return None
+    head = f"- {cell}: {r['mean']:+.3f}, t95 {_t(r)}"
+    if not _fin(r.get("t_lo")):
+        return head + "; one seed gives no t interval, so neither a gain nor a loss is shown."
+    if r["t_lo"] > 0:
+        return head + ": a gain; a lower bound at or below 0 would have shown none."
+    if r["t_hi"] < 0:
+        return head + ": a loss; an upper bound at or above 0 would have shown none."
+    return head + ": no difference shown; a lower bound above 0 would have shown a gain, an upper bound below 0 a loss."
+
+
+def claims(g: Grid) -> list[str]:
+    L = []
+    for comp in HEADLINE:
+        for n in g.templates:
+            for ranking, metric, name in CELLS:
+                L.append(_claim(f"{comp}, {n} templates, {name}", g.paired.get((n, "all", comp, ranking, metric))))
+    for n in g.templates:
+        for f in ["all", *g.families]:
+            r = g.ratios.get((n, f, "deformed / rigid_scale"))
+            if r is None:
+                continue
+            head = f"- Chamfer deformed / rigid_scale, {n} templates, {f}: {r['mean']:.2f}, t95 {_t(r, '.2f')}"
+            if not _fin(r.get("t_hi")):
+                L.append(head + f"; one seed gives no t interval, so the goal (≤ {CHAMFER_GOAL}) is not shown met.")
+            elif r["t_hi"] <= CHAMFER_GOAL:
+                L.append(head + f": the goal ≤ {CHAMFER_GOAL} is met; an upper bound above {CHAMFER_GOAL} would have left it unmet.")
+            else:
+                L.append(head + f": the goal ≤ {CHAMFER_GOAL} is not shown met; an upper bound at or below {CHAMFER_GOAL} would have met it.")
+    return [x for x in L if x]
+
+
+def render(data: Path) -> dict[str, str]:
+    """{'doc': text between the doc's markers, 'readme': text between the README's markers}."""
+    main = _read(data / "aggregate")
+    how = ("`python docs/grasp-transfer-tables.py RUNS/aggregate RUNS/aggregate-pose --times RUNS/times.tsv "
+           "--commit SHA` after `bash docs/grasp-transfer-grid.sh DATASET RUNS`")
+    if main is None:
+        line = (f"The grid's tables are not generated yet: no aggregates under docs/data/grasp-transfer-grid/. "
+                f"They are written here by {how}.")
+        return dict(doc=line, readme=line)
+    commit = (data / "commit.txt").read_text().strip() if (data / "commit.txt").exists() else "unknown"
+    g = Grid(main, _read(data / "aggregate-pose"))
+    src = (f"Generated by {how}, from the aggregates stored in docs/data/grasp-transfer-grid/, measured at commit "
+           f"{commit}. Do not edit by hand (tests/test_docs_grasp_transfer.py checks them).")
+    fmt = ("Cells: mean over seeds ± pooled SE [t-based 95% interval over the seed means], the formulas under Scoring "
+           "(deformgrasp/train/aggregate.py); † marks a paired difference whose t interval excludes 0. The template "
+           "ranking and the physical trials are a robot's order (template rfc); ORACLE rows use the true shape.")
+    doc = [src, "", fmt, "", *_facts(g, data), "",
+           "**Every variant** (top-5 rfc from fresh draws in two rankings; physical success of the first 5 tried):", "",
+           *table_sources(g), "", "**Paired differences** on the same objects:", "", *table_paired(g), "",
+           "**Chamfer to the true shape** per family; ratio rows: the per-seed ratio of mean Chamfers, mean over seeds "
+           f"[t interval]; ‡ marks a deformed / rigid_scale interval at or below the goal {CHAMFER_GOAL}:", "",
+           *table_chamfer(g), "", "**The pose rows** (template-ranked top-5; every transfer placed with the error, "
+           "drawn per object; generated grasps at the true pose):", "", *table_pose(g), "",
+           "**What would have shown the opposite**, per headline cell:", "", *claims(g)]
+    rd = ["| templates / family | seeds | " + " | ".join(f"deformed − rigid_scale, {c[2]}" for c in CELLS)
+          + " | deformed − rigid, template ranking | Chamfer deformed / rigid_scale |", "|---|---|" + "---|" * (len(CELLS) + 2)]
+    for n in g.templates:
+        cells = [g.paired.get((n, "all", "deformed - rigid_scale", c[0], c[1])) for c in CELLS]
+        rg = g.paired.get((n, "all", "deformed - rigid", "template", "top5"))
+        q = g.ratios.get((n, "all", "deformed / rigid_scale"))
+        seeds = next((c["seeds"] for c in [*cells, rg] if c), "")
+        rd.append(f"| {n} | {seeds} | " + " | ".join(_diff(c) for c in cells) + f" | {_diff(rg)} | "
+                  + ("" if q is None else f"{q['mean']:.2f} {_t(q, '.2f')}") + " |")
+    readme = [f"Generated from docs/grasp-transfer.md's grid (commit {commit}; `python docs/grasp-transfer-tables.py "
+              "--check` in CI). Mean over seeds ± pooled SE [t-based 95% interval], † the interval excludes 0:", "", *rd]
+    return dict(doc="\n".join(doc), readme="\n".join(readme))
+
+
+def splice(text: str, begin: str, end: str, body: str, name: str) -> str:
+    i, j = text.find(begin), text.find(end)
+    if i < 0 or j < i:
+        raise SystemExit(f"{name}: markers {begin} ... {end} not found")
+    return text[: i + len(begin)] + "\n" + body + "\n" + text[j:]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("agg", nargs="?", type=Path, help="RUNS/aggregate (deformgrasp aggregate of the true-pose grid)")
+    ap.add_argument("agg_pose", nargs="?", type=Path, help="RUNS/aggregate-pose (the pose rows)")
+    ap.add_argument("--times", type=Path, help="RUNS/times.tsv")
+    ap.add_argument("--commit", help="the commit the grid was measured at (required with AGG)")
+    ap.add_argument("--data", type=Path, default=DATA, help="where the inputs are stored and read from")
+    ap.add_argument("--doc", type=Path, default=DOC)
+    ap.add_argument("--readme", type=Path, default=README)
+    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file differs from what the data gives")
+    a = ap.parse_args(argv)
+    if a.agg is not None:
+        if a.check:
+            ap.error("--check reads the stored data only: give no AGG")
+        if not a.commit:
+            ap.error("--commit SHA is required with AGG")
+        store(a.agg, a.agg_pose, a.times, a.commit, a.data)
+    body = render(a.data)
+    stale = []
+    for key, path in (("doc", a.doc), ("readme", a.readme)):
+        old = path.read_text()
+        new = splice(old, *MARKERS[key], body[key], str(path))
+        if new == old:
+            continue
+        if a.check:
+            stale.append(path)
+            sys.stdout.writelines(difflib.unified_diff(old.splitlines(True), new.splitlines(True), str(path), "generated", n=0))
+        else:
+            path.write_text(new)
+    if stale:
+        print(f"\n{', '.join(map(str, stale))}: the tables differ from what {a.data} gives; "
+              "rerun python docs/grasp-transfer-tables.py (never edit them by hand)", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
