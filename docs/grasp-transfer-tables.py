@@ -176,17 +176,19 @@ def table_pose(g: Grid) -> list[str]:
     return L
 
 
+STEPS = {"train": ("training", "trainings"), "eval": ("evaluation at the true pose with --sim", "evaluations at the true "
+         "pose with --sim"), "pose": ("pose-error evaluation", "pose-error evaluations")}
+
+
 def _times(path: Path) -> list[str]:
     if not path.exists():
         return ["Wall times: no times.tsv in the data."]
-    kinds: dict[str, list[int]] = {}
+    kinds: dict[tuple, list[int]] = {}
     for line in path.read_text().splitlines():
         name, _, sec = line.partition("\t")
-        kind = {"train": "trainings", "eval": "evaluations at the true pose with --sim",
-                "pose": "pose-error evaluations"}.get(name.split("-")[0], "other steps")
-        kinds.setdefault(kind, []).append(int(sec))
+        kinds.setdefault(STEPS.get(name.split("-")[0], ("other step", "other steps")), []).append(int(sec))
     return ["Wall times (RUNS/times.tsv, one torch thread per run; the machine's load is not recorded): " + "; ".join(
-        f"{len(v)} {k}, {sum(v):,} s in all ({min(v):,}–{max(v):,} s each)" for k, v in kinds.items()) + "."]
+        f"{len(v)} {k[len(v) > 1]}, {sum(v):,} s in all ({min(v):,}–{max(v):,} s each)" for k, v in kinds.items()) + "."]
 
 
 def _facts(g: Grid, data: Path) -> list[str]:

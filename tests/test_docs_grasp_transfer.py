@@ -1,0 +1,130 @@
+"""docs/grasp-transfer.md's and README.md's grid tables are generated (docs/grasp-transfer-tables.py), never hand-written."""
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "docs" / "grasp-transfer-tables.py"
+
+
+def _tables():
+    spec = importlib.util.spec_from_file_location("grasp_transfer_tables", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_committed_grid_tables_are_what_the_committed_data_gives():
+    """Fails when someone edits the tables between the markers by hand, or commits data without regenerating."""
+    r = subprocess.run([sys.executable, str(SCRIPT), "--check"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+SOURCES = ("generated", "deformed", "rigid", "rigid_scale", "oracle_scale", "oracle_ffd")
+
+
+def _eval_dir(path: Path, seed: int, templates: int, top5: dict, cham: dict, overrides: dict, sim: bool):
+    """An evaluate folder of 8 objects (4 mugs, 4 knives): given template-ranked top-5 per source (the oracle
+    ranking gets it + 0.1), Chamfer per source, sim_first5 = top-5 when sim."""
+    path.mkdir(parents=True)
+    rows = []
+    for i in range(8):
+        row = dict(object_id=f"o{i}", category="mug" if i < 4 else "knife")
+        for s in SOURCES:
+            v = float(top5[s][i])
+            for m in ("top50", "top5", "best"):
+                row[f"{s}_oracle_{m}"], row[f"{s}_template_{m}"] = v + 0.1, v
+            row[f"{s}_all"] = v
+            row[f"{s}_sim_first1"] = row[f"{s}_sim_first5"] = v if sim else float("nan")
+            if s != "generated":
+                row[f"{s}_chamfer"] = float(cham[s][i])
+        rows.append(row)
+    pq.write_table(pa.Table.from_pylist(rows), path / "results.parquet")
+    cfg = dict(seed=seed, templates_per_family=templates, head="modes", variants=list(SOURCES[1:]))
+    (path / "summary.json").write_text(json.dumps(dict(
+        config=cfg, overrides=overrides, draws=dict(select=100, report=100),
+        library_counts=dict(knife=templates, mug=min(templates, 13)))))
+    return path
+
+
+def test_tables_are_the_aggregates_and_a_hand_edit_fails_the_check(tmp_path):
+    pytest.importorskip("torch")  # deformgrasp.train (aggregate) imports it; the generator itself does not
+    from scipy import stats
+
+    from deformgrasp.train.aggregate import aggregate_runs
+
+    rng = np.random.default_rng(3)
+    base = rng.uniform(0.3, 0.6, 8)
+    gain, noise, mug_ratio = [], [], [0.50, 0.55, 0.60]
+    evals, poses = [], []
+    for s in range(3):
+        # deformed - rigid_scale: +0.05 in every seed (an interval above 0); deformed - rigid: seed noise around 0
+        g, e = 0.05 + rng.normal(0, 0.002, 8), rng.normal(0, 0.03) + rng.normal(0, 0.01, 8)
+        top5 = dict(generated=base + 0.2, rigid_scale=base, deformed=base + g, rigid=base + g - e,
+                    oracle_scale=base + 0.01, oracle_ffd=base + 0.02)
+        rs = rng.uniform(1, 2, 8) * 1e-4
+        d = rs.copy()
+        d[:4] *= mug_ratio[s]  # the mugs' deformed Chamfer: an exact fraction of rigid_scale's, per seed
+        d[4:] *= 0.9 + 0.3 * s
+        cham = dict(deformed=d, rigid=rs * 3, rigid_scale=rs, oracle_scale=rs * 0.8, oracle_ffd=rs * 0.1)
+        gain.append(g.mean())
+        noise.append(e.mean())
+        for n in (4, 16):
+            evals.append(_eval_dir(tmp_path / "eval" / f"n{n}-s{s}", s, n, top5, cham, dict(threads=1), sim=True))
+        shifted = {k: v - 0.1 for k, v in top5.items()}
+        poses.append(_eval_dir(tmp_path / "pose" / f"yaw15-s{s}", s, 4, shifted, cham,
+                               dict(threads=1, variants=list(SOURCES[1:]), pose_yaw_deg=15), sim=False))
+    aggregate_runs(evals, tmp_path / "agg")
+    aggregate_runs(poses, tmp_path / "agg-pose")
+    (tmp_path / "times.tsv").write_text("train-modes-n4-s0\t100\ntrain-modes-n16-s0\t300\neval-modes-n4-s0\t50\n")
+    doc, readme = tmp_path / "doc.md", tmp_path / "README.md"
+    doc.write_text((ROOT / "docs" / "grasp-transfer.md").read_text())
+    readme.write_text((ROOT / "README.md").read_text())
+    gen = _tables()
+    paths = ["--data", str(tmp_path / "data"), "--doc", str(doc), "--readme", str(readme)]
+    assert gen.main([str(tmp_path / "agg"), str(tmp_path / "agg-pose"), "--times", str(tmp_path / "times.tsv"),
+                     "--commit", "abc1234", *paths]) == 0
+    text, rtext = doc.read_text(), readme.read_text()
+    body = text[text.index("<!-- grid:begin -->"):text.index("<!-- grid:end -->")]
+
+    # the paired cells and their claims: t intervals from scipy's one-sample t-test on the seed means
+    lo, hi = stats.ttest_1samp(gain, 0.0).confidence_interval(0.95)
+    assert lo > 0
+    assert f"| deformed - rigid_scale | 4 | 3 | +{np.mean(gain):.3f} ± " in body
+    assert f"[{lo:+.3f}, {hi:+.3f}] †" in body
+    assert (f"- deformed - rigid_scale, 4 templates, top-5 rfc, template ranking: {np.mean(gain):+.3f}, t95 "
+            f"[{lo:+.3f}, {hi:+.3f}]: a gain; a lower bound at or below 0 would have shown none.") in body
+    lo2, hi2 = stats.ttest_1samp(noise, 0.0).confidence_interval(0.95)
+    assert lo2 < 0 < hi2
+    assert (f"- deformed - rigid, 16 templates, top-5 rfc, template ranking: {np.mean(noise):+.3f}, t95 "
+            f"[{lo2:+.3f}, {hi2:+.3f}]: no difference shown;") in body
+    assert "deformed - rigid_scale, 4 templates, physical, first 5 (robot order)" in body
+    # Chamfer ratio, mugs: per-seed 0.50 / 0.55 / 0.60; t interval (4.303 x 0.05 / sqrt 3 = 0.124) below 0.7
+    qlo, qhi = stats.ttest_1samp(mug_ratio, 0.0).confidence_interval(0.95)
+    assert qhi < 0.7 and f"0.55 [{qlo:.2f}, {qhi:.2f}] ‡" in body
+    assert f"Chamfer deformed / rigid_scale, 4 templates, mug: 0.55, t95 [{qlo:.2f}, {qhi:.2f}]: the goal ≤ 0.7 is met" in body
+    assert "Chamfer deformed / rigid_scale, 4 templates, knife" in body and "knife: 1.20" in body
+    # the pose row: its template-ranked top-5 is the true pose's minus 0.1
+    assert f"| 4 | yaw 15° | 3 | {base.mean() + np.mean(gain) - 0.1:.3f} ± " in body
+    assert f"| 4 | true pose | 3 | {base.mean() + np.mean(gain):.3f} ± " in body
+    assert "Seeds per cell: 3." in body and "100 / 100" in body and "mug 13" in body
+    assert "2 trainings, 400 s in all (100–300 s each)" in body and "commit abc1234" in body
+    assert f"+{np.mean(gain):.3f}" in rtext[rtext.index("<!-- grid-readme:begin -->"):]
+
+    assert gen.main(["--check", *paths]) == 0
+    doc.write_text(text.replace("Out of scope", "out of scope") + "\nan edit outside the markers\n")
+    assert gen.main(["--check", *paths]) == 0  # only the generated text is checked
+    doc.write_text(text.replace(f"{lo:+.3f}, {hi:+.3f}] †", f"{lo:+.3f}, {hi + 0.001:+.3f}] †", 1))
+    assert gen.main(["--check", *paths]) == 1  # a hand-edited interval
+    doc.write_text(text)
+    readme.write_text(rtext.replace("| 16 | 3 |", "| 16 | 5 |"))
+    assert gen.main(["--check", *paths]) == 1
