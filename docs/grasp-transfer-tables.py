@@ -22,6 +22,8 @@ import shutil
 import sys
 from pathlib import Path
 
+import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +42,7 @@ CELLS = (("oracle", "top5", "top-5 rfc, oracle ranking"), ("template", "top5", "
 HEADLINE = ("deformed - rigid_scale", "deformed - rigid")
 PAIRED = (*HEADLINE, "oracle_ffd - oracle_scale")
 CHAMFER_GOAL = 0.7  # issue 25: deformed's Chamfer <= 0.7 x rigid_scale's, per family
+STORED_METRICS = ("top5", "sim_first5", "chamfer")  # what CELLS, the Chamfer table and the pose rows read
 POSE_SOURCES = ("deformed", "rigid", "rigid_scale", "oracle_scale", "oracle_ffd")
 
 
@@ -51,6 +54,9 @@ def _read(agg: Path | None) -> dict[str, list[dict]] | None:
 
 def store(agg: Path, agg_pose: Path | None, times: Path | None, commit: str, data: Path) -> None:
     """Copy the aggregate tables (and times.tsv, the commit) that render() reads into data/."""
+    for d in (agg, agg_pose):
+        if d is not None and not (d / "paired.parquet").exists():
+            raise SystemExit(f"{d}: no paired.parquet (not a `deformgrasp aggregate` output folder)")
     for old in ("aggregate", "aggregate-pose"):  # only what this writes: a stale pose folder must not survive
         shutil.rmtree(data / old, ignore_errors=True)
     (data / "times.tsv").unlink(missing_ok=True)
@@ -58,8 +64,11 @@ def store(agg: Path, agg_pose: Path | None, times: Path | None, commit: str, dat
         if src is not None:
             dst.mkdir(parents=True)
             for t in TABLES:
-                if (src / f"{t}.parquet").exists():
-                    shutil.copy(src / f"{t}.parquet", dst / f"{t}.parquet")
+                if (src / f"{t}.parquet").exists():  # only the metrics the tables show: the copy stays small
+                    tab = pq.read_table(src / f"{t}.parquet")
+                    if "metric" in tab.column_names:
+                        tab = tab.filter(pc.is_in(tab["metric"], pa.array(STORED_METRICS)))
+                    pq.write_table(tab, dst / f"{t}.parquet")
     if times is not None:
         shutil.copy(times, data / "times.tsv")
     (data / "commit.txt").write_text(commit.strip() + "\n")
