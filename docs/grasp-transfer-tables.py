@@ -86,12 +86,16 @@ def _excludes0(r: dict) -> bool:
     return _fin(r.get("t_lo")) and (r["t_lo"] > 0 or r["t_hi"] < 0)
 
 
+def _f(x, fmt: str = ".3f") -> str:
+    return format(x, fmt) if _fin(x) else "n/a"  # an SE of one object (a family of 1) is undefined
+
+
 def _value(r: dict | None) -> str:
-    return "" if r is None else f"{r['mean']:.3f} ± {r['se']:.3f} {_t(r, '.3f')}"
+    return "" if r is None else f"{r['mean']:.3f} ± {_f(r['se'])} {_t(r, '.3f')}"
 
 
 def _diff(r: dict | None) -> str:
-    return "" if r is None else f"{r['mean']:+.3f} ± {r['se']:.3f} {_t(r)}" + (" †" if _excludes0(r) else "")
+    return "" if r is None else f"{r['mean']:+.3f} ± {_f(r['se'])} {_t(r)}" + (" †" if _excludes0(r) else "")
 
 
 def _index(rows: list[dict], *keys: str) -> dict:
@@ -152,7 +156,7 @@ def table_chamfer(g: Grid) -> list[str]:
             cells = [g.sources.get((n, f, s, "geometry", "chamfer")) for f in fams]
             if any(cells):
                 L.append(f"| {n} | {NAMES[s]} | " + " | ".join(
-                    "" if c is None else f"{c['mean']:.2e} ± {c['se']:.1e}" for c in cells) + " |")
+                    "" if c is None else f"{c['mean']:.2e} ± {_f(c['se'], '.1e')}" for c in cells) + " |")
         for q in ("deformed / rigid_scale", "oracle_ffd / oracle_scale"):
             cells = [g.ratios.get((n, f, q)) for f in fams]
             if any(cells):
@@ -181,7 +185,7 @@ def table_pose(g: Grid) -> list[str]:
         d = p_get.get((*key, "all", "deformed - rigid_scale", "template", "top5"))
         seeds = next((c["seeds"] for c in [*cells, d] if c), "")
         L.append(f"| {n} | {label} | {seeds} | " + " | ".join(
-            "" if c is None else f"{c['mean']:.3f} ± {c['se']:.3f}" for c in cells) + f" | {_diff(d)} |")
+            "" if c is None else f"{c['mean']:.3f} ± {_f(c['se'])}" for c in cells) + f" | {_diff(d)} |")
     return L
 
 

@@ -27,6 +27,8 @@ def test_committed_grid_tables_are_what_the_committed_data_gives():
     """Fails when someone edits the tables between the markers by hand, or commits data without regenerating."""
     r = subprocess.run([sys.executable, str(SCRIPT), "--check"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+    data = ROOT / "docs" / "data" / "grasp-transfer-grid"
+    assert sum(f.stat().st_size for f in data.rglob("*") if f.is_file()) < 1 << 20  # the stored inputs stay small
 
 
 SOURCES = ("generated", "deformed", "rigid", "rigid_scale", "oracle_scale", "oracle_ffd")
