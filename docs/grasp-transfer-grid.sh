@@ -47,7 +47,7 @@ elif [ -z "${GRID_CHILD:-}" ]; then
     [ "$n" -gt "$min_train" ] && echo "templates_per_family=$n: families with fewer train shapes ($families) get all of theirs"
   done
 fi
-read -r -a counts <<< "$TEMPLATES"
+read -r -a counts <<< "$(printf '%s\n' $TEMPLATES | sort -n | tr '\n' ' ')"  # smallest first: it gets the pose rows
 [ ${#counts[@]} -gt 0 ] || { echo "no library size left to run"; exit 1; }
 
 if [ "$JOBS" -gt 1 ]; then  # one chain per seed (its trainings share the seed's retrieval), JOBS of them at a time
