@@ -20,6 +20,8 @@ JOBS=${JOBS:-1}
 . "$(dirname "$0")/grasp-transfer-common.sh"  # DG, timed
 mkdir -p "$R/eval" "$R/pose"
 VARIANTS="[deformed,rigid,rigid_scale,deformed_random,rigid_random,oracle_scale,oracle_ffd]"
+# the pose rows: the query variants a robot has and the two bounds (the random picks add nothing to a pose row)
+POSE_VARIANTS="[deformed,rigid,rigid_scale,oracle_scale,oracle_ffd]"
 POSES="yaw5:pose_yaw_deg=5 yaw15:pose_yaw_deg=15 yaw30:pose_yaw_deg=30 ctr5:pose_center_mm=5 ctr10:pose_center_mm=10"
 
 # the smallest family's train split (the template library is drawn from it: train/library.py)
@@ -54,20 +56,26 @@ if [ "$JOBS" -gt 1 ]; then  # one chain per seed (its trainings share the seed's
   printf '%s\n' $SEEDS | GRID_CHILD=1 JOBS=1 xargs -P "$JOBS" -I{} bash "$0" "$DS" "$R" {} "$TEMPLATES"
 else
   for s in $SEEDS; do
-    base="$R/modes-n${counts[0]}-s$s/checkpoint.pt"  # trains the retrieval embedding the seed's other runs share
-    for n in "${counts[@]}"; do
+    # the largest library's run trains the retrieval embedding the seed's other runs share (it is trained on
+    # every train-split shape, whatever the library size), so it runs first
+    first=${counts[${#counts[@]}-1]}
+    base="$R/modes-n$first-s$s/checkpoint.pt"
+    order=("$first")
+    for n in "${counts[@]}"; do [ "$n" = "$first" ] || order+=("$n"); done
+    for n in "${order[@]}"; do
       name="modes-n$n-s$s"
       retrieval=()
-      [ "$n" = "${counts[0]}" ] || retrieval=(--retrieval "$base")
+      [ "$n" = "$first" ] || retrieval=(--retrieval "$base")
       timed "train-$name" "$R/$name/checkpoint.pt" $DG train "$DS" "$R/$name" --set seed="$s" --set threads=1 \
         --set templates_per_family="$n" "${retrieval[@]}"
       timed "eval-$name" "$R/eval/$name/summary.json" $DG evaluate "$R/$name/checkpoint.pt" "$DS" "$R/eval/$name" \
-        --set threads=1 --set variants="$VARIANTS" --sim
+        --set threads=1 --set panels=0 --set variants="$VARIANTS" --sim
     done
     name="modes-n${counts[0]}-s$s"
     for pose in $POSES; do
       timed "pose-${pose%%:*}-$name" "$R/pose/${pose%%:*}/$name/summary.json" $DG evaluate "$R/$name/checkpoint.pt" \
-        "$DS" "$R/pose/${pose%%:*}/$name" --set threads=1 --set variants="$VARIANTS" --set "${pose#*:}"
+        "$DS" "$R/pose/${pose%%:*}/$name" --set threads=1 --set panels=0 --set variants="$POSE_VARIANTS" \
+        --set "${pose#*:}"
     done
   done
 fi

@@ -136,7 +136,7 @@ def test_tables_are_the_aggregates_and_a_hand_edit_fails_the_check(tmp_path):
 def test_grid_script_runs_every_cell_once_with_sim_and_skips_a_library_larger_than_a_family(tmp_path):
     """A dry run (DG=echo prints each command into its log): the default sizes skip 64 (the smallest family has
     20 train shapes here), every true-pose evaluation has --sim and every variant, the pose rows run at the
-    smallest size without --sim and the seed's other sizes reuse its retrieval."""
+    smallest size without --sim and the seed's largest size trains the retrieval that its other sizes reuse."""
     ds = tmp_path / "ds"
     (ds / "objects").mkdir(parents=True)
     rows = [dict(category=c, split="train" if i < k else "test") for c, k in (("mug", 20), ("knife", 30)) for i in range(k + 5)]
@@ -152,9 +152,12 @@ def test_grid_script_runs_every_cell_once_with_sim_and_skips_a_library_larger_th
     poses = [f"pose-{p}-modes-n4-s{s}" for s in (0, 1) for p in ("yaw5", "yaw15", "yaw30", "ctr5", "ctr10")]
     assert sorted(names) == sorted([f"{k}-modes-n{n}-s{s}" for k in ("train", "eval") for n in (4, 16) for s in (0, 1)]
                                    + poses)
-    assert "--retrieval" not in logs["train-modes-n4-s1"] and f"{runs}/modes-n4-s1/checkpoint.pt" in logs["train-modes-n16-s1"]
+    # the largest library's training (first) learns the retrieval; the smaller ones reuse it
+    assert "--retrieval" not in logs["train-modes-n16-s1"] and f"{runs}/modes-n16-s1/checkpoint.pt" in logs["train-modes-n4-s1"]
+    assert names.index("train-modes-n16-s0") < names.index("train-modes-n4-s0")
     for n in (4, 16):
         ev = logs[f"eval-modes-n{n}-s0"]
         assert ev.rstrip().endswith("--sim") and "oracle_scale,oracle_ffd]" in ev and "pose_" not in ev
     assert "--sim" not in logs["pose-yaw15-modes-n4-s1"] and "pose_yaw_deg=15" in logs["pose-yaw15-modes-n4-s1"]
+    assert "rigid_scale,oracle_scale,oracle_ffd]" in logs["pose-yaw15-modes-n4-s1"]
     assert "pose_center_mm=10" in logs["pose-ctr10-modes-n4-s0"]
