@@ -12,10 +12,11 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from ..pipeline.executors import ExecutorError
-from ..pipeline.job import Selection
+from ..pipeline.job import Selection, check_count
 from ..pipeline.logs import log_to
 from ..pipeline.plan import RunRefused
 from ..pipeline.runner import FailFast, RunSummary
@@ -118,8 +119,10 @@ def execute(stages: Optional[List[str]], o: RunOptions) -> None:
     # "finalized" an empty dataset.
     for flag, value in (("--workers", o.workers), ("--limit", o.limit), ("--chunk-size", o.chunk_size),
                         ("--num-shards", o.num_shards)):
-        if value is not None and value < 1:
-            fail(f"{flag} must be at least 1, got {value}")
+        try:
+            check_count(flag, value)
+        except ValueError as e:
+            fail(str(e))
     if not 0 <= o.shard_index < o.num_shards:
         fail(f"--shard-index {o.shard_index} is outside 0..{o.num_shards - 1} (--num-shards {o.num_shards})")
     sel = Selection(categories=tuple(recipe.categories), limit=o.limit if o.limit is not None else recipe.limit,
@@ -135,7 +138,7 @@ def execute(stages: Optional[List[str]], o: RunOptions) -> None:
                                  scheduler=o.scheduler, force=set(o.force or ()), retry_failed=o.retry_failed,
                                  fail_fast=o.fail_fast, finalize=not o.no_finalize, on_progress=bars,
                                  chunk_size=o.chunk_size, on_source_change=o.on_source_change,
-                                 on_notice=lambda m: console.print(f"note: {m}", highlight=False, soft_wrap=True))
+                                 on_notice=lambda m: console.print(f"note: {escape(m)}", highlight=False, soft_wrap=True))
     except (SourceError, RunRefused, ExecutorError, KeyError) as e:
         fail(str(e).strip("'\""))
     except FailFast as e:
@@ -156,7 +159,7 @@ def _print_summary(summary: RunSummary, o: RunOptions, logfile: Path) -> None:
                   f"{s.seconds:.1f}")
     console.print(t)
     for moved in summary.set_aside:
-        console.print(f"set aside: {moved.sentence()}", highlight=False, soft_wrap=True)
+        console.print(f"set aside: {escape(moved.sentence())}", highlight=False, soft_wrap=True)
     n, nbytes = summary.temporaries_removed
     if n:
         console.print(f"removed {n} stale temporary file(s) ({nbytes} bytes) left by interrupted writes",
