@@ -12,22 +12,26 @@ pytest.importorskip("torch")
 
 
 def _eval_dir(path, seed: int, templates: int, deformed: np.ndarray, rigid: np.ndarray, head="modes",
-              draws=(25, 100)):
-    """An evaluate output folder with given per-object template-ranked top-5 figures (others constant)."""
+              draws=(25, 100), rigid_scale_fits=None, scaled=False):
+    """An evaluate output folder with given per-object template-ranked top-5 figures (others constant);
+    scaled: rigid_scale was run too (its figures the rigid ones)."""
     path.mkdir(parents=True)
     rows = []
     for i, (d, r) in enumerate(zip(deformed, rigid)):
         row = dict(object_id=f"o{i:02d}", category="mug" if i % 2 else "knife")
-        for src, v in (("generated", 0.9), ("deformed", d), ("rigid", r)):
+        for src, v in (("generated", 0.9), ("deformed", d), ("rigid", r)) + ((("rigid_scale", r),) if scaled else ()):
             for ranking in ("oracle", "template"):
                 for m in ("top50", "top5", "best"):
                     row[f"{src}_{ranking}_{m}"] = float(v)
             row[f"{src}_all"] = float(v)
         rows.append(row)
     pq.write_table(pa.Table.from_pylist(rows), path / "results.parquet")
-    cfg = dict(seed=seed, templates_per_family=templates, head=head, variants=["deformed", "rigid"])
-    (path / "summary.json").write_text(json.dumps(dict(config=cfg, overrides={},
-                                                       draws=dict(select=draws[0], report=draws[1]))))
+    cfg = dict(seed=seed, templates_per_family=templates, head=head,
+               variants=["deformed", "rigid"] + (["rigid_scale"] if scaled else []))
+    summary = dict(config=cfg, overrides={}, draws=dict(select=draws[0], report=draws[1]))
+    if rigid_scale_fits is not None:  # None: a summary written before the key existed
+        summary["rigid_scale_fits"] = rigid_scale_fits
+    (path / "summary.json").write_text(json.dumps(summary))
     return path
 
 
@@ -81,6 +85,16 @@ def test_evaluations_on_other_objects_or_a_repeated_seed_are_refused(tmp_path):
     d = _eval_dir(tmp_path / "d", 1, 4, np.ones(4), np.zeros(4), draws=(100, 100))
     with pytest.raises(ValueError, match="different draw counts"):
         aggregate_runs([a, d], tmp_path / "agg")
+    # an evaluation whose rigid_scale got the second fit is not pooled with one from before (no key: one fit);
+    # one that did not run rigid_scale pools with either
+    old = _eval_dir(tmp_path / "old", 0, 4, np.ones(4), np.zeros(4), scaled=True)
+    e = _eval_dir(tmp_path / "e", 1, 4, np.ones(4), np.zeros(4), rigid_scale_fits=2, scaled=True)
+    with pytest.raises(ValueError, match="rigid_scale a different number"):
+        aggregate_runs([old, e], tmp_path / "agg")
+    f = _eval_dir(tmp_path / "f", 2, 4, np.ones(4), np.zeros(4), rigid_scale_fits=1, scaled=True)
+    aggregate_runs([old, f], tmp_path / "agg")
+    g = _eval_dir(tmp_path / "g", 3, 4, np.ones(4), np.zeros(4), rigid_scale_fits=1)
+    aggregate_runs([e, g], tmp_path / "agg")
 
 
 def test_mean_se_is_sd_over_root_n():

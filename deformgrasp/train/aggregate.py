@@ -18,7 +18,9 @@ For every paired comparison (report.COMPARISONS), ranking and metric it gives:
 A single seed gives sd_seeds NaN and se = se_objects, the paired SE of one evaluation (and no t interval).
 Each row also carries the evaluations' draw counts (summary.json `draws`: select = the dataset's grasps
 rfc_samples, report = eval_rfc_samples) and the library's templates per family (`library`, JSON of
-summary.json `library_counts`), so that a table states what its figures rest on.
+summary.json `library_counts`), so that a table states what its figures rest on; a group whose draw
+counts, or whose rigid_scale silhouette fits (summary.json `rigid_scale_fits`, where rigid_scale was run), differ
+is refused.
 
 Besides the rfc rankings (oracle, template), the same statistics are given for:
 - ranking 'robot', metrics sim_first1 / sim_first5: physical success of the first grasps in the robot's
@@ -47,7 +49,7 @@ from .scoring import METRICS, mean_se
 
 # test-time overrides that change no figure: every draw and pick is seeded by the object, not by the order of
 # the variants or the threads (evaluation.py), so they do not split a group of seeds
-PRESENTATION = ("threads", "panels", "panel_seed", "variants")
+PRESENTATION = ("threads", "panels", "panel_seed", "panel_pick", "variants")
 # Chamfer ratios reported per family: the fit against the scale-only baseline (issue 25's goal: <= 0.7), and
 # what the lattice leaves of the best scale (the room a deformation has)
 RATIOS = (("deformed", "rigid_scale"), ("oracle_ffd", "oracle_scale"))
@@ -61,6 +63,8 @@ def _load(d: Path) -> dict:
     dr = s.get("draws", {})
     return dict(dir=str(d), seed=cfg.get("seed", 0), head=cfg.get("head", "modes"),
                 draws=(dr.get("select"), dr.get("report", cfg.get("eval_rfc_samples"))),
+                # absent: written before rigid_scale was refitted (one fit); None where rigid_scale was not run
+                rigid_scale_fits=s.get("rigid_scale_fits", 1) if "rigid_scale" in cfg.get("variants", []) else None,
                 templates=cfg.get("templates_per_family", 0), library=json.dumps(s.get("library_counts", {}), sort_keys=True),
                 overrides=json.dumps({k: v for k, v in s.get("overrides", {}).items() if k not in PRESENTATION},
                                      sort_keys=True),
@@ -107,6 +111,10 @@ def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict],
     draws = sorted({r["draws"] for r in runs}, key=str)
     if len(draws) > 1:
         raise ValueError(f"the evaluations of group {key} used different draw counts (select, report): {draws}")
+    fits = sorted({r["rigid_scale_fits"] for r in runs} - {None})
+    if len(fits) > 1:
+        raise ValueError(f"the evaluations of group {key} fitted rigid_scale a different number of times: {fits} "
+                         "(evaluate them again with one code version)")
     # the templates each family got (fewer than templates_per_family where its train split is smaller)
     libraries = sorted({r["library"] for r in runs})
     base = dict(head=head, templates_per_family=templates, overrides=overrides,

@@ -17,6 +17,7 @@ QUERY_VARIANTS = ("deformed", "rigid", "rigid_scale", "deformed_random", "rigid_
 # bounds made with the target's TRUE geometry (train/oracle.py): never a method, always named oracle_
 ORACLE_VARIANTS = ("oracle_scale", "oracle_ffd")
 VARIANTS = QUERY_VARIANTS + ORACLE_VARIANTS
+PANEL_PICKS = ("random", "differ")
 
 
 @dataclass(frozen=True)
@@ -78,14 +79,18 @@ class TrainConfig:
     deform_scale: float = 1.0  # a diagnostic: DeformNet's offsets times this (0: rigid, 1: as predicted)
     panels: int = 4  # Figure 1-style PNG panels of this many test objects, drawn at random (panel_seed)
     panel_seed: int = 0
+    # which objects get panels: random (drawn by panel_seed, chosen by no result: an unbiased illustration) or
+    # differ (PICKED BY RESULT, after every object is evaluated: the panels/2 where deformed's template-ranked
+    # top-5 beats rigid_scale's most and the panels/2 where it loses most, ties by Chamfer; the two side by side)
+    panel_pick: str = "random"
     # deformed grasps' closing axis (grasp_transfer.move_grasps): normal = the template axis carried like a surface
     # normal (J^-T axis, J the FFD's Jacobian at the grasp centre); contacts = deformed contact a -> deformed b
     transfer_axis: str = "normal"
     # test-time silhouette refinement (train/silhouette.py) of DeformNet's deformation: per-axis scale of the
     # deformed lattice fitted to the query view's object mask with its known camera. On by default since the
     # silhouette start (160 objects, one seed: Chamfer 0.90 -> 0.80 x rigid_scale's, docs/grasp-transfer.md; it
-    # had lowered the Chamfer but not Table 1 on version 2 of the families). The rigid_scale variant uses the
-    # same fit on the undeformed template, whatever this says.
+    # had lowered the Chamfer but not Table 1 on version 2 of the families). The rigid_scale variant gets the
+    # same second fit on top of its own (query.rigid_scale), so both have the same test-time budget.
     silhouette_refine: bool = True
     silhouette_steps: int = 20  # Levenberg-Marquardt iterations (at most)
     silhouette_scale_prior: float = 1e-2  # weight of sum(log scale)^2, pull towards DeformNet's prediction
@@ -113,6 +118,10 @@ class TrainConfig:
             raise ValueError(f"unknown variant {bad[0]!r}; known: {', '.join(VARIANTS)}")
         if self.pick not in ("nearest", "random"):
             raise ValueError(f"pick must be nearest or random, got {self.pick!r}")
+        if self.panel_pick not in PANEL_PICKS:
+            raise ValueError(f"panel_pick must be one of {', '.join(PANEL_PICKS)}, got {self.panel_pick!r}")
+        if self.panel_pick == "differ" and self.panels > 0 and not {"deformed", "rigid_scale"} <= set(self.variants):
+            raise ValueError("panel_pick: differ compares deformed with rigid_scale: both must be in variants")
         if self.pose_yaw_deg < 0 or self.pose_center_mm < 0:
             raise ValueError("pose_yaw_deg and pose_center_mm are error magnitudes: >= 0")
         if self.templates_per_family < 0:
