@@ -250,3 +250,21 @@ def test_inputs_that_are_no_mesh_files_are_counted_and_named_in_the_summary_and_
     log = " ".join(p.read_text() for p in (out / "logs").glob("run-*.log"))
     assert "box.obj.gz is gzip-compressed" in log and "pipe.obj is a named pipe" in log, log
     assert read_tables(out)["objects"].num_rows == 1  # the box; notes.txt is no candidate at all
+
+
+def test_the_run_summary_names_a_folder_with_brackets_whole(tmp_path):
+    # rich reads `[old]` as a markup tag: printed as markup, the summary's out= and the errors command it
+    # suggests lost the folder's '[old]' (the hint then named another folder)
+    from typer.testing import CliRunner
+
+    from deformgrasp.app.cli import app
+
+    src = tmp_path / "src"
+    _write(src, {"box.obj": BOX, "box.obj.gz": gzip.compress(BOX.encode(), mtime=0)})
+    out = tmp_path / "ds[old]"
+    res = CliRunner().invoke(app, ["run", "--source", f"dir:{src}", "--stages", "ingest", "--out", str(out),
+                                   "--no-progress"])
+    assert res.exit_code == 0 and res.exception is None, res.output
+    text = " ".join(res.output.split())
+    assert "failed=1" in text and f"out={out};" in text and f"log={out}/logs/run-" in text, text
+    assert f"deformgrasp errors --out {out}" in text, text

@@ -173,8 +173,9 @@ def _print_summary(summary: RunSummary, o: RunOptions, logfile: Path) -> None:
     else:
         fin = "not finalized (other shards pending)" if not o.no_finalize else "not finalized"
     changed = f"; changed sources={len(summary.changed)}" if summary.changed else ""
-    console.print(f"summary: done={done} failed={summary.failed} skipped={skipped}{changed}; {fin}; out={o.out}; "
-                  f"log={logfile}", highlight=False)
+    # the folder and log names as typed (escape: rich would read `ds[old]`'s brackets as markup), each in one piece
+    console.print(escape(f"summary: done={done} failed={summary.failed} skipped={skipped}{changed}; {fin}; "
+                         f"out={o.out}; log={logfile}"), highlight=False, soft_wrap=True)
     if summary.not_recomputed:
         console.print(f"discarded by --force and not recomputed: {', '.join(summary.not_recomputed)}; run them with "
                       f"--stages {','.join(summary.not_recomputed)}", highlight=False)
@@ -186,4 +187,5 @@ def _print_summary(summary: RunSummary, o: RunOptions, logfile: Path) -> None:
             console.print(f"  {stage_name}: {oid}: {msg}", highlight=False, markup=False, soft_wrap=True)
         if len(failures) > SHOWN_FAILURES:
             console.print(f"  ... and {len(failures) - SHOWN_FAILURES} more (all in the log)", highlight=False)
-        console.print(f"failed objects are rows of the errors table: deformgrasp errors --out {o.out}", highlight=False)
+        console.print(f"failed objects are rows of the errors table: deformgrasp errors --out {escape(str(o.out))}",
+                      highlight=False, soft_wrap=True)
