@@ -161,3 +161,20 @@ def test_grid_script_runs_every_cell_once_with_sim_and_skips_a_library_larger_th
     assert "--sim" not in logs["pose-yaw15-modes-n4-s1"] and "pose_yaw_deg=15" in logs["pose-yaw15-modes-n4-s1"]
     assert "rigid_scale,oracle_scale,oracle_ffd]" in logs["pose-yaw15-modes-n4-s1"]
     assert "pose_center_mm=10" in logs["pose-ctr10-modes-n4-s0"]
+
+
+def test_grid_script_names_a_failed_step_and_records_no_time_for_it(tmp_path):
+    """A step that fails (DG=false: every command exits 1) stops the grid with a line naming it and its log (the
+    command's own output goes to the log only, so without it the script ended without a word); it gets no
+    times.tsv line, and its output is absent, so a rerun redoes it."""
+    ds = tmp_path / "ds"
+    (ds / "objects").mkdir(parents=True)
+    rows = [dict(category=c, split="train") for c in ("mug", "knife") for _ in range(20)]
+    pq.write_table(pa.Table.from_pylist(rows), ds / "objects" / "train-00000-of-00001.parquet")
+    runs = tmp_path / "runs"
+    for jobs in ("1", "2"):
+        r = subprocess.run(["bash", str(ROOT / "docs" / "grasp-transfer-grid.sh"), str(ds), str(runs), "0", "4"],
+                           capture_output=True, text=True, env=dict(os.environ, DG="false", JOBS=jobs), cwd=ROOT)
+        assert r.returncode != 0, r.stdout + r.stderr
+        assert f"train-modes-n4-s0 failed (exit 1): see {runs}/logs/train-modes-n4-s0.log" in r.stderr, r.stderr
+        assert not (runs / "times.tsv").exists() and not (runs / "modes-n4-s0" / "checkpoint.pt").exists()
