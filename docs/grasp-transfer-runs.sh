@@ -27,7 +27,8 @@ for s in 0 1 2; do
     run "$head-n4-s$s" "$s" --retrieval "$base" --set templates_per_family=4 --set head="$head"
   done
 done
-timed aggregate "$R/aggregate/aggregate.md" $DG aggregate "$R"/eval/*-s? --out "$R/aggregate"
+# the aggregates are always redone (they are cheap), so a rerun never keeps one that misses a finished run
+$DG aggregate "$R"/eval/*-s? --out "$R/aggregate" > "$R/logs/aggregate.log"
 # physical success (evaluate --sim; the dataset needs its collision table)
 for name in modes-n4-s0 modes-n16-s0; do
   timed "sim-$name" "$R/sim/$name/summary.json" $DG evaluate "$R/$name/checkpoint.pt" "$DS" "$R/sim/$name" \
@@ -49,4 +50,4 @@ for s in 0 1 2 3 4; do
     done
   done
 done
-timed aggregate-pose "$R/aggregate-pose/aggregate.md" $DG aggregate "$R"/pose/*/modes-n*-s? --out "$R/aggregate-pose"
+$DG aggregate "$R"/pose/*/modes-n*-s? --out "$R/aggregate-pose" > "$R/logs/aggregate-pose.log"

@@ -173,6 +173,7 @@ def test_physical_success_chamfer_and_chamfer_ratio_over_seeds(tmp_path):
     q = {(r["category"], r["ratio"]): r for r in out["ratios"]}[("mug", "deformed / rigid_scale")]
     assert q["mean"] == pytest.approx(np.mean(ratio_mug)) and q["seeds"] == 3
     assert (q["t_lo"], q["t_hi"]) == pytest.approx(tuple(stats.ttest_1samp(ratio_mug, 0.0).confidence_interval(0.95)))
+    assert q["p_t"] == pytest.approx(stats.ttest_1samp(ratio_mug, 1.0).pvalue)  # a ratio is tested against 1
     md = (tmp_path / "agg" / "aggregate.md").read_text()
     assert "## deformed - rigid_scale, robot ranking (physical success" in md and "deformed / rigid_scale" in md
     assert pq.read_table(tmp_path / "agg" / "ratios.parquet").num_rows == len(out["ratios"])

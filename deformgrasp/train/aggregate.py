@@ -28,7 +28,7 @@ Besides the rfc rankings (oracle, template), the same statistics are given for:
 - ranking 'geometry', metric 'chamfer' (sources only): each transfer's Chamfer to the true shape (m^2);
 - ratios.parquet (RATIOS, e.g. deformed / rigid_scale): per seed the ratio of the two sources' mean Chamfer
   over the group's objects (a family's means for a family), then over the seeds its mean, sd_seeds and the
-  same t interval (t_lo, t_hi); there is no per-object SE for a ratio of means.
+  same t interval (t_lo, t_hi), p_t against a ratio of 1; there is no per-object SE for a ratio of means.
 Overrides that change no figure (PRESENTATION: threads, which variants, the panels) are left out of the
 group key, so an evaluation re-run with other panels or a subset of the variants pools with its seeds;
 a group's sources are the variants every one of its evaluations ran.
@@ -85,16 +85,17 @@ def _stats(per_seed: list[np.ndarray]) -> dict:
     return dict(t, mean=m, se_objects=se_obj, se=se, z=m / se if se > 0 else float("nan"))
 
 
-def _seed_t(means: np.ndarray) -> dict:
-    """means : (S,) per-seed means. Their spread and the t-based 95% interval over them (the module docstring)."""
+def _seed_t(means: np.ndarray, null: float = 0.0) -> dict:
+    """means : (S,) per-seed means. Their spread, the t-based 95% interval over them and p_t, the t-test of
+    their mean against `null` (0 for a difference, 1 for a ratio; the module docstring)."""
     S = len(means)
     sd = float(np.std(means, ddof=1)) if S > 1 else float("nan")
     lo = hi = p_t = float("nan")
     if S > 1 and np.isfinite(sd):
         half = float(student_t.ppf(0.975, S - 1)) * sd / np.sqrt(S)
         lo, hi = float(means.mean() - half), float(means.mean() + half)
-        p_t = float(2 * student_t.sf(abs(means.mean()) / (sd / np.sqrt(S)), S - 1)) if sd > 0 else \
-            (0.0 if means.mean() != 0 else 1.0)
+        gap = means.mean() - null
+        p_t = float(2 * student_t.sf(abs(gap) / (sd / np.sqrt(S)), S - 1)) if sd > 0 else (0.0 if gap != 0 else 1.0)
     return dict(sd_seeds=sd, t_lo=lo, t_hi=hi, p_t=p_t, seeds=S, seed_means=[float(x) for x in means])
 
 
@@ -156,7 +157,7 @@ def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict],
             if a in fitted and b in fitted:
                 per_seed = np.array([_chamfer(rs, a).mean() / _chamfer(rs, b).mean() for rs in sel])
                 ratios.append(dict(base, category=cat, ratio=f"{a} / {b}", metric="chamfer", mean=float(per_seed.mean()),
-                                   **_seed_t(per_seed), n=len(sel[0])))
+                                   **_seed_t(per_seed, null=1.0), n=len(sel[0])))
     return sources, paired, ratios
 
 
