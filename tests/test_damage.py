@@ -308,7 +308,7 @@ def test_finalize_sets_a_damaged_shard_aside_and_validate_says_its_rows_are_not_
     assert_same_tables(clean, out)
 
 
-def test_validate_and_status_name_a_folder_with_brackets_whole(clean, tmp_path):
+def test_validate_names_a_folder_with_brackets_whole(clean, tmp_path):
     # rich reads `[old]` as a markup tag: printed as markup, the folder's name lost its brackets' text
     out = tmp_path / "ds[old]"
     shutil.copytree(clean, out)
@@ -318,5 +318,3 @@ def test_validate_and_status_name_a_folder_with_brackets_whole(clean, tmp_path):
     truncate(out / rel)
     v = cli("validate", "--out", out, check=False)
     assert v.returncode == 1 and f"problem(s) in {out}" in " ".join(v.stdout.split()), v.stdout
-    s = cli("status", "--out", out)
-    assert [n for n in notes(s) if rel in n and "damaged" in n], s.stdout

@@ -10,6 +10,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import typer
+from rich.markup import escape
 
 from ..core.errors import BadInput
 from ..meshio.geometry import load_mesh
@@ -146,7 +147,7 @@ def export(format: Format = typer.Option(..., "--format", help="acronym: ACRONYM
             written += 1
     if untried:
         out_console.print(f"left out {len(untried)} objects with no grasp_sim trial (--grasps all writes them)")
-    out_console.print(f"wrote {written} ACRONYM files to {to} (meshes in {to / 'meshes'})")
+    out_console.print(escape(f"wrote {written} ACRONYM files to {to} (meshes in {to / 'meshes'})"))
 
 
 @app.command("import-grasps")
@@ -185,4 +186,4 @@ def import_grasps(file: Path = typer.Argument(..., help="the grasp file (ACRONYM
     to.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(table, to)
     found = int(np.isfinite([r["width"] for r in rows]).sum())
-    out_console.print(f"wrote {len(rows)} grasps of {oid} to {to} ({found} with both contacts on the mesh)")
+    out_console.print(escape(f"wrote {len(rows)} grasps of {oid} to {to} ({found} with both contacts on the mesh)"))

@@ -5,6 +5,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from ..reader import open_dataset
@@ -71,7 +72,7 @@ def recipe(config: Optional[Path] = CONFIG, set_: Optional[List[str]] = SET,
         out.write_text(text)
     except OSError as e:
         cannot_write(out, e)
-    out_console.print(f"wrote {out}")
+    out_console.print(f"wrote {escape(str(out))}")
 
 
 @app.command()
@@ -126,7 +127,7 @@ def report(out: Path = typer.Option(Path("dataset"), "--out", "-o", help="output
     try:
         srep = scores.scores_report(scores.load(out))
     except (FileNotFoundError, ValueError, KeyError) as e:
-        out_console.print(f"no score table: {str(e).strip(chr(39) + chr(34))}", highlight=False,
+        out_console.print(f"no score table: {escape(str(e).strip(chr(39) + chr(34)))}", highlight=False,
                           markup=False)
     else:
         out_console.print(scores.format_scores(srep), highlight=False, markup=False)

@@ -11,6 +11,7 @@ from typing import List, Optional
 import pyarrow.parquet as pq
 import typer
 import yaml
+from rich.markup import escape
 
 from .. import train as T
 from .console import app, fail, out_console
@@ -52,7 +53,7 @@ def train(dataset: Path = typer.Argument(Path("dataset"), help="a deformgrasp ou
         ckpt = _call("train", dataset, out, cfg or None, retrieval=retrieval)
     except ValueError as e:
         fail(str(e))
-    out_console.print(f"checkpoint: {ckpt}")
+    out_console.print(f"checkpoint: {escape(str(ckpt))}")
 
 
 @app.command()
@@ -64,7 +65,7 @@ def transfer(checkpoint: Path = typer.Argument(..., help="checkpoint written by 
     table = _call("transfer", checkpoint, dataset, query)
     if save:
         pq.write_table(table, save)
-        out_console.print(f"wrote {table.num_rows} grasps to {save}")
+        out_console.print(f"wrote {table.num_rows} grasps to {escape(str(save))}")
     else:
         out_console.print(table.to_pandas().head(20).to_string())
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 import warnings
 from pathlib import Path
@@ -126,7 +127,9 @@ def train(dataset_dir, out_dir, config=None, log_fn=_say, retrieval=None) -> Pat
                 seconds_per_epoch=dict(retrieval=(t1 - t0) / max(cfg.retrieval_epochs, 1) if retrieval is None else 0.0,
                                        deformnet=(t2 - t1) / max(cfg.deform_epochs, 1)))
     path = out / "checkpoint.pt"
-    torch.save(ckpt, path)
+    # written whole or not at all: a resumable grid skips a training whose checkpoint exists
+    torch.save(ckpt, out / "checkpoint.pt.partial")
+    os.replace(out / "checkpoint.pt.partial", path)
     (out / "train_log.json").write_text(json.dumps({k: ckpt[k] for k in (
         "retrieval_losses", "deform_history", "seconds", "seconds_per_epoch", "config", "library_counts",
         "retrieval_from", "threads", "torch_version")}, indent=1))
@@ -231,7 +234,9 @@ def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | No
                    rigid_scale_fits=2 if cfg.silhouette_refine else 1,
                    overrides=dict(overrides or {}), checkpoint=str(checkpoint), config=cfg.to_dict(),
                    library_counts=ckpt.get("library_counts", {}), seconds=time.perf_counter() - t0)
-    (Path(out_dir) / "summary.json").write_text(json.dumps(summary, indent=1))
+    # written whole or not at all (a resumable grid skips an evaluation whose summary.json exists)
+    (Path(out_dir) / "summary.json.partial").write_text(json.dumps(summary, indent=1))
+    os.replace(Path(out_dir) / "summary.json.partial", Path(out_dir) / "summary.json")
     return summary
 
 

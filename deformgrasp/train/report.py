@@ -13,7 +13,8 @@ Owns the table layouts (their columns are checked by tests/test_train_evaluate_o
 - tables/bounds.parquet: group ('all', a family, or a tercile of what oracle_scale leaves unexplained:
   its Chamfer over the target's squared bbox diagonal), source, ranking, metric top5, mean, se, chamfer,
   n: where rigid, rigid_scale and deformed fall between the two oracles (written when both were run);
-- results.md: the same as Markdown, summary.json: the overall figures flat, for scripts.
+- results.md: the same as Markdown; the summary it returns (api.evaluate writes it as summary.json, with
+  the draw counts, config and seconds): the overall figures flat, for scripts.
 """
 from __future__ import annotations
 
@@ -305,5 +306,4 @@ def write_results(out_dir: Path, rows: list[dict], kept: list[dict], pooled: dic
     summary["measures"] = {f"{r['measure']}/{r['source']}": r["value"] for r in ms if r["category"] == "all"}
     summary["panels"] = [k["target"].object_id for k in kept]
     summary["panel_pick"] = cfg.panel_pick
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
-    return summary
+    return summary  # api.evaluate writes summary.json, with the run's facts, last
