@@ -29,10 +29,26 @@ Besides the rfc rankings (oracle, template), the same statistics are given for:
 - ratios.parquet (RATIOS, e.g. deformed / rigid_scale): per seed the ratio of the two sources' mean Chamfer
   over the group's objects (a family's means for a family), then over the seeds its mean, sd_seeds and the
   same t interval (t_lo, t_hi); there is no per-object SE for a ratio of means.
+- bounds.parquet (where both bounds were run, issue 25): where the bracketed variants (report.BOUNDED: the
+  nearest of the K, as the bounds; the random-of-K variants use another template, so the bounds do not bracket
+  them) fall between oracle_scale and oracle_ffd, per group 'all', per family (kind 'family') and per tercile
+  of what oracle_scale leaves unexplained (kind 'tercile'), in each of oracle / template top-5, robot
+  sim_first5 (where every seed tried it) and geometry chamfer: the value's seed statistics as above, and its
+  position = (v - oracle_scale) / (oracle_ffd - oracle_scale) computed per seed on the group's MEANS (per
+  object it is noisy: the gap can be ~0 or of either sign), then over the seeds its mean, sd and t interval
+  (position_*), with the gap oracle_ffd - oracle_scale beside it (gap_*: a position is read only where the
+  gap's interval excludes 0). 0 is the scale bound, 1 the FFD bound, < 0 worse than the best scale.
+  The terciles are defined ONCE per test object and shared by every seed of the group: oracle_scale depends
+  on the training seed (its template is the seed's retrieved nearest, from the seed's library), so the
+  residual used is the mean over the group's seeds of oracle_scale Chamfer / target_diag^2 (report.
+  scale_residual), cut at its own 1/3 and 2/3 quantiles over all the group's test objects (report.terciles).
+  terciles.parquet gives each object's residual, its sd over seeds, its tercile and tercile_agreement: the
+  fraction of seeds whose own residual, cut by that seed's quantiles, puts it in the same tercile.
 Overrides that change no figure (PRESENTATION: threads, which variants, the panels) are left out of the
 group key, so an evaluation re-run with other panels or a subset of the variants pools with its seeds;
 a group's sources are the variants every one of its evaluations ran.
-Writes aggregate.md, paired.parquet, sources.parquet, ratios.parquet into the output folder.
+Writes aggregate.md, paired.parquet, sources.parquet, ratios.parquet (and bounds.parquet, terciles.parquet
+where both bounds were run) into the output folder.
 """
 from __future__ import annotations
 
@@ -44,7 +60,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from scipy.stats import t as student_t
 
-from .report import COMPARISONS, RANKINGS, SIM_METRICS, column, sim_column
+from .report import BOUNDED, COMPARISONS, RANKINGS, SIM_METRICS, column, scale_residual, sim_column, terciles
 from .scoring import METRICS, mean_se
 
 # test-time overrides that change no figure: every draw and pick is seeded by the object, not by the order of
@@ -102,7 +118,71 @@ def _chamfer(rows: list[dict], src: str) -> np.ndarray:
     return np.array([r.get(f"{src}_chamfer", np.nan) for r in rows], np.float64)
 
 
-def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict], list[dict]]:
+# the figures a position between the bounds is given for: (ranking, metric)
+BOUND_CELLS = (("oracle", "top5"), ("template", "top5"), ("robot", "sim_first5"), ("geometry", "chamfer"))
+
+
+def _figure(rows: list[dict], src: str, ranking: str, metric: str) -> np.ndarray:
+    """(objects,) src's per-object figure in one of BOUND_CELLS."""
+    if ranking == "robot":
+        return sim_column(rows, src, metric)
+    return _chamfer(rows, src) if ranking == "geometry" else column(rows, src, ranking, metric)
+
+
+def _prefixed(prefix: str, st: dict) -> dict:
+    return {f"{prefix}_{k}": st[k] for k in ("sd_seeds", "t_lo", "t_hi")}
+
+
+def residual_terciles(runs: list[dict]) -> tuple[np.ndarray, list[str]]:
+    """runs : S evaluations of the same objects (same order). (S, objects) oracle_scale's residual per seed, and
+    per object its tercile of the mean over the seeds (the module docstring: one assignment for every seed)."""
+    per_seed = np.stack([scale_residual(r["rows"]) for r in runs])
+    return per_seed, terciles(per_seed.mean(0))
+
+
+def _bounds_tables(base: dict, runs: list[dict], srcs: list[str]) -> tuple[list[dict], list[dict]]:
+    """(bounds rows, terciles rows) of one group; empty where a bound was not run or target_diag is missing."""
+    rows0 = runs[0]["rows"]
+    if not {"oracle_scale", "oracle_ffd"} <= set(srcs) or not all(
+            "target_diag" in x and np.isfinite(x.get("oracle_scale_chamfer", np.nan)) for r in runs for x in r["rows"]):
+        return [], []
+    per_seed, terc = residual_terciles(runs)
+    resid = per_seed.mean(0)
+    agree = np.mean([np.array(terciles(x)) == np.array(terc) for x in per_seed], 0)
+    terc_rows = [dict(base, object_id=x["object_id"], category=x["category"], residual=float(resid[i]),
+                      residual_sd_seeds=float(np.std(per_seed[:, i], ddof=1)) if len(runs) > 1 else float("nan"),
+                      tercile=terc[i], tercile_agreement=float(agree[i])) for i, x in enumerate(rows0)]
+    groups = {("all", "all"): np.arange(len(rows0))}
+    for c in sorted({x["category"] for x in rows0}):
+        groups[(c, "family")] = np.array([i for i, x in enumerate(rows0) if x["category"] == c])
+    for t in sorted(set(terc)):
+        groups[(t, "tercile")] = np.array([i for i, v in enumerate(terc) if v == t])
+    out = []
+    for (g, kind), idx in groups.items():
+        sel = [[r["rows"][i] for i in idx] for r in runs]
+        for ranking, metric in BOUND_CELLS:
+            figs = {s: [_figure(rs, s, ranking, metric) for rs in sel] for s in BOUNDED if s in srcs}
+            # a cell is given where every seed has the figure (sim: tried somewhere; Chamfer: everywhere)
+            figs = {s: f for s, f in figs.items()
+                    if all((np.isfinite(x).all() if ranking == "geometry" else np.isfinite(x).any()) for x in f)}
+            if not {"oracle_scale", "oracle_ffd"} <= set(figs):
+                continue
+            lo_m = np.array([np.nanmean(x) for x in figs["oracle_scale"]])
+            gap = np.array([np.nanmean(x) for x in figs["oracle_ffd"]]) - lo_m
+            gap_t = _seed_t(gap)
+            for s, f in figs.items():
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    pos = (np.array([np.nanmean(x) for x in f]) - lo_m) / gap
+                pos[~np.isfinite(pos)] = np.nan  # a seed whose bounds coincide places nothing between them
+                pos_t = _seed_t(pos)
+                out.append(dict(base, group=g, kind=kind, source=s, ranking=ranking, metric=metric, **_stats(f),
+                                n=len(idx), residual_lo=float(resid[idx].min()), residual_hi=float(resid[idx].max()),
+                                position=float(pos.mean()), **_prefixed("position", pos_t),
+                                gap=float(gap.mean()), **_prefixed("gap", gap_t)))
+    return out, terc_rows
+
+
+def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], ...]:
     ids = [r["object_id"] for r in runs[0]["rows"]]
     for r in runs[1:]:
         if [x["object_id"] for x in r["rows"]] != ids:
@@ -157,7 +237,7 @@ def _group_tables(key: tuple, runs: list[dict]) -> tuple[list[dict], list[dict],
                 per_seed = np.array([_chamfer(rs, a).mean() / _chamfer(rs, b).mean() for rs in sel])
                 ratios.append(dict(base, category=cat, ratio=f"{a} / {b}", metric="chamfer", mean=float(per_seed.mean()),
                                    **_seed_t(per_seed), n=len(sel[0])))
-    return sources, paired, ratios
+    return (sources, paired, ratios, *_bounds_tables(base, runs, srcs))
 
 
 def _cell(r: dict | None) -> str:
@@ -240,6 +320,29 @@ def _markdown(paired: list[dict], sources: list[dict], ratios: list[dict] = ()) 
     return "\n".join(L) + "\n"
 
 
+def _bounds_markdown(bounds: list[dict]) -> str:
+    if not bounds:
+        return ""
+    get = {(r["head"], r["templates_per_family"], r["overrides"], r["group"], r["ranking"], r["metric"], r["source"]): r
+           for r in bounds}
+    mid = [s for s in BOUNDED if s not in ("oracle_scale", "oracle_ffd")]
+    L = ["", "## Between the bounds: position = (v - oracle_scale) / (oracle_ffd - oracle_scale) on the group's means, "
+         "per seed; mean over seeds [t-based 95% interval]; gap = oracle_ffd - oracle_scale [t interval]; terciles of "
+         "the mean over seeds of oracle_scale Chamfer / target_diag^2", "",
+         "| head | templates/family | overrides | group | n | figure | oracle_scale | gap | " + " | ".join(mid) + " |",
+         "|---|---|---|---|---|---|---|---|" + "---|" * len(mid)]
+    def ci(m, r, p, f="+.3f"):
+        return format(m, f) + ("" if not np.isfinite(r[f"{p}t_lo"]) else f" [{r[f'{p}t_lo']:{f}}, {r[f'{p}t_hi']:{f}}]")
+    for k in dict.fromkeys(k[:6] for k in get):
+        lo = get[(*k, "oracle_scale")]
+        fmt = ".3e" if k[5] == "chamfer" else ".3f"
+        cells = ["" if (r := get.get((*k, s))) is None else ci(r["position"], r, "position_") for s in mid]
+        L.append(f"| {k[0]} | {k[1] or 'all'} | {k[2] if k[2] != '{}' else ''} | {k[3]} | {lo['n']} | {k[4]} {k[5]} | "
+                 f"{format(lo['mean'], fmt)} | {ci(lo['gap'], lo, 'gap_', '+.2e' if k[5] == 'chamfer' else '+.3f')} | "
+                 + " | ".join(cells) + " |")
+    return "\n".join(L) + "\n"
+
+
 def aggregate_runs(eval_dirs: list[Path], out_dir: Path) -> dict:
     """Group the evaluations, compute the tables, write them; returns {'paired': rows, 'sources': rows}."""
     runs = [_load(Path(d)) for d in eval_dirs]
@@ -248,19 +351,27 @@ def aggregate_runs(eval_dirs: list[Path], out_dir: Path) -> dict:
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
         groups.setdefault((r["head"], r["templates"], r["overrides"]), []).append(r)
-    sources, paired, ratios = [], [], []
+    sources, paired, ratios, bounds, terc = [], [], [], [], []
     for key, rs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][2], kv[0][1])):
         seeds = [r["seed"] for r in rs]
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"two evaluations of group {key} have the same seed: {[r['dir'] for r in rs]}")
-        s, p, q = _group_tables(key, sorted(rs, key=lambda r: r["seed"]))
+        s, p, q, b, t = _group_tables(key, sorted(rs, key=lambda r: r["seed"]))
         sources += s
         paired += p
         ratios += q
+        bounds += b
+        terc += t
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     pq.write_table(pa.Table.from_pylist(paired), out_dir / "paired.parquet")
     pq.write_table(pa.Table.from_pylist(sources), out_dir / "sources.parquet")
     pq.write_table(pa.Table.from_pylist(ratios, schema=None if ratios else _EMPTY_RATIOS), out_dir / "ratios.parquet")
-    (out_dir / "aggregate.md").write_text(_markdown(paired, sources, ratios))
-    return dict(paired=paired, sources=sources, ratios=ratios)
+    for name, rows in (("bounds", bounds), ("terciles", terc)):
+        path = out_dir / f"{name}.parquet"
+        if rows:
+            pq.write_table(pa.Table.from_pylist(rows), path)
+        else:  # no bounds in this grid: no stale table from an earlier aggregate into the same folder
+            path.unlink(missing_ok=True)
+    (out_dir / "aggregate.md").write_text(_markdown(paired, sources, ratios) + _bounds_markdown(bounds))
+    return dict(paired=paired, sources=sources, ratios=ratios, bounds=bounds, terciles=terc)

@@ -153,14 +153,24 @@ def measures(rows: list[dict], sources: list[str]) -> list[dict]:
 BOUNDED = ("rigid", "rigid_scale", "deformed", "oracle_scale", "oracle_ffd")
 
 
-def residual_tercile(rows: list[dict]) -> list[str]:
-    """Per row, its tercile (by the evaluation's own quantiles) of what oracle_scale leaves unexplained: the
-    scaled template's Chamfer to the truth over the target's squared bbox diagonal (so families compare).
-    Made from geometry only, never from a score."""
-    x = np.array([r["oracle_scale_chamfer"] / max(r["target_diag"], 1e-9) ** 2 for r in rows])
+TERCILES = ("scale residual 1/3 (least)", "scale residual 2/3", "scale residual 3/3 (most)")
+
+
+def scale_residual(rows: list[dict]) -> np.ndarray:
+    """(n,) what oracle_scale leaves unexplained, per row: the scaled template's Chamfer to the truth over the
+    target's squared bbox diagonal (so families compare). Geometry only, never a score."""
+    return np.array([r["oracle_scale_chamfer"] / max(r["target_diag"], 1e-9) ** 2 for r in rows], np.float64)
+
+
+def terciles(x: np.ndarray) -> list[str]:
+    """x : (n,) float. Per value, its TERCILES name by the quantiles of x itself (cuts at 1/3 and 2/3)."""
     lo, hi = np.quantile(x, [1 / 3, 2 / 3])
-    return [("scale residual 1/3 (least)", "scale residual 2/3", "scale residual 3/3 (most)")[int(v > lo) + int(v > hi)]
-            for v in x]
+    return [TERCILES[int(v > lo) + int(v > hi)] for v in x]
+
+
+def residual_tercile(rows: list[dict]) -> list[str]:
+    """Per row, its tercile (by the evaluation's own quantiles) of what oracle_scale leaves unexplained."""
+    return terciles(scale_residual(rows))
 
 
 def bounds(rows: list[dict], sources: list[str]) -> list[dict]:
