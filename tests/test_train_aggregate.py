@@ -176,3 +176,92 @@ def test_physical_success_chamfer_and_chamfer_ratio_over_seeds(tmp_path):
     md = (tmp_path / "agg" / "aggregate.md").read_text()
     assert "## deformed - rigid_scale, robot ranking (physical success" in md and "deformed / rigid_scale" in md
     assert pq.read_table(tmp_path / "agg" / "ratios.parquet").num_rows == len(out["ratios"])
+
+
+BRACKETED = ("generated", "rigid", "rigid_scale", "deformed", "oracle_scale", "oracle_ffd")
+
+
+def _bounds_eval_dir(path, seed: int, fig: dict, cham: dict, diag: np.ndarray):
+    """An evaluate folder of 12 objects (6 mugs, 6 knives) with both bounds: per source its per-object top-5
+    (template ranking; oracle ranking = it + 0.05, sim_first5 = it), Chamfer, and the target's bbox diagonal."""
+    path.mkdir(parents=True)
+    rows = []
+    for i in range(12):
+        row = dict(object_id=f"o{i:02d}", category="mug" if i < 6 else "knife", target_diag=float(diag[i]))
+        for src in BRACKETED:
+            v = float(fig[src][i])
+            for m in ("top50", "top5", "best"):
+                row[f"{src}_template_{m}"], row[f"{src}_oracle_{m}"] = v, v + 0.05
+            row[f"{src}_all"] = v
+            row[f"{src}_sim_first1"] = row[f"{src}_sim_first5"] = v
+            if src != "generated":
+                row[f"{src}_chamfer"] = float(cham[src][i])
+        rows.append(row)
+    pq.write_table(pa.Table.from_pylist(rows), path / "results.parquet")
+    cfg = dict(seed=seed, templates_per_family=4, head="modes", variants=list(BRACKETED[1:]))
+    (path / "summary.json").write_text(json.dumps(dict(config=cfg, overrides={}, draws=dict(select=100, report=100))))
+    return path
+
+
+def test_terciles_of_the_seed_mean_scale_residual_and_positions_between_the_bounds(tmp_path):
+    """One tercile per object from the mean over seeds of oracle_scale Chamfer / diag^2 (the seeds disagree on
+    it here, so a per-seed or first-seed assignment fails), and per group the position (v - oracle_scale) /
+    (oracle_ffd - oracle_scale) per seed on the group's means, with scipy's t interval over the seeds."""
+    from scipy import stats
+
+    from deformgrasp.train.aggregate import aggregate_runs
+
+    rng = np.random.default_rng(7)
+    diag = rng.uniform(0.1, 0.3, 12)
+    base_res = rng.uniform(1, 3, 12) * 1e-3
+    dirs, res, figs, chams = [], [], [], []
+    for s in range(3):
+        r = base_res * rng.uniform(0.5, 1.5, 12)  # the seed's retrieved template: another residual per seed
+        os_ = rng.uniform(0.3, 0.6, 12)
+        fig = dict(generated=os_ + 0.3, oracle_scale=os_, oracle_ffd=os_ + rng.uniform(0.05, 0.15, 12),
+                   rigid=os_ - rng.uniform(0, 0.1, 12), rigid_scale=os_ + rng.normal(0, 0.02, 12),
+                   deformed=os_ + rng.uniform(0, 0.1, 12))
+        oc = r * diag ** 2
+        cham = {k: oc * rng.uniform(a, b, 12) for k, a, b in (("oracle_scale", 1, 1), ("oracle_ffd", 0.1, 0.3),
+                ("rigid", 1.5, 2.5), ("rigid_scale", 0.9, 1.3), ("deformed", 0.7, 1.1))}
+        res.append(r), figs.append(fig), chams.append(cham)
+        dirs.append(_bounds_eval_dir(tmp_path / f"s{s}", s, fig, cham, diag))
+    out = aggregate_runs(dirs, tmp_path / "agg")
+
+    # terciles: by rank of the mean residual (12 distinct values: 4 per tercile)
+    rank = stats.rankdata(np.mean(res, 0)) - 1
+    want = (rank // 4).astype(int)
+    per_seed = [(stats.rankdata(x) - 1) // 4 for x in res]
+    assert any((p != want).any() for p in per_seed)  # the seeds disagree: the test can tell the choices apart
+    names = ("scale residual 1/3 (least)", "scale residual 2/3", "scale residual 3/3 (most)")
+    terc = {r["object_id"]: r for r in out["terciles"]}
+    assert [terc[f"o{i:02d}"]["tercile"] for i in range(12)] == [names[k] for k in want]
+    agree = np.mean([p == want for p in per_seed], 0)
+    assert [terc[f"o{i:02d}"]["tercile_agreement"] for i in range(12)] == pytest.approx(agree)
+    assert terc["o03"]["residual"] == pytest.approx(np.mean([x[3] for x in res]))
+
+    get = {(r["group"], r["source"], r["ranking"], r["metric"]): r for r in out["bounds"]}
+    assert {r["source"] for r in out["bounds"]} == set(BRACKETED[1:])  # generated is not bracketed
+    assert {r["kind"] for r in out["bounds"]} == {"all", "family", "tercile"}
+    for g, idx in [("all", np.arange(12)), ("mug", np.arange(6)), (names[2], np.flatnonzero(want == 2))]:
+        for ranking, metric, key, shift in [("template", "top5", "fig", 0.0), ("oracle", "top5", "fig", 0.05),
+                                            ("robot", "sim_first5", "fig", 0.0), ("geometry", "chamfer", "cham", 0.0)]:
+            src = figs if key == "fig" else chams
+            mean = {s: np.array([src[k][s][idx].mean() + shift for k in range(3)]) for s in BRACKETED[1:]}
+            gap = mean["oracle_ffd"] - mean["oracle_scale"]
+            for s in ("rigid", "rigid_scale", "deformed"):
+                r = get[(g, s, ranking, metric)]
+                pos = (mean[s] - mean["oracle_scale"]) / gap
+                assert r["n"] == len(idx) and r["seeds"] == 3
+                assert r["mean"] == pytest.approx(mean[s].mean())
+                assert r["position"] == pytest.approx(pos.mean())
+                ci = stats.ttest_1samp(pos, 0.0).confidence_interval(0.95)
+                assert (r["position_t_lo"], r["position_t_hi"]) == pytest.approx(tuple(ci))
+                assert r["gap"] == pytest.approx(gap.mean())
+                assert (r["gap_t_lo"], r["gap_t_hi"]) == pytest.approx(
+                    tuple(stats.ttest_1samp(gap, 0.0).confidence_interval(0.95)))
+    # the bounds themselves sit at 0 and 1 by construction
+    assert get[("all", "oracle_scale", "template", "top5")]["position"] == pytest.approx(0.0)
+    assert get[("all", "oracle_ffd", "geometry", "chamfer")]["position"] == pytest.approx(1.0)
+    assert (tmp_path / "agg" / "bounds.parquet").exists() and "## Between the bounds" in (
+        tmp_path / "agg" / "aggregate.md").read_text()
