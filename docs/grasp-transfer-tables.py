@@ -4,7 +4,7 @@
     python docs/grasp-transfer-tables.py RUNS/aggregate RUNS/aggregate-pose --times RUNS/times.tsv --commit SHA
     python docs/grasp-transfer-tables.py --check   # exit 1 if either file differs from what the stored data gives
 
-It reads what `deformgrasp aggregate` wrote (paired.parquet, sources.parquet, ratios.parquet; the statistics,
+It reads what `deformgrasp aggregate` wrote (paired.parquet, sources.parquet, ratios.parquet, bounds.parquet; the statistics,
 SE and t interval, are computed there, deformgrasp/train/aggregate.py, and only formatted here), copies them
 with times.tsv and the commit into docs/data/grasp-transfer-grid/ (small: the check runs in CI without the
 runs), and rewrites the text between `<!-- grid:begin -->` / `<!-- grid:end -->` in docs/grasp-transfer.md and
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "docs" / "data" / "grasp-transfer-grid"
 DOC, README = ROOT / "docs" / "grasp-transfer.md", ROOT / "README.md"
 MARKERS = {"doc": ("<!-- grid:begin -->", "<!-- grid:end -->"), "readme": ("<!-- grid-readme:begin -->", "<!-- grid-readme:end -->")}
-TABLES = ("paired", "sources", "ratios")
+TABLES = ("paired", "sources", "ratios", "bounds")
 SOURCES = ("generated", "deformed", "rigid", "rigid_scale", "deformed_random", "rigid_random", "oracle_scale", "oracle_ffd")
 NAMES = {"generated": "generated on the true shape", "deformed": "deformed (DeformNet, nearest of K)",
          "rigid": "rigid (nearest of K)", "rigid_scale": "rigid + silhouette scale",
@@ -44,6 +44,10 @@ PAIRED = (*HEADLINE, "oracle_ffd - oracle_scale")
 CHAMFER_GOAL = 0.7  # issue 25: deformed's Chamfer <= 0.7 x rigid_scale's, per family
 STORED_METRICS = ("top5", "sim_first5", "chamfer")  # what CELLS, the Chamfer table and the pose rows read
 POSE_SOURCES = ("deformed", "rigid", "rigid_scale", "oracle_scale", "oracle_ffd")
+# where each is placed between the bounds (bounds.parquet): Chamfer first, the figure the bounds are fitted on
+BOUND_FIGURES = (("geometry", "chamfer", "Chamfer"), *CELLS)
+BRACKETED = ("rigid", "rigid_scale", "deformed")
+BOUNDS_DROPPED = ("seed_means", "library", "se_objects", "z", "p_t")  # not read here: the stored copy stays small
 
 
 def _read(agg: Path | None) -> dict[str, list[dict]] | None:
@@ -64,10 +68,15 @@ def store(agg: Path, agg_pose: Path | None, times: Path | None, commit: str, dat
         if src is not None:
             dst.mkdir(parents=True)
             for t in TABLES:
+                if t == "bounds" and src is agg_pose:  # the pose rows' bounds are not shown
+                    continue
                 if (src / f"{t}.parquet").exists():  # only the metrics the tables show: the copy stays small
                     tab = pq.read_table(src / f"{t}.parquet")
                     if "metric" in tab.column_names:
                         tab = tab.filter(pc.is_in(tab["metric"], pa.array(STORED_METRICS)))
+                    if t == "bounds":
+                        tab = tab.filter(pc.is_in(tab["source"], pa.array(("oracle_scale", *BRACKETED))))
+                        tab = tab.drop_columns([c for c in BOUNDS_DROPPED if c in tab.column_names])
                     pq.write_table(tab, dst / f"{t}.parquet")
     if times is not None:
         shutil.copy(times, data / "times.tsv")
@@ -114,6 +123,11 @@ class Grid:
         self.ratios = _index([r for r in main["ratios"] if r.get("overrides") == "{}" and r.get("head") == "modes"],
                              "templates_per_family", "category", "ratio")
         self.families = sorted({r["category"] for r in keep} - {"all"})
+        bd = [r for r in main["bounds"] if r["overrides"] == "{}" and r["head"] == "modes"]
+        self.bounds = _index(bd, "templates_per_family", "group", "source", "ranking", "metric")
+        # all, the families, then the terciles (their names sort least to most)
+        kinds = ("all", "family", "tercile")
+        self.bound_groups = sorted({(r["group"], r["kind"]) for r in bd}, key=lambda k: (kinds.index(k[1]), k[0]))
         self.rows = keep + [r for t in ("sources", "ratios") for r in main[t]
                             if r.get("overrides") == "{}" and r.get("head") == "modes"]
         self.pose = [] if pose is None else [r for r in pose["paired"] + pose["sources"] if r["head"] == "modes"]
@@ -189,6 +203,37 @@ def table_pose(g: Grid) -> list[str]:
     return L
 
 
+def _position(r: dict | None) -> str:
+    if r is None or not _fin(r.get("position")):
+        return "" if r is None else "n/a"
+    ci = f" [{r['position_t_lo']:+.2f}, {r['position_t_hi']:+.2f}]" if _fin(r.get("position_t_lo")) else " [1 seed]"
+    gap = {"t_lo": r["gap_t_lo"], "t_hi": r["gap_t_hi"]}
+    return f"{r['position']:+.2f}{ci}" + ("" if _excludes0(gap) else " ◦")
+
+
+def table_bounds(g: Grid) -> list[str]:
+    if not g.bounds:
+        return ["No bounds in the data (aggregate's bounds.parquet: evaluations with oracle_scale and oracle_ffd)."]
+    L = []
+    for ranking, metric, name in BOUND_FIGURES:
+        rows = []
+        for n in g.templates:
+            for grp, _ in g.bound_groups:
+                lo = g.bounds.get((n, grp, "oracle_scale", ranking, metric))
+                if lo is None:
+                    continue
+                fmt = ".2e" if metric == "chamfer" else ".3f"
+                gap = f"{lo['gap']:+{fmt}} " + (f"[{lo['gap_t_lo']:+{fmt}}, {lo['gap_t_hi']:+{fmt}}]"
+                                                 if _fin(lo.get("gap_t_lo")) else "[1 seed]")
+                rows.append(f"| {n} | {grp} | {lo['n']} | {lo['seeds']} | {lo['mean']:{fmt}} | {gap} | " + " | ".join(
+                    _position(g.bounds.get((n, grp, s, ranking, metric))) for s in BRACKETED) + " |")
+        if rows:
+            L += ["", f"*{name}*:", "", "| templates / family | group | n | seeds | ORACLE scale | gap ORACLE FFD − scale | "
+                  + " | ".join(NAMES[s] for s in BRACKETED) + " |", "|---|---|---|---|---|---|" + "---|" * len(BRACKETED),
+                  *rows]
+    return L[1:]
+
+
 STEPS = {"train": ("training", "trainings"), "eval": ("evaluation at the true pose with --sim", "evaluations at the true "
          "pose with --sim"), "pose": ("pose-error evaluation", "pose-error evaluations")}
 
@@ -254,6 +299,17 @@ def claims(g: Grid) -> list[str]:
                 L.append(head + f": the goal ≤ {CHAMFER_GOAL} is met; an upper bound above {CHAMFER_GOAL} would have left it unmet.")
             else:
                 L.append(head + f": the goal ≤ {CHAMFER_GOAL} is not shown met; an upper bound at or below {CHAMFER_GOAL} would have met it.")
+    for n in g.templates:
+        r = g.bounds.get((n, "all", "deformed", "geometry", "chamfer"))
+        if r is None:
+            continue
+        head = f"- deformed between the bounds, Chamfer, {n} templates, all: position {_position(r)}"
+        if not _fin(r.get("position_t_lo")):
+            L.append(head + "; no t interval, so no place between the bounds is shown.")
+        elif r["position_t_lo"] > 0:
+            L.append(head + ": beyond the best scale; a lower bound at or below 0 would have shown no more than a scale.")
+        else:
+            L.append(head + ": not shown beyond the best scale; a lower bound above 0 would have shown it.")
     return [x for x in L if x]
 
 
@@ -278,7 +334,12 @@ def render(data: Path) -> dict[str, str]:
            *table_sources(g), "", "**Paired differences** on the same objects:", "", *table_paired(g), "",
            "**Chamfer to the true shape** per family; ratio rows: the per-seed ratio of mean Chamfers, mean over seeds "
            f"[t interval]; ‡ marks a deformed / rigid_scale interval at or below the goal {CHAMFER_GOAL}:", "",
-           *table_chamfer(g), "", "**The pose rows** (template-ranked top-5; every transfer placed with the error, "
+           *table_chamfer(g), "", "**Between the bounds**: where each transfer falls between ORACLE scale (0) and "
+           "ORACLE FFD (1), per family and per tercile of what ORACLE scale leaves unexplained (the mean over seeds of "
+           "its Chamfer / the target's bbox diagonal², one tercile per test object). Position = (v − scale) / (FFD − "
+           "scale) on the group's means per seed, mean over seeds [t interval]; < 0 is worse than the best scale; "
+           "◦ marks a position whose gap's t interval does not exclude 0 (the bounds are not told apart, so it is "
+           "not read):", "", *table_bounds(g), "", "**The pose rows** (template-ranked top-5; every transfer placed with the error, "
            "drawn per object; generated grasps at the true pose):", "", *table_pose(g), "",
            "**What would have shown the opposite**, per headline cell:", "", *claims(g)]
     rd = ["| templates / family | seeds | " + " | ".join(f"deformed − rigid_scale, {c[2]}" for c in CELLS)

@@ -33,15 +33,16 @@ def test_committed_grid_tables_are_what_the_committed_data_gives():
 
 
 SOURCES = ("generated", "deformed", "rigid", "rigid_scale", "oracle_scale", "oracle_ffd")
+DIAG = np.linspace(0.1, 0.3, 8)
 
 
 def _eval_dir(path: Path, seed: int, templates: int, top5: dict, cham: dict, overrides: dict, sim: bool):
     """An evaluate folder of 8 objects (4 mugs, 4 knives): given template-ranked top-5 per source (the oracle
-    ranking gets it + 0.1), Chamfer per source, sim_first5 = top-5 when sim."""
+    ranking gets it + 0.1), Chamfer per source, sim_first5 = top-5 when sim; target_diag = DIAG."""
     path.mkdir(parents=True)
     rows = []
     for i in range(8):
-        row = dict(object_id=f"o{i}", category="mug" if i < 4 else "knife")
+        row = dict(object_id=f"o{i}", category="mug" if i < 4 else "knife", target_diag=float(DIAG[i]))
         for s in SOURCES:
             v = float(top5[s][i])
             for m in ("top50", "top5", "best"):
@@ -68,7 +69,7 @@ def test_tables_are_the_aggregates_and_a_hand_edit_fails_the_check(tmp_path):
     rng = np.random.default_rng(3)
     base = rng.uniform(0.3, 0.6, 8)
     gain, noise, mug_ratio = [], [], [0.50, 0.55, 0.60]
-    evals, poses = [], []
+    evals, poses, chams = [], [], []
     for s in range(3):
         # deformed - rigid_scale: +0.05 in every seed (an interval above 0); deformed - rigid: seed noise around 0
         g, e = 0.05 + rng.normal(0, 0.002, 8), rng.normal(0, 0.03) + rng.normal(0, 0.01, 8)
@@ -80,6 +81,7 @@ def test_tables_are_the_aggregates_and_a_hand_edit_fails_the_check(tmp_path):
         d[4:] *= 0.9 + 0.3 * s
         cham = dict(deformed=d, rigid=rs * 3, rigid_scale=rs, oracle_scale=rs * 0.8, oracle_ffd=rs * 0.1)
         gain.append(g.mean())
+        chams.append(cham)
         noise.append(e.mean())
         for n in (4, 16):
             evals.append(_eval_dir(tmp_path / "eval" / f"n{n}-s{s}", s, n, top5, cham, dict(threads=1), sim=True))
@@ -122,6 +124,25 @@ def test_tables_are_the_aggregates_and_a_hand_edit_fails_the_check(tmp_path):
     assert "Seeds per cell: 3." in body and "100 / 100" in body and "mug 13" in body
     assert "2 trainings, 400 s in all (100–300 s each)" in body and "commit abc1234" in body
     assert f"+{np.mean(gain):.3f}" in rtext[rtext.index("<!-- grid-readme:begin -->"):]
+
+    # between the bounds: terciles of the seed-mean oracle_scale Chamfer / diag^2; for 8 objects np.quantile's
+    # linear cuts at ranks 7/3 and 14/3 put ranks 0-2, 3-4, 5-7 in the three terciles
+    rank = stats.rankdata(np.mean([c["oracle_scale"] / DIAG ** 2 for c in chams], 0)) - 1
+    top = rank >= 5
+    assert f"| 4 | scale residual 2/3 | 2 | 3 |" in body and f"| 16 | scale residual 3/3 (most) | 3 | 3 |" in body
+    cells = {}
+    for grp, idx in (("scale residual 3/3 (most)", top), ("all", np.ones(8, bool))):
+        m = {s: np.array([c[s][idx].mean() for c in chams]) for s in ("deformed", "oracle_scale", "oracle_ffd")}
+        pos = (m["deformed"] - m["oracle_scale"]) / (m["oracle_ffd"] - m["oracle_scale"])
+        plo, phi = stats.ttest_1samp(pos, 0.0).confidence_interval(0.95)
+        cells[grp] = f"{pos.mean():+.2f} [{plo:+.2f}, {phi:+.2f}]"
+        row = next(x for x in body[body.index("*Chamfer*:"):].splitlines() if x.startswith(f"| 4 | {grp} |"))
+        assert row.endswith(f"| {cells[grp]} |"), row
+    # deformed's Chamfer is 0.5-1.5 x rigid_scale's = 0.6-1.9 x oracle_scale's: not beyond the best scale
+    assert (f"- deformed between the bounds, Chamfer, 4 templates, all: position {cells['all']}: not shown beyond "
+            "the best scale; a lower bound above 0 would have shown it.") in body
+    assert (tmp_path / "data" / "aggregate" / "bounds.parquet").exists()
+    assert not (tmp_path / "data" / "aggregate-pose" / "bounds.parquet").exists()  # not shown: not stored
 
     assert gen.main(["--check", *paths]) == 0
     doc.write_text(text.replace("Out of scope", "out of scope") + "\nan edit outside the markers\n")
