@@ -4,8 +4,8 @@
     python docs/grasp-transfer-tables.py RUNS/aggregate RUNS/aggregate-pose --times RUNS/times.tsv --commit SHA
     python docs/grasp-transfer-tables.py --check   # exit 1 if either file differs from what the stored data gives
 
-It reads what `deformgrasp aggregate` wrote (paired.parquet, sources.parquet, ratios.parquet, bounds.parquet; the statistics,
-SE and t interval, are computed there, deformgrasp/train/aggregate.py, and only formatted here), copies them
+It reads what `deformgrasp aggregate` wrote (paired.parquet, sources.parquet, ratios.parquet, bounds.parquet; the
+statistics, SE and t interval, are computed there, deformgrasp/train/aggregate.py, and only formatted here), copies them
 with times.tsv and the commit into docs/data/grasp-transfer-grid/ (small: the check runs in CI without the
 runs), and rewrites the text between `<!-- grid:begin -->` / `<!-- grid:end -->` in docs/grasp-transfer.md and
 `<!-- grid-readme:begin -->` / `<!-- grid-readme:end -->` in README.md. Under the tables, one line per headline
@@ -228,9 +228,9 @@ def table_bounds(g: Grid) -> list[str]:
                 rows.append(f"| {n} | {grp} | {lo['n']} | {lo['seeds']} | {lo['mean']:{fmt}} | {gap} | " + " | ".join(
                     _position(g.bounds.get((n, grp, s, ranking, metric))) for s in BRACKETED) + " |")
         if rows:
-            L += ["", f"*{name}*:", "", "| templates / family | group | n | seeds | ORACLE scale | gap ORACLE FFD − scale | "
-                  + " | ".join(NAMES[s] for s in BRACKETED) + " |", "|---|---|---|---|---|---|" + "---|" * len(BRACKETED),
-                  *rows]
+            L += ["", f"*{name}*:", "", "| templates / family | group | n | seeds | ORACLE scale | gap ORACLE FFD − "
+                  "scale | " + " | ".join(NAMES[s] for s in BRACKETED) + " |",
+                  "|---|---|---|---|---|---|" + "---|" * len(BRACKETED), *rows]
     return L[1:]
 
 
@@ -307,7 +307,8 @@ def claims(g: Grid) -> list[str]:
         if not _fin(r.get("position_t_lo")):
             L.append(head + "; no t interval, so no place between the bounds is shown.")
         elif r["position_t_lo"] > 0:
-            L.append(head + ": beyond the best scale; a lower bound at or below 0 would have shown no more than a scale.")
+            L.append(head + ": beyond the best scale; a lower bound at or below 0 would have shown no more than a "
+                     "scale.")
         else:
             L.append(head + ": not shown beyond the best scale; a lower bound above 0 would have shown it.")
     return [x for x in L if x]
