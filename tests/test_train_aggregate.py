@@ -221,6 +221,9 @@ def test_terciles_of_the_seed_mean_scale_residual_and_positions_between_the_boun
         fig = dict(generated=os_ + 0.3, oracle_scale=os_, oracle_ffd=os_ + rng.uniform(0.05, 0.15, 12),
                    rigid=os_ - rng.uniform(0, 0.1, 12), rigid_scale=os_ + rng.normal(0, 0.02, 12),
                    deformed=os_ + rng.uniform(0, 0.1, 12))
+        if s == 0:  # the knives' bounds coincide up to rounding in one seed: 0.1 + 0.2 against 0.3 + 0.0
+            fig["oracle_scale"][6:8], fig["oracle_ffd"][6:8] = (0.1, 0.2), (0.3, 0.0)
+            fig["oracle_ffd"][8:] = fig["oracle_scale"][8:]
         oc = r * diag ** 2
         cham = {k: oc * rng.uniform(a, b, 12) for k, a, b in (("oracle_scale", 1, 1), ("oracle_ffd", 0.1, 0.3),
                 ("rigid", 1.5, 2.5), ("rigid_scale", 0.9, 1.3), ("deformed", 0.7, 1.1))}
@@ -260,6 +263,12 @@ def test_terciles_of_the_seed_mean_scale_residual_and_positions_between_the_boun
                 assert r["gap"] == pytest.approx(gap.mean())
                 assert (r["gap_t_lo"], r["gap_t_hi"]) == pytest.approx(
                     tuple(stats.ttest_1samp(gap, 0.0).confidence_interval(0.95)))
+    # where one seed's bounds coincide, no position is given (not 1e16 from a rounding-sized gap)
+    for ranking, shift in (("template", 0.0), ("oracle", 0.05)):  # exactly 0, and -5.6e-17
+        knife = (figs[0]["oracle_ffd"][6:] + shift).mean() - (figs[0]["oracle_scale"][6:] + shift).mean()
+        assert abs(knife) < 1e-12
+        assert np.isnan(get[("knife", "deformed", ranking, "top5")]["position"])
+    assert np.isfinite(get[("knife", "deformed", "geometry", "chamfer")]["position"])
     # the bounds themselves sit at 0 and 1 by construction
     assert get[("all", "oracle_scale", "template", "top5")]["position"] == pytest.approx(0.0)
     assert get[("all", "oracle_ffd", "geometry", "chamfer")]["position"] == pytest.approx(1.0)

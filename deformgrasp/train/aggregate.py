@@ -173,7 +173,9 @@ def _bounds_tables(base: dict, runs: list[dict], srcs: list[str]) -> tuple[list[
             for s, f in figs.items():
                 with np.errstate(divide="ignore", invalid="ignore"):
                     pos = (np.array([np.nanmean(x) for x in f]) - lo_m) / gap
-                pos[~np.isfinite(pos)] = np.nan  # a seed whose bounds coincide places nothing between them
+                # a seed whose bounds coincide (up to rounding: sim_first5 is in fifths, so two means can differ
+                # by 1e-17) places nothing between them
+                pos[~np.isfinite(pos) | np.isclose(gap, 0.0, rtol=0.0, atol=1e-9 * np.abs(lo_m).max())] = np.nan
                 pos_t = _seed_t(pos)
                 out.append(dict(base, group=g, kind=kind, source=s, ranking=ranking, metric=metric, **_stats(f),
                                 n=len(idx), residual_lo=float(resid[idx].min()), residual_hi=float(resid[idx].max()),
