@@ -218,14 +218,15 @@ def table_bounds(g: Grid) -> list[str]:
     for ranking, metric, name in BOUND_FIGURES:
         rows = []
         for n in g.templates:
-            for grp, _ in g.bound_groups:
+            for grp, kind in g.bound_groups:
                 lo = g.bounds.get((n, grp, "oracle_scale", ranking, metric))
                 if lo is None:
                     continue
+                label = grp + (f", {lo['residual_lo']:.1e}–{lo['residual_hi']:.1e}" if kind == "tercile" else "")
                 fmt = ".2e" if metric == "chamfer" else ".3f"
                 gap = f"{lo['gap']:+{fmt}} " + (f"[{lo['gap_t_lo']:+{fmt}}, {lo['gap_t_hi']:+{fmt}}]"
                                                  if _fin(lo.get("gap_t_lo")) else "[1 seed]")
-                rows.append(f"| {n} | {grp} | {lo['n']} | {lo['seeds']} | {lo['mean']:{fmt}} | {gap} | " + " | ".join(
+                rows.append(f"| {n} | {label} | {lo['n']} | {lo['seeds']} | {lo['mean']:{fmt}} | {gap} | " + " | ".join(
                     _position(g.bounds.get((n, grp, s, ranking, metric))) for s in BRACKETED) + " |")
         if rows:
             L += ["", f"*{name}*:", "", "| templates / family | group | n | seeds | ORACLE scale | gap ORACLE FFD − "

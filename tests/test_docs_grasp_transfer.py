@@ -129,9 +129,12 @@ def test_tables_are_the_aggregates_and_a_hand_edit_fails_the_check(tmp_path):
     # linear cuts at ranks 7/3 and 14/3 put ranks 0-2, 3-4, 5-7 in the three terciles
     rank = stats.rankdata(np.mean([c["oracle_scale"] / DIAG ** 2 for c in chams], 0)) - 1
     top = rank >= 5
-    assert f"| 4 | scale residual 2/3 | 2 | 3 |" in body and f"| 16 | scale residual 3/3 (most) | 3 | 3 |" in body
+    resid = np.sort(np.mean([c["oracle_scale"] / DIAG ** 2 for c in chams], 0))
+    assert f"| 4 | scale residual 2/3, {resid[3]:.1e}–{resid[4]:.1e} | 2 | 3 |" in body
+    top3 = f"scale residual 3/3 (most), {resid[5]:.1e}–{resid[7]:.1e}"
+    assert f"| 16 | {top3} | 3 | 3 |" in body
     cells = {}
-    for grp, idx in (("scale residual 3/3 (most)", top), ("all", np.ones(8, bool))):
+    for grp, idx in ((top3, top), ("all", np.ones(8, bool))):
         m = {s: np.array([c[s][idx].mean() for c in chams]) for s in ("deformed", "oracle_scale", "oracle_ffd")}
         pos = (m["deformed"] - m["oracle_scale"]) / (m["oracle_ffd"] - m["oracle_scale"])
         plo, phi = stats.ttest_1samp(pos, 0.0).confidence_interval(0.95)
