@@ -1,8 +1,10 @@
-"""Small shared helpers for the tests: comparing output folders, making mesh folders."""
+"""Small shared helpers for the tests: comparing output folders, making mesh folders, writing a fake evaluation."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 
@@ -80,3 +82,27 @@ def auto_renderer_here() -> str:
 
     gpu = glob.glob("/dev/nvidia[0-9]*") or glob.glob("/dev/dri/renderD*")
     return "egl" if gpu and os.environ.get("DEFORMGRASP_EGL", "") != "0" else "tiny"
+
+
+def fake_evaluation(path: Path, objects: list[tuple[str, str, float]], sources: tuple[str, ...], top5: dict,
+                    chamfer: dict, oracle_offset: float, sim: bool, config: dict, **summary) -> Path:
+    """An `evaluate` output folder written by hand, for the tables over evaluations: per object (object_id,
+    category, target_diag) and per source its template-ranked figures (top50, top5, best) = top5[source][i], the
+    oracle-ranked ones + oracle_offset, `all` = it, sim_first1/5 = it when sim (else NaN), and Chamfer (not for
+    `generated`); summary.json = config, draws 100 / 100 and `summary`."""
+    path.mkdir(parents=True)
+    rows = []
+    for i, (object_id, category, diag) in enumerate(objects):
+        row = dict(object_id=object_id, category=category, target_diag=float(diag))
+        for s in sources:
+            v = float(top5[s][i])
+            for m in ("top50", "top5", "best"):
+                row[f"{s}_template_{m}"], row[f"{s}_oracle_{m}"] = v, v + oracle_offset
+            row[f"{s}_all"] = v
+            row[f"{s}_sim_first1"] = row[f"{s}_sim_first5"] = v if sim else float("nan")
+            if s != "generated":
+                row[f"{s}_chamfer"] = float(chamfer[s][i])
+        rows.append(row)
+    pq.write_table(pa.Table.from_pylist(rows), path / "results.parquet")
+    (path / "summary.json").write_text(json.dumps(dict(config=config, draws=dict(select=100, report=100), **summary)))
+    return path

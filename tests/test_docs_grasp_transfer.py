@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import importlib.util
-import json
 import os
 import subprocess
 import sys
@@ -12,6 +11,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+
+from helpers import fake_evaluation
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "docs" / "grasp-transfer-tables.py"
@@ -39,25 +40,10 @@ DIAG = np.linspace(0.1, 0.3, 8)
 def _eval_dir(path: Path, seed: int, templates: int, top5: dict, cham: dict, overrides: dict, sim: bool):
     """An evaluate folder of 8 objects (4 mugs, 4 knives): given template-ranked top-5 per source (the oracle
     ranking gets it + 0.1), Chamfer per source, sim_first5 = top-5 when sim; target_diag = DIAG."""
-    path.mkdir(parents=True)
-    rows = []
-    for i in range(8):
-        row = dict(object_id=f"o{i}", category="mug" if i < 4 else "knife", target_diag=float(DIAG[i]))
-        for s in SOURCES:
-            v = float(top5[s][i])
-            for m in ("top50", "top5", "best"):
-                row[f"{s}_oracle_{m}"], row[f"{s}_template_{m}"] = v + 0.1, v
-            row[f"{s}_all"] = v
-            row[f"{s}_sim_first1"] = row[f"{s}_sim_first5"] = v if sim else float("nan")
-            if s != "generated":
-                row[f"{s}_chamfer"] = float(cham[s][i])
-        rows.append(row)
-    pq.write_table(pa.Table.from_pylist(rows), path / "results.parquet")
+    objects = [(f"o{i}", "mug" if i < 4 else "knife", DIAG[i]) for i in range(8)]
     cfg = dict(seed=seed, templates_per_family=templates, head="modes", variants=list(SOURCES[1:]))
-    (path / "summary.json").write_text(json.dumps(dict(
-        config=cfg, overrides=overrides, draws=dict(select=100, report=100),
-        library_counts=dict(knife=templates, mug=min(templates, 13)))))
-    return path
+    return fake_evaluation(path, objects, SOURCES, top5, cham, 0.1, sim, cfg, overrides=overrides,
+                           library_counts=dict(knife=templates, mug=min(templates, 13)))
 
 
 def test_tables_are_the_aggregates_and_a_hand_edit_fails_the_check(tmp_path):

@@ -8,6 +8,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from helpers import fake_evaluation
+
 pytest.importorskip("torch")
 
 
@@ -185,23 +187,9 @@ BRACKETED = ("generated", "rigid", "rigid_scale", "deformed", "oracle_scale", "o
 def _bounds_eval_dir(path, seed: int, fig: dict, cham: dict, diag: np.ndarray):
     """An evaluate folder of 12 objects (6 mugs, 6 knives) with both bounds: per source its per-object top-5
     (template ranking; oracle ranking = it + 0.05, sim_first5 = it), Chamfer, and the target's bbox diagonal."""
-    path.mkdir(parents=True)
-    rows = []
-    for i in range(12):
-        row = dict(object_id=f"o{i:02d}", category="mug" if i < 6 else "knife", target_diag=float(diag[i]))
-        for src in BRACKETED:
-            v = float(fig[src][i])
-            for m in ("top50", "top5", "best"):
-                row[f"{src}_template_{m}"], row[f"{src}_oracle_{m}"] = v, v + 0.05
-            row[f"{src}_all"] = v
-            row[f"{src}_sim_first1"] = row[f"{src}_sim_first5"] = v
-            if src != "generated":
-                row[f"{src}_chamfer"] = float(cham[src][i])
-        rows.append(row)
-    pq.write_table(pa.Table.from_pylist(rows), path / "results.parquet")
+    objects = [(f"o{i:02d}", "mug" if i < 6 else "knife", diag[i]) for i in range(12)]
     cfg = dict(seed=seed, templates_per_family=4, head="modes", variants=list(BRACKETED[1:]))
-    (path / "summary.json").write_text(json.dumps(dict(config=cfg, overrides={}, draws=dict(select=100, report=100))))
-    return path
+    return fake_evaluation(path, objects, BRACKETED, fig, cham, 0.05, True, cfg, overrides={})
 
 
 def test_terciles_of_the_seed_mean_scale_residual_and_positions_between_the_bounds(tmp_path):
