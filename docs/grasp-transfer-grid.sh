@@ -19,10 +19,12 @@ TEMPLATES=${4:-}
 JOBS=${JOBS:-1}
 . "$(dirname "$0")/grasp-transfer-common.sh"  # DG, timed
 mkdir -p "$R/eval" "$R/pose"
-VARIANTS="[deformed,rigid,rigid_scale,deformed_random,rigid_random,oracle_scale,oracle_ffd]"
+# every variant (config.VARIANTS; tests/test_docs_grasp_transfer.py checks this list against it)
+VARIANTS="[deformed,rigid,rigid_scale,deformed_random,rigid_random,deformed_lattice,rigid_scale_lattice,oracle_scale,oracle_ffd]"
 # the pose rows: the query variants a robot has and the two bounds (the random picks add nothing to a pose row)
 POSE_VARIANTS="[deformed,rigid,rigid_scale,oracle_scale,oracle_ffd]"
-POSES="yaw5:pose_yaw_deg=5 yaw15:pose_yaw_deg=15 yaw30:pose_yaw_deg=30 ctr5:pose_center_mm=5 ctr10:pose_center_mm=10"
+# POSES= (set and empty) skips the pose rows, e.g. for a held-out grid of the true pose only
+POSES=${POSES-"yaw5:pose_yaw_deg=5 yaw15:pose_yaw_deg=15 yaw30:pose_yaw_deg=30 ctr5:pose_center_mm=5 ctr10:pose_center_mm=10"}
 
 # the smallest family's train split (the template library is drawn from it: train/library.py)
 smallest=$(python - "$DS" <<'EOF'
@@ -85,5 +87,5 @@ done_dirs() { for d in "$@"; do [ -e "$d/summary.json" ] && echo "$d"; done; }
 mapfile -t evals < <(done_dirs "$R"/eval/modes-n*-s*)
 mapfile -t poses < <(done_dirs "$R"/pose/*/modes-n*-s*)
 $DG aggregate "${evals[@]}" --out "$R/aggregate" > "$R/logs/aggregate.log" 2>&1
-$DG aggregate "${poses[@]}" --out "$R/aggregate-pose" > "$R/logs/aggregate-pose.log" 2>&1
+[ ${#poses[@]} -eq 0 ] || $DG aggregate "${poses[@]}" --out "$R/aggregate-pose" > "$R/logs/aggregate-pose.log" 2>&1
 echo "tables: python docs/grasp-transfer-tables.py $R/aggregate $R/aggregate-pose --times $R/times.tsv --commit \$(git rev-parse --short HEAD)"

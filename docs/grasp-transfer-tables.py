@@ -2,6 +2,7 @@
 
     # after `bash docs/grasp-transfer-grid.sh DATASET RUNS ...`: store the inputs under docs/data, write the tables
     python docs/grasp-transfer-tables.py RUNS/aggregate RUNS/aggregate-pose --times RUNS/times.tsv --commit SHA
+    python docs/grasp-transfer-tables.py --held HELD_RUNS/aggregate --times HELD_RUNS/times.tsv --commit SHA
     python docs/grasp-transfer-tables.py --check   # exit 1 if either file differs from what the stored data gives
 
 It reads what `deformgrasp aggregate` wrote (paired.parquet, sources.parquet, ratios.parquet, bounds.parquet; the
@@ -10,7 +11,8 @@ with times.tsv and the commit into docs/data/grasp-transfer-grid/ (small: the ch
 runs), and rewrites the text between `<!-- grid:begin -->` / `<!-- grid:end -->` in docs/grasp-transfer.md and
 `<!-- grid-readme:begin -->` / `<!-- grid-readme:end -->` in README.md. Under the tables, one line per headline
 comparison names its cell and the result that would have reversed the finding, computed from the same rows.
-Needs pyarrow only (not torch), so that tests/test_docs_grasp_transfer.py's check runs everywhere.
+Needs pyarrow and the deformgrasp package (its lists of variants and ratios), not torch, so that
+tests/test_docs_grasp_transfer.py's check runs everywhere.
 """
 from __future__ import annotations
 
@@ -28,25 +30,38 @@ import pyarrow.parquet as pq
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "docs" / "data" / "grasp-transfer-grid"
+HELD = ROOT / "docs" / "data" / "grasp-transfer-held"  # the held-out grid: other shapes, the true pose only
 DOC, README = ROOT / "docs" / "grasp-transfer.md", ROOT / "README.md"
-MARKERS = {"doc": ("<!-- grid:begin -->", "<!-- grid:end -->"), "readme": ("<!-- grid-readme:begin -->", "<!-- grid-readme:end -->")}
+MARKERS = {"doc": ("<!-- grid:begin -->", "<!-- grid:end -->"), "readme": ("<!-- grid-readme:begin -->", "<!-- grid-readme:end -->"),
+           "held": ("<!-- held:begin -->", "<!-- held:end -->")}
 TABLES = ("paired", "sources", "ratios", "bounds")
-SOURCES = ("generated", "deformed", "rigid", "rigid_scale", "deformed_random", "rigid_random", "oracle_scale", "oracle_ffd")
+from deformgrasp.train.aggregate import RATIOS  # noqa: E402  (the lists the tables follow, from the code that makes them)
+from deformgrasp.train.config import VARIANTS  # noqa: E402
+from deformgrasp.train.report import BOUNDED  # noqa: E402
+
+SOURCES = ("generated", *VARIANTS)
 NAMES = {"generated": "generated on the true shape", "deformed": "deformed (DeformNet, nearest of K)",
          "rigid": "rigid (nearest of K)", "rigid_scale": "rigid + silhouette scale",
          "deformed_random": "deformed, random of K (the paper)", "rigid_random": "rigid, random of K",
+         "deformed_lattice": "deformed + lattice fit to the silhouette",
+         "rigid_scale_lattice": "rigid + silhouette scale + lattice fit (no network)",
          "oracle_scale": "ORACLE scale (true bbox)", "oracle_ffd": "ORACLE FFD (true points)"}
 # the cells a figure is read from: (ranking, metric); robot/sim_first5 = physical success of the first 5 tried
 CELLS = (("oracle", "top5", "top-5 rfc, oracle ranking"), ("template", "top5", "top-5 rfc, template ranking"),
          ("robot", "sim_first5", "physical, first 5 (robot order)"))
 HEADLINE = ("deformed - rigid_scale", "deformed - rigid")
-PAIRED = (*HEADLINE, "oracle_ffd - oracle_scale")
+# the lattice fit to the silhouette (rows only where the data has it): against the scale baseline, with the net
+# against without it
+LATTICE = ("deformed_lattice - rigid_scale", "deformed_lattice - rigid_scale_lattice")
+PAIRED = (*HEADLINE, "oracle_ffd - oracle_scale", *LATTICE, "rigid_scale_lattice - rigid_scale")
+RATIO_NAMES = tuple(f"{a} / {b}" for a, b in RATIOS)
+GOAL_RATIOS = ("deformed / rigid_scale", "deformed_lattice / rigid_scale")  # issue 25's goal is read on these
 CHAMFER_GOAL = 0.7  # issue 25: deformed's Chamfer <= 0.7 x rigid_scale's, per family
 STORED_METRICS = ("top5", "sim_first5", "chamfer")  # what CELLS, the Chamfer table and the pose rows read
 POSE_SOURCES = ("deformed", "rigid", "rigid_scale", "oracle_scale", "oracle_ffd")
 # where each is placed between the bounds (bounds.parquet): Chamfer first, the figure the bounds are fitted on
 BOUND_FIGURES = (("geometry", "chamfer", "Chamfer"), *CELLS)
-BRACKETED = ("rigid", "rigid_scale", "deformed")
+BRACKETED = tuple(s for s in BOUNDED if not s.startswith("oracle_"))
 BOUNDS_DROPPED = ("seed_means", "library", "se_objects", "z", "p_t")  # not read here: the stored copy stays small
 
 
@@ -171,11 +186,11 @@ def table_chamfer(g: Grid) -> list[str]:
             if any(cells):
                 L.append(f"| {n} | {NAMES[s]} | " + " | ".join(
                     "" if c is None else f"{c['mean']:.2e} ± {_f(c['se'], '.1e')}" for c in cells) + " |")
-        for q in ("deformed / rigid_scale", "oracle_ffd / oracle_scale"):
+        for q in RATIO_NAMES:
             cells = [g.ratios.get((n, f, q)) for f in fams]
             if any(cells):
                 L.append(f"| {n} | ratio {q} | " + " | ".join("" if c is None else f"{c['mean']:.2f} {_t(c, '.2f')}" + (
-                    " ‡" if q.startswith("deformed") and _fin(c.get("t_hi")) and c["t_hi"] <= CHAMFER_GOAL else "")
+                    " ‡" if q in GOAL_RATIOS and _fin(c.get("t_hi")) and c["t_hi"] <= CHAMFER_GOAL else "")
                     for c in cells) + " |")
     return L
 
@@ -215,6 +230,7 @@ def table_bounds(g: Grid) -> list[str]:
     if not g.bounds:
         return ["No bounds in the data (aggregate's bounds.parquet: evaluations with oracle_scale and oracle_ffd)."]
     L = []
+    shown = [s for s in BRACKETED if any(k[2] == s for k in g.bounds)]  # the variants this grid ran
     for ranking, metric, name in BOUND_FIGURES:
         rows = []
         for n in g.templates:
@@ -227,11 +243,11 @@ def table_bounds(g: Grid) -> list[str]:
                 gap = f"{lo['gap']:+{fmt}} " + (f"[{lo['gap_t_lo']:+{fmt}}, {lo['gap_t_hi']:+{fmt}}]"
                                                  if _fin(lo.get("gap_t_lo")) else "[1 seed]")
                 rows.append(f"| {n} | {label} | {lo['n']} | {lo['seeds']} | {lo['mean']:{fmt}} | {gap} | " + " | ".join(
-                    _position(g.bounds.get((n, grp, s, ranking, metric))) for s in BRACKETED) + " |")
+                    _position(g.bounds.get((n, grp, s, ranking, metric))) for s in shown) + " |")
         if rows:
             L += ["", f"*{name}*:", "", "| templates / family | group | n | seeds | ORACLE scale | gap ORACLE FFD − "
-                  "scale | " + " | ".join(NAMES[s] for s in BRACKETED) + " |",
-                  "|---|---|---|---|---|---|" + "---|" * len(BRACKETED), *rows]
+                  "scale | " + " | ".join(NAMES[s] for s in shown) + " |",
+                  "|---|---|---|---|---|---|" + "---|" * len(shown), *rows]
     return L[1:]
 
 
@@ -282,29 +298,36 @@ def _claim(cell: str, r: dict | None) -> str | None:
     return head + ": no difference shown; a lower bound above 0 would have shown a gain, an upper bound below 0 a loss."
 
 
-def claims(g: Grid) -> list[str]:
+def _goal_claims(g: Grid, q: str) -> list[str]:
     L = []
-    for comp in HEADLINE:
-        for n in g.templates:
-            for ranking, metric, name in CELLS:
-                L.append(_claim(f"{comp}, {n} templates, {name}", g.paired.get((n, "all", comp, ranking, metric))))
     for n in g.templates:
         for f in ["all", *g.families]:
-            r = g.ratios.get((n, f, "deformed / rigid_scale"))
+            r = g.ratios.get((n, f, q))
             if r is None:
                 continue
-            head = f"- Chamfer deformed / rigid_scale, {n} templates, {f}: {r['mean']:.2f}, t95 {_t(r, '.2f')}"
+            head = f"- Chamfer {q}, {n} templates, {f}: {r['mean']:.2f}, t95 {_t(r, '.2f')}"
             if not _fin(r.get("t_hi")):
                 L.append(head + f"; one seed gives no t interval, so the goal (≤ {CHAMFER_GOAL}) is not shown met.")
             elif r["t_hi"] <= CHAMFER_GOAL:
                 L.append(head + f": the goal ≤ {CHAMFER_GOAL} is met; an upper bound above {CHAMFER_GOAL} would have left it unmet.")
             else:
                 L.append(head + f": the goal ≤ {CHAMFER_GOAL} is not shown met; an upper bound at or below {CHAMFER_GOAL} would have met it.")
-    for n in g.templates:
-        r = g.bounds.get((n, "all", "deformed", "geometry", "chamfer"))
+    return L
+
+
+def claims(g: Grid) -> list[str]:
+    L = []
+    for comp in (*HEADLINE, *LATTICE):
+        for n in g.templates:
+            for ranking, metric, name in CELLS:
+                L.append(_claim(f"{comp}, {n} templates, {name}", g.paired.get((n, "all", comp, ranking, metric))))
+    for q in GOAL_RATIOS:
+        L += _goal_claims(g, q)
+    for src, n in ((s, n) for s in ("deformed", "deformed_lattice") for n in g.templates):
+        r = g.bounds.get((n, "all", src, "geometry", "chamfer"))
         if r is None:
             continue
-        head = f"- deformed between the bounds, Chamfer, {n} templates, all: position {_position(r)}"
+        head = f"- {src} between the bounds, Chamfer, {n} templates, all: position {_position(r)}"
         if not _fin(r.get("position_t_lo")):
             L.append(head + "; no t interval, so no place between the bounds is shown.")
         elif r["position_t_lo"] > 0:
@@ -315,35 +338,49 @@ def claims(g: Grid) -> list[str]:
     return [x for x in L if x]
 
 
-def render(data: Path) -> dict[str, str]:
-    """{'doc': text between the doc's markers, 'readme': text between the README's markers}."""
-    main = _read(data / "aggregate")
-    how = ("`python docs/grasp-transfer-tables.py RUNS/aggregate RUNS/aggregate-pose --times RUNS/times.tsv "
-           "--commit SHA` after `bash docs/grasp-transfer-grid.sh DATASET RUNS`")
-    if main is None:
-        line = (f"The grid's tables are not generated yet: no aggregates under docs/data/grasp-transfer-grid/. "
-                f"They are written here by {how}.")
-        return dict(doc=line, readme=line)
+HOW = ("`python docs/grasp-transfer-tables.py RUNS/aggregate RUNS/aggregate-pose --times RUNS/times.tsv "
+       "--commit SHA` after `bash docs/grasp-transfer-grid.sh DATASET RUNS`")
+HOW_HELD = ("`python docs/grasp-transfer-tables.py --held RUNS/aggregate --times RUNS/times.tsv --commit SHA` after "
+            "`POSES= bash docs/grasp-transfer-grid.sh DATASET RUNS` on the held-out dataset")
+
+
+def _doc(g: Grid, data: Path, how: str) -> list[str]:
     commit = (data / "commit.txt").read_text().strip() if (data / "commit.txt").exists() else "unknown"
-    g = Grid(main, _read(data / "aggregate-pose"))
-    src = (f"Generated by {how}, from the aggregates stored in docs/data/grasp-transfer-grid/, measured at commit "
-           f"{commit}. Do not edit by hand (tests/test_docs_grasp_transfer.py checks them).")
+    src = (f"Generated by {how}, from the aggregates stored in {data.relative_to(ROOT) if data.is_relative_to(ROOT) else data}/, "
+           f"measured at commit {commit}. Do not edit by hand (tests/test_docs_grasp_transfer.py checks them).")
     fmt = ("Cells: mean over seeds ± pooled SE [t-based 95% interval over the seed means], the formulas under Scoring "
            "(deformgrasp/train/aggregate.py); † marks a paired difference whose t interval excludes 0. The template "
            "ranking and the physical trials are a robot's order (template rfc); ORACLE rows use the true shape.")
-    doc = [src, "", fmt, "", *_facts(g, data), "",
-           "**Every variant** (top-5 rfc from fresh draws in two rankings; physical success of the first 5 tried):", "",
-           *table_sources(g), "", "**Paired differences** on the same objects:", "", *table_paired(g), "",
-           "**Chamfer to the true shape** per family; ratio rows: the per-seed ratio of mean Chamfers, mean over seeds "
-           f"[t interval]; ‡ marks a deformed / rigid_scale interval at or below the goal {CHAMFER_GOAL}:", "",
-           *table_chamfer(g), "", "**Between the bounds**: where each transfer falls between ORACLE scale (0) and "
-           "ORACLE FFD (1), per family and per tercile of what ORACLE scale leaves unexplained (the mean over seeds of "
-           "its Chamfer / the target's bbox diagonal², one tercile per test object). Position = (v − scale) / (FFD − "
-           "scale) on the group's means per seed, mean over seeds [t interval]; < 0 is worse than the best scale; "
-           "◦ marks a position whose gap's t interval does not exclude 0 (the bounds are not told apart, so it is "
-           "not read):", "", *table_bounds(g), "", "**The pose rows** (template-ranked top-5; every transfer placed with the error, "
-           "drawn per object; generated grasps at the true pose):", "", *table_pose(g), "",
-           "**What would have shown the opposite**, per headline cell:", "", *claims(g)]
+    pose = ["**The pose rows** (template-ranked top-5; every transfer placed with the error, drawn per object; generated "
+            "grasps at the true pose):", "", *table_pose(g), ""] if g.pose else []
+    return [src, "", fmt, "", *_facts(g, data), "",
+            "**Every variant** (top-5 rfc from fresh draws in two rankings; physical success of the first 5 tried):", "",
+            *table_sources(g), "", "**Paired differences** on the same objects:", "", *table_paired(g), "",
+            "**Chamfer to the true shape** per family; ratio rows: the per-seed ratio of mean Chamfers, mean over seeds "
+            f"[t interval]; ‡ marks a {' or '.join(GOAL_RATIOS)} interval at or below the goal {CHAMFER_GOAL}:", "",
+            *table_chamfer(g), "", "**Between the bounds**: where each transfer falls between ORACLE scale (0) and "
+            "ORACLE FFD (1), per family and per tercile of what ORACLE scale leaves unexplained (the mean over seeds of "
+            "its Chamfer / the target's bbox diagonal², one tercile per test object). Position = (v − scale) / (FFD − "
+            "scale) on the group's means per seed, mean over seeds [t interval]; < 0 is worse than the best scale; "
+            "◦ marks a position whose gap's t interval does not exclude 0 (the bounds are not told apart, so it is "
+            "not read):", "", *table_bounds(g), "", *pose,
+            "**What would have shown the opposite**, per headline cell:", "", *claims(g)]
+
+
+def render(data: Path, held: Path | None = None) -> dict[str, str]:
+    """{'doc', 'readme', 'held': the text between each one's markers}: the grid from data/, the held-out grid
+    (another dataset, the true pose only) from held/."""
+    hmain = None if held is None else _read(held / "aggregate")
+    held_txt = (f"The held-out grid's tables are not generated yet: no aggregates under {held}. They are written "
+                f"here by {HOW_HELD}." if hmain is None else "\n".join(_doc(Grid(hmain, None), held, HOW_HELD)))
+    main = _read(data / "aggregate")
+    if main is None:
+        line = (f"The grid's tables are not generated yet: no aggregates under docs/data/grasp-transfer-grid/. "
+                f"They are written here by {HOW}.")
+        return dict(doc=line, readme=line, held=held_txt)
+    commit = (data / "commit.txt").read_text().strip() if (data / "commit.txt").exists() else "unknown"
+    g = Grid(main, _read(data / "aggregate-pose"))
+    doc = _doc(g, data, HOW)
     rd = ["| templates / family | seeds | " + " | ".join(f"deformed − rigid_scale, {c[2]}" for c in CELLS)
           + " | deformed − rigid, template ranking | Chamfer deformed / rigid_scale |", "|---|---|" + "---|" * (len(CELLS) + 2)]
     for n in g.templates:
@@ -355,7 +392,7 @@ def render(data: Path) -> dict[str, str]:
                   + ("" if q is None else f"{q['mean']:.2f} {_t(q, '.2f')}") + " |")
     readme = [f"Generated from docs/grasp-transfer.md's grid (commit {commit}; `python docs/grasp-transfer-tables.py "
               "--check` in CI). Mean over seeds ± pooled SE [t-based 95% interval], † the interval excludes 0:", "", *rd]
-    return dict(doc="\n".join(doc), readme="\n".join(readme))
+    return dict(doc="\n".join(doc), readme="\n".join(readme), held=held_txt)
 
 
 def splice(text: str, begin: str, end: str, body: str, name: str) -> str:
@@ -369,24 +406,33 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("agg", nargs="?", type=Path, help="RUNS/aggregate (deformgrasp aggregate of the true-pose grid)")
     ap.add_argument("agg_pose", nargs="?", type=Path, help="RUNS/aggregate-pose (the pose rows)")
+    ap.add_argument("--held", type=Path, help="RUNS/aggregate of the held-out grid (instead of AGG: stored on its own)")
     ap.add_argument("--times", type=Path, help="RUNS/times.tsv")
-    ap.add_argument("--commit", help="the commit the grid was measured at (required with AGG)")
+    ap.add_argument("--commit", help="the commit the grid was measured at (required with AGG or --held)")
     ap.add_argument("--data", type=Path, default=DATA, help="where the inputs are stored and read from")
+    ap.add_argument("--held-data", type=Path, default=HELD, help="where the held-out grid's inputs are stored")
     ap.add_argument("--doc", type=Path, default=DOC)
     ap.add_argument("--readme", type=Path, default=README)
     ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file differs from what the data gives")
     a = ap.parse_args(argv)
-    if a.agg is not None:
+    if a.agg is not None or a.held is not None:
         if a.check:
-            ap.error("--check reads the stored data only: give no AGG")
+            ap.error("--check reads the stored data only: give no AGG or --held")
+        if a.agg is not None and a.held is not None:
+            ap.error("store one grid at a time: AGG or --held")
         if not a.commit:
-            ap.error("--commit SHA is required with AGG")
-        store(a.agg, a.agg_pose, a.times, a.commit, a.data)
-    body = render(a.data)
+            ap.error("--commit SHA is required with AGG or --held")
+        if a.agg is not None:
+            store(a.agg, a.agg_pose, a.times, a.commit, a.data)
+        else:
+            store(a.held, None, a.times, a.commit, a.held_data)
+    body = render(a.data, a.held_data)
     stale = []
-    for key, path in (("doc", a.doc), ("readme", a.readme)):
+    for path, keys in ((a.doc, ("doc", "held")), (a.readme, ("readme",))):
         old = path.read_text()
-        new = splice(old, *MARKERS[key], body[key], str(path))
+        new = old
+        for key in keys:
+            new = splice(new, *MARKERS[key], body[key], str(path))
         if new == old:
             continue
         if a.check:
@@ -395,7 +441,7 @@ def main(argv=None) -> int:
         else:
             path.write_text(new)
     if stale:
-        print(f"\n{', '.join(map(str, stale))}: the tables differ from what {a.data} gives; "
+        print(f"\n{', '.join(map(str, stale))}: the tables differ from what {a.data} and {a.held_data} give; "
               "rerun python docs/grasp-transfer-tables.py (never edit them by hand)", file=sys.stderr)
         return 1
     return 0

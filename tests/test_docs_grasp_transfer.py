@@ -188,3 +188,17 @@ def test_grid_script_names_a_failed_step_and_records_no_time_for_it(tmp_path):
         assert r.returncode != 0, r.stdout + r.stderr
         assert f"train-modes-n4-s0 failed (exit 1): see {runs}/logs/train-modes-n4-s0.log" in r.stderr, r.stderr
         assert not (runs / "times.tsv").exists() and not (runs / "modes-n4-s0" / "checkpoint.pt").exists()
+
+
+def test_the_grid_runs_and_the_tables_name_every_variant():
+    """The grid script evaluates every variant evaluate knows (config.VARIANTS), and the tables have a name for each:
+    a variant added to the code cannot be left out of the grid or shown nameless."""
+    import re
+
+    from deformgrasp.train.config import VARIANTS
+
+    text = (ROOT / "docs" / "grasp-transfer-grid.sh").read_text()
+    listed = re.search(r'^VARIANTS="\[([^\]]*)\]"', text, re.M).group(1).split(",")
+    assert listed == list(VARIANTS)
+    mod = _tables()
+    assert set(mod.NAMES) == set(mod.SOURCES) == {"generated", *VARIANTS}

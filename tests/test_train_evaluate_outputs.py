@@ -10,8 +10,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-SOURCES = ("generated", "deformed", "rigid", "rigid_scale", "deformed_random", "rigid_random", "oracle_scale",
-           "oracle_ffd")
+from deformgrasp.train.config import VARIANTS  # noqa: E402  (after the torch skip: config needs none)
+
+SOURCES = ("generated", *VARIANTS)
 POOL = 12
 
 
@@ -292,7 +293,11 @@ def test_bounds_table_groups_by_family_and_by_the_size_free_scale_residual(evalu
     n = {r["group"]: r["n"] for r in bd}
     assert n["all"] == 4 and n["mug"] + n["remote"] == 4
     assert sum(v for g, v in n.items() if g.startswith("scale residual")) == 4
-    assert {r["source"] for r in bd} == {"rigid", "rigid_scale", "deformed", "oracle_scale", "oracle_ffd"}
+    from deformgrasp.train.report import BOUNDED
+
+    # the variants of the nearest of the K (the bounds' template), never the random-of-K ones
+    assert {r["source"] for r in bd} == set(BOUNDED)
+    assert not any(r["source"].endswith("_random") for r in bd)
     # terciles of Chamfer / diagonal^2, not of Chamfer: a large object with a large Chamfer can fit best
     rows = [dict(oracle_scale_chamfer=c, target_diag=d) for c, d in
             [(4e-4, 1.0), (1e-4, 0.1), (2e-4, 0.1), (3e-4, 0.1), (1e-5, 0.1), (5e-4, 1.0)]]

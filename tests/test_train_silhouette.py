@@ -109,3 +109,69 @@ def test_evaluate_with_silhouette_refinement_and_normal_axes(tmp_path):
     assert 0 <= s["deformed_oracle_top50"] <= s["deformed_oracle_top5"] <= s["deformed_oracle_best"] <= 1
     rows = pq.read_table(tmp_path / "eval" / "results.parquet").to_pylist()
     assert all(r["deformed_seconds_fit"] > 0 for r in rows) and all(r["rigid_seconds_fit"] == 0 for r in rows)
+
+
+def _tapered(mesh, taper):
+    """mesh with its y and z half-widths scaled by (1 + taper * x / half-length): a non-affine change."""
+    import trimesh
+
+    v = np.array(mesh.vertices, np.float64)
+    f = 1 + taper * v[:, 0] / np.abs(v[:, 0]).max()
+    return trimesh.Trimesh(v * np.stack([np.ones_like(f), f, f], 1), mesh.faces, process=False)
+
+
+@pytest.mark.parametrize("az", [35.0, 200.0])
+def test_refine_lattice_follows_a_taper_that_a_scale_cannot(az):
+    """A box template and a tapered box target (one end 1.8x the other's width): the per-axis scale fit leaves
+    the taper; refitting every control point to the same mask must follow it, in the 3D Chamfer to the target
+    (which the fit never sees) and in the silhouette loss, without moving what the mask says nothing of."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from deformgrasp.geometry.camera import intrinsics_from_fov, look_at, spherical_eye
+    from deformgrasp.geometry.raycast import RayCaster
+    from deformgrasp.train.ffd import lattice_box
+    from deformgrasp.train.grasp_transfer import ffd_np
+    from deformgrasp.train.silhouette import refine, refine_lattice
+    from deformgrasp.train.toy import render_view
+
+    tpl = trimesh.creation.box([0.2, 0.06, 0.04]).subdivide().subdivide().subdivide()
+    tgt = _tapered(tpl, 0.3)
+    T = look_at(spherical_eye(az, 55.0, 0.45), np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    K = intrinsics_from_fov(137, 137, 49.134)
+    _, _, mask = render_view(RayCaster(tgt.vertices, tgt.faces), K, T, 137, 137)
+    box = lattice_box(tpl.vertices, 0.15)
+    scaled, s_info = refine(tpl.vertices, tpl.faces, np.zeros((4, 4, 4, 3), np.float32), box, mask, K, T)
+    fitted, info = refine_lattice(tpl.vertices, tpl.faces, scaled, box, mask, K, T)
+    truth = np.asarray(tgt.vertices)  # the subdivided box: its vertices cover the surface every 6 mm
+    tree = cKDTree(truth)
+
+    def chamfer(off):
+        p = ffd_np(np.asarray(tpl.vertices), off, box)
+        return np.mean(tree.query(p)[0] ** 2) + np.mean(cKDTree(p).query(truth)[0] ** 2)
+
+    assert info["loss_after"] < 0.5 * info["loss_before"], info
+    assert chamfer(fitted) < 0.8 * chamfer(scaled), (chamfer(fitted), chamfer(scaled))
+    # the wide end got wider and the narrow end narrower: the taper's sign, not just a better fit
+    v = ffd_np(np.asarray(tpl.vertices), fitted, box)
+    wide, narrow = v[:, 0] > 0.08, v[:, 0] < -0.08
+    assert np.ptp(v[wide, 1]) > 1.2 * np.ptp(v[narrow, 1])
+    assert 0 < info["moved"] <= 0.3
+
+
+def test_refine_lattice_keeps_a_fitted_shape_and_an_empty_mask():
+    """Starting where the mask already agrees, the fit barely moves; with an empty mask it returns its start."""
+    import trimesh
+
+    from deformgrasp.train.ffd import lattice_box
+    from deformgrasp.train.silhouette import refine_lattice
+
+    extent = np.array([0.2, 0.06, 0.04])
+    tpl = trimesh.creation.box(extent).subdivide().subdivide()
+    mask, K, T = _scene(extent, np.ones(3), 40.0, 30.0)
+    box = lattice_box(tpl.vertices, 0.15)
+    start = np.zeros((4, 4, 4, 3), np.float32)
+    out, info = refine_lattice(tpl.vertices, tpl.faces, start, box, mask, K, T)
+    assert info["moved"] < 0.02 and info["loss_after"] <= info["loss_before"]
+    same, _ = refine_lattice(tpl.vertices, tpl.faces, start + 0.001, box, np.zeros((64, 64), bool), K, T)
+    np.testing.assert_array_equal(same, start + 0.001)

@@ -68,7 +68,8 @@ from .scoring import METRICS, mean_se
 PRESENTATION = ("threads", "panels", "panel_seed", "panel_pick", "variants")
 # Chamfer ratios reported per family: the fit against the scale-only baseline (issue 25's goal: <= 0.7), and
 # what the lattice leaves of the best scale (the room a deformation has)
-RATIOS = (("deformed", "rigid_scale"), ("oracle_ffd", "oracle_scale"))
+RATIOS = (("deformed", "rigid_scale"), ("oracle_ffd", "oracle_scale"), ("deformed_lattice", "rigid_scale"),
+          ("rigid_scale_lattice", "rigid_scale"))
 _EMPTY_RATIOS = pa.schema([("category", pa.string()), ("ratio", pa.string()), ("mean", pa.float64())])
 
 

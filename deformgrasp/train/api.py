@@ -205,7 +205,8 @@ def transfer(checkpoint, dataset_dir, query):
 EVAL_OVERRIDES = ("k", "max_template_grasps", "eval_view", "eval_limit", "eval_points", "eval_rfc_samples",
                   "variants", "deform_scale", "panels", "panel_seed", "panel_pick", "transfer_axis", "silhouette_refine",
                   "silhouette_steps", "silhouette_scale_prior", "silhouette_translate", "threads",
-                  "oracle_steps", "oracle_lr", "oracle_points", "pose_yaw_deg", "pose_center_mm", "pose_seed")
+                  "oracle_steps", "oracle_lr", "oracle_points", "pose_yaw_deg", "pose_center_mm", "pose_seed",
+                  "lattice_steps", "lattice_prior")
 
 
 def evaluate(checkpoint, dataset_dir, out_dir, log_fn=_say, overrides: dict | None = None, try_grasps=None,

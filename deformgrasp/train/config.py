@@ -13,7 +13,10 @@ import yaml
 HEADS = ("modes", "free", "scale")
 DEFORM_STARTS = ("none", "silhouette")
 # what a robot can do: the query's renders and the template library only (tests/test_train_leak.py)
-QUERY_VARIANTS = ("deformed", "rigid", "rigid_scale", "deformed_random", "rigid_random")
+# *_lattice: then every control point of the lattice fitted to the query's mask (silhouette.refine_lattice);
+# rigid_scale_lattice is that fit without DeformNet, the baseline that says what the network adds to it
+QUERY_VARIANTS = ("deformed", "rigid", "rigid_scale", "deformed_random", "rigid_random", "deformed_lattice",
+                  "rigid_scale_lattice")
 # bounds made with the target's TRUE geometry (train/oracle.py): never a method, always named oracle_
 ORACLE_VARIANTS = ("oracle_scale", "oracle_ffd")
 VARIANTS = QUERY_VARIANTS + ORACLE_VARIANTS
@@ -95,6 +98,13 @@ class TrainConfig:
     silhouette_steps: int = 20  # Levenberg-Marquardt iterations (at most)
     silhouette_scale_prior: float = 1e-2  # weight of sum(log scale)^2, pull towards DeformNet's prediction
     silhouette_translate: bool = False  # also fit a translation (both frames are bbox-centred: off by default)
+    # the *_lattice variants' fit of every control point to the mask (silhouette.refine_lattice): Levenberg-Marquardt
+    # iterations, and the weight of sum(delta^2) (delta in box units) pulling towards the variant it starts from.
+    # 1e-2 was chosen on 24 of the grid's test objects (seed 0, 4 templates; Chamfer / rigid_scale's: deformed 0.73,
+    # + lattice 0.66 at 1e-2 against 0.80 at 1e-3; a second-difference penalty on top did no better), so the
+    # figures for it are the held-out grid's (docs/grasp-transfer.md)
+    lattice_steps: int = 15
+    lattice_prior: float = 1e-2
     # the oracle_ffd bound (train/oracle.py): Adam steps, learning rate (box units per step), points per cloud
     oracle_steps: int = 300
     oracle_lr: float = 0.01

@@ -47,7 +47,7 @@ from .deformnet import template_box
 from .grasp_transfer import close_on_target, ffd_np, move_grasps
 from .oracle import oracle_ffd, oracle_scale
 from .pose import place, pose_error
-from .query import Deformation, deform, neighbours, pick, query_of, rigid_scale
+from .query import Deformation, deform, lattice_fit, neighbours, pick, query_of, rigid_scale
 from .report import write_results
 from .retrieval import TemplateIndex
 from .scoring import by_score, ranked_means, score_pool
@@ -179,7 +179,17 @@ def query_deformations(ctx: Context, q, knn: list[str]) -> dict[str, tuple]:
             "rigid_scale": lambda: (near, rigid_scale(near, q, cfg)),
             "deformed_random": lambda: (rand, deform(ctx.models["deformnet"], rand, q, cfg)),
             "rigid_random": lambda: (rand, Deformation(rand.object_id, template_box(rand, cfg.box_pad)))}
-    return {v: make[v]() for v in cfg.variants if v in make}
+    # the lattice fits start from their variant's deformation: made once when both are evaluated
+    made: dict[str, tuple] = {}
+
+    def get(v):
+        if v not in made:
+            made[v] = make[v]()
+        return made[v]
+
+    make.update(deformed_lattice=lambda: (near, lattice_fit(near, q, cfg, get("deformed")[1])),
+                rigid_scale_lattice=lambda: (near, lattice_fit(near, q, cfg, get("rigid_scale")[1])))
+    return {v: get(v) for v in cfg.variants if v in make}
 
 
 def oracle_deformations(ctx: Context, T, knn: list[str]) -> dict[str, tuple]:

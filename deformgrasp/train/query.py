@@ -35,7 +35,7 @@ from .data import (
 )
 from .deformnet import predict_offsets, template_box, view_features
 from .retrieval import embed
-from .silhouette import refine
+from .silhouette import refine, refine_lattice
 
 torch = require_torch()
 
@@ -153,3 +153,16 @@ def _fit_scale(template, query: Query, cfg, d: Deformation) -> Deformation:
                        steps=cfg.silhouette_steps, scale_prior=cfg.silhouette_scale_prior,
                        translate=cfg.silhouette_translate)
     return Deformation(d.template_id, d.box, off, dict(info, seconds=time.perf_counter() - t0))
+
+
+def lattice_fit(template, query: Query, cfg, d: Deformation) -> Deformation:
+    """The *_lattice variants: deformation d with every control point refitted to the query's mask
+    (silhouette.refine_lattice, from d, pulled towards it); d unchanged when the query has no mask.
+    info's seconds add the fit's to d's."""
+    if query.mask is None:
+        return d
+    t0 = time.perf_counter()
+    off, info = refine_lattice(template.vertices, template.faces, d.offsets, d.box, query.mask, query.K, query.T,
+                               steps=cfg.lattice_steps, prior=cfg.lattice_prior)
+    return Deformation(d.template_id, d.box, off, dict(
+        info, seconds=time.perf_counter() - t0 + d.info.get("seconds", 0.0), start_log_scale=d.info.get("log_scale")))

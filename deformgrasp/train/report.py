@@ -32,10 +32,15 @@ RANKINGS = ("oracle", "template")
 COMPARISONS = (("deformed", "rigid"), ("deformed", "rigid_scale"), ("rigid_scale", "rigid"),
                ("deformed_random", "rigid_random"), ("deformed", "deformed_random"), ("rigid", "rigid_random"),
                # the bounds (train/oracle.py): how much room a deformation has beyond a scale, and what is left
-               ("oracle_ffd", "oracle_scale"), ("oracle_scale", "rigid_scale"), ("oracle_ffd", "deformed"))
+               ("oracle_ffd", "oracle_scale"), ("oracle_scale", "rigid_scale"), ("oracle_ffd", "deformed"),
+               # the lattice fitted to the silhouette: against the scale baseline, and with against without the net
+               ("deformed_lattice", "rigid_scale"), ("deformed_lattice", "rigid_scale_lattice"),
+               ("rigid_scale_lattice", "rigid_scale"), ("deformed_lattice", "deformed"))
 NAMES = {"generated": "generated on the true shape", "deformed": "deformed (DeformNet, nearest of K)",
          "rigid": "rigid (nearest of K)", "rigid_scale": "rigid + per-axis scale from the silhouette",
          "deformed_random": "deformed (random one of K, the paper)", "rigid_random": "rigid (random one of K)",
+         "deformed_lattice": "deformed, then its lattice fitted to the silhouette",
+         "rigid_scale_lattice": "rigid + scale, then its lattice fitted to the silhouette (no network)",
          "oracle_scale": "ORACLE: nearest of K scaled to the true bbox (uses the true shape)",
          "oracle_ffd": "ORACLE: nearest of K, FFD fitted to the true points (uses the true shape)"}
 
@@ -151,7 +156,7 @@ def measures(rows: list[dict], sources: list[str]) -> list[dict]:
     return out
 
 
-BOUNDED = ("rigid", "rigid_scale", "deformed", "oracle_scale", "oracle_ffd")
+BOUNDED = ("rigid", "rigid_scale", "deformed", "rigid_scale_lattice", "deformed_lattice", "oracle_scale", "oracle_ffd")
 
 
 TERCILES = ("scale residual 1/3 (least)", "scale residual 2/3", "scale residual 3/3 (most)")

@@ -1,4 +1,5 @@
-"""Test-time silhouette refinement: fit a per-axis scale and translation of the deformed lattice to the query mask.
+"""Test-time silhouette refinement: fit a per-axis scale and translation of the deformed lattice to the query mask
+(`refine`), or every control point of it (`refine_lattice`, below: what a scale cannot do).
 
 Owns: projecting the deformed template's surface points with the query view's known camera
 (OpenCV K and world(object)-to-camera T, geometry.camera conventions) and fitting, with a few
@@ -122,6 +123,43 @@ def contour_samples(V, faces, edges, adj, eye, K, T, spacing_px: float = 1.0, ma
         return idx, frac.to(V.dtype)
 
 
+def levenberg_marquardt(theta, setup, residuals, n_prior: int, steps: int, clamp):
+    """Minimise sum(residuals(theta, *setup(theta))^2) from theta; returns (theta, silhouette loss before, after).
+
+    setup(theta) picks what is held fixed for a step (the contour samples and the outline's nearest ones),
+    residuals' last n_prior entries are the prior's (left out of the silhouette loss reported). Each step is
+    Gauss-Newton damped by lam x the curvature per parameter (Marquardt's scaling), lam cut by 3 on success and
+    raised 10x on failure (6 tries); the Jacobian is forward-mode, one pass per parameter. clamp(theta) keeps
+    a step inside the parameters' bounds.
+    """
+
+    def cost(th):
+        r = residuals(th, *setup(th))
+        return float((r ** 2).sum()), float((r[:-n_prior] ** 2).sum())
+
+    cur, sil = cost(theta)
+    before = sil
+    lam = 1e-3
+    for _ in range(steps):
+        held = setup(theta)
+        r = residuals(theta, *held)
+        J = torch.autograd.functional.jacobian(lambda th: residuals(th, *held), theta,
+                                               strategy="forward-mode", vectorize=True)
+        H, g = J.T @ J, J.T @ r
+        improved = False
+        for _ in range(6):
+            step = -torch.linalg.solve(H + lam * torch.diag(H.diagonal() + 1e-12), g)
+            new = clamp(theta + step)
+            c_new, s_new = cost(new)
+            if c_new < cur:
+                theta, cur, sil, lam, improved = new, c_new, s_new, max(lam / 3, 1e-6), True
+                break
+            lam *= 10
+        if not improved or float(step.abs().max()) < 1e-4:
+            break
+    return theta, before, sil
+
+
 def refine(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray, box: np.ndarray, mask: np.ndarray,
            K: np.ndarray, T: np.ndarray, steps: int = 20, scale_prior: float = 1e-3,
            translation_prior: float = 1e-2, translate: bool = False, max_log_scale: float = 1.0
@@ -182,33 +220,82 @@ def refine(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray, box: np
         r2 = (bnd - uv[nn_idx]).norm(dim=1) / size / np.sqrt(len(bnd))  # mask outline -> contour
         return torch.cat([r1, r2, prior * theta])
 
-    def cost(theta):
-        r = residuals(theta, *setup(theta))
-        return float((r ** 2).sum()), float((r[:-n_par] ** 2).sum())
+    def clamp(theta):
+        theta = theta.clone()
+        theta[:3] = theta[:3].clamp(-max_log_scale, max_log_scale)
+        return theta
 
-    theta = torch.zeros(n_par, dtype=dt)
-    cur, sil = cost(theta)
-    info["loss_before"] = sil
-    lam = 1e-3
-    for _ in range(steps):
-        p0, nn_idx = setup(theta)
-        r = residuals(theta, p0, nn_idx)
-        J = torch.autograd.functional.jacobian(lambda th: residuals(th, p0, nn_idx), theta,
-                                               strategy="forward-mode", vectorize=True)
-        H, g = J.T @ J, J.T @ r
-        improved = False
-        for _ in range(6):
-            step = -torch.linalg.solve(H + lam * torch.diag(H.diagonal() + 1e-12), g)
-            new = theta + step
-            new[:3] = new[:3].clamp(-max_log_scale, max_log_scale)
-            c_new, s_new = cost(new)
-            if c_new < cur:
-                theta, cur, sil, lam, improved = new, c_new, s_new, max(lam / 3, 1e-6), True
-                break
-            lam *= 10
-        if not improved or float(step.abs().max()) < 1e-4:
-            break
+    theta, info["loss_before"], info["loss_after"] = levenberg_marquardt(
+        torch.zeros(n_par, dtype=dt), setup, residuals, n_par, steps, clamp)
     ls = theta[:3].numpy().copy()
     tr = (theta[3:] * L).numpy().copy() if translate else np.zeros(3)
-    info.update(log_scale=ls, translation=tr, loss_after=sil)
+    info.update(log_scale=ls, translation=tr)
     return compose_offsets(offsets, box, ls, tr), info
+
+
+def refine_lattice(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray, box: np.ndarray, mask: np.ndarray,
+                   K: np.ndarray, T: np.ndarray, steps: int = 15, prior: float = 1e-2, max_offset: float = 0.3
+                   ) -> tuple[np.ndarray, dict]:
+    """Offsets (l, m, n, 3) with every control point refitted to the query's mask, and a dict (loss_before,
+    loss_after, moved: the largest change of a control point in box units).
+
+    What a per-axis scale cannot do (a taper, a bow, a handle higher up): the same two-way outline Chamfer
+    as `refine`, now over all 3 x l x m x n control-point offsets added to `offsets` (in units of the box's
+    longest side L, each within +-max_offset), with prior x sum(delta^2) pulling towards where `offsets`
+    put them. The mesh's vertices move linearly in the offsets (FFD weights fixed per vertex), so each step
+    only re-projects. One view constrains a contour point across the line of sight, never along it: what
+    the view cannot see (a blade's thickness, the back of a mug) stays where the prior holds it. The result
+    is FFD offsets again, so grasps follow with the same `ffd` call. Test-time inputs only, as in `refine`.
+    """
+    from .ffd import weights
+
+    mask = np.asarray(mask, bool)
+    off0 = np.asarray(offsets, np.float32)
+    info = dict(loss_before=float("nan"), loss_after=float("nan"), moved=0.0)
+    target = mask_contour(mask)
+    if mask.sum() < 4 or len(target) < 3:
+        return off0, info
+    dt = torch.float64
+    box_t = torch.as_tensor(np.asarray(box, np.float64))
+    V = torch.as_tensor(np.asarray(vertices, np.float64))
+    lat = off0.shape[:3]
+    q0 = ffd(V, torch.as_tensor(off0, dtype=dt), box_t)
+    W = weights(V[None], box_t[None], lat)[0]  # (vertices, control points): q = q0 + W @ delta
+    n_ctrl = W.shape[1]
+    f = torch.as_tensor(np.asarray(faces, np.int64))
+    e, adj = (torch.as_tensor(np.array(x, np.int64)) for x in edge_faces(faces))
+    L = float((box_t[1] - box_t[0]).max())
+    Kt, Tt = torch.as_tensor(np.asarray(K, np.float64)), torch.as_tensor(np.asarray(T, np.float64))
+    eye = -Tt[:3, :3].T @ Tt[:3, 3]
+    size = float(np.sqrt(mask.sum()))
+    edt = (torch.as_tensor(outside_distance(mask), dtype=dt) - 0.5).clamp_min(0)
+    bnd = torch.as_tensor(target, dtype=dt)
+    w_prior = float(np.sqrt(prior))
+
+    def setup(theta):
+        """The contour samples at theta, as (their undeformed-by-delta points, their FFD weights), and the
+        outline's nearest ones."""
+        with torch.no_grad():
+            d = theta.view(n_ctrl, 3) * L
+            idx, frac = contour_samples(q0 + W @ d, f, e, adj, eye, Kt, Tt)
+            if len(idx) == 0:
+                qs, ws = q0, W
+            else:
+                a, b, fr = e[idx, 0], e[idx, 1], frac[:, None]
+                qs, ws = q0[a] * (1 - fr) + q0[b] * fr, W[a] * (1 - fr) + W[b] * fr
+            uv, _ = project(qs + ws @ d, Kt, Tt)
+            nn_idx = torch.cdist(bnd, uv).argmin(1)
+        return qs, ws, nn_idx
+
+    def residuals(theta, qs, ws, nn_idx):
+        uv, _ = project(qs + ws @ (theta.view(n_ctrl, 3) * L), Kt, Tt)
+        r1 = _sample(edt, uv) / size / np.sqrt(len(uv))  # contour -> mask
+        r2 = (bnd - uv[nn_idx]).norm(dim=1) / size / np.sqrt(len(bnd))  # mask outline -> contour
+        return torch.cat([r1, r2, w_prior * theta])
+
+    theta, info["loss_before"], info["loss_after"] = levenberg_marquardt(
+        torch.zeros(n_ctrl * 3, dtype=dt), setup, residuals, n_ctrl * 3, steps,
+        lambda th: th.clamp(-max_offset, max_offset))
+    delta = theta.view(*lat, 3).numpy()
+    info["moved"] = float(np.abs(delta).max())
+    return (off0 + delta * L).astype(np.float32), info
