@@ -382,14 +382,15 @@ def render(data: Path, held: Path | None = None) -> dict[str, str]:
     g = Grid(main, _read(data / "aggregate-pose"))
     doc = _doc(g, data, HOW)
     rd = ["| templates / family | seeds | " + " | ".join(f"deformed − rigid_scale, {c[2]}" for c in CELLS)
-          + " | deformed − rigid, template ranking | Chamfer deformed / rigid_scale |", "|---|---|" + "---|" * (len(CELLS) + 2)]
+          + " | deformed − rigid, template ranking | " + " | ".join(f"Chamfer {q}" for q in GOAL_RATIOS) + " |",
+          "|---|---|" + "---|" * (len(CELLS) + 1 + len(GOAL_RATIOS))]
     for n in g.templates:
         cells = [g.paired.get((n, "all", "deformed - rigid_scale", c[0], c[1])) for c in CELLS]
         rg = g.paired.get((n, "all", "deformed - rigid", "template", "top5"))
-        q = g.ratios.get((n, "all", "deformed / rigid_scale"))
+        qs = [g.ratios.get((n, "all", q)) for q in GOAL_RATIOS]
         seeds = next((c["seeds"] for c in [*cells, rg] if c), "")
         rd.append(f"| {n} | {seeds} | " + " | ".join(_diff(c) for c in cells) + f" | {_diff(rg)} | "
-                  + ("" if q is None else f"{q['mean']:.2f} {_t(q, '.2f')}") + " |")
+                  + " | ".join("" if q is None else f"{q['mean']:.2f} {_t(q, '.2f')}" for q in qs) + " |")
     readme = [f"Generated from docs/grasp-transfer.md's grid (commit {commit}; `python docs/grasp-transfer-tables.py "
               "--check` in CI). Mean over seeds ± pooled SE [t-based 95% interval], † the interval excludes 0:", "", *rd]
     return dict(doc="\n".join(doc), readme="\n".join(readme), held=held_txt)
