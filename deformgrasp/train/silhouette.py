@@ -123,6 +123,48 @@ def contour_samples(V, faces, edges, adj, eye, K, T, spacing_px: float = 1.0, ma
         return idx, frac.to(V.dtype)
 
 
+class Outline:
+    """The two-way outline Chamfer both fits minimise: the query mask's outline and the template mesh's contour
+    generator seen by the query's camera, in units of the mask's size sqrt(area).
+
+    Contour points outside the mask cost their distance to it (the distance transform of the mask's outside,
+    zero inside, so contours hidden inside the silhouette cost nothing); outline points of the mask cost the
+    distance to the nearest contour point. `of` returns None for a mask too small to have an outline.
+    """
+
+    def __init__(self, faces: np.ndarray, mask: np.ndarray, target: np.ndarray, K: np.ndarray, T: np.ndarray):
+        dt = torch.float64
+        self.faces = torch.as_tensor(np.asarray(faces, np.int64))
+        self.edges, self.adj = (torch.as_tensor(np.array(x, np.int64)) for x in edge_faces(faces))
+        self.K, self.T = torch.as_tensor(np.asarray(K, np.float64)), torch.as_tensor(np.asarray(T, np.float64))
+        self.eye = -self.T[:3, :3].T @ self.T[:3, 3]
+        self.size = float(np.sqrt(mask.sum()))  # pixels
+        self.edt = (torch.as_tensor(outside_distance(mask), dtype=dt) - 0.5).clamp_min(0)  # to the mask pixels' squares
+        self.bnd = torch.as_tensor(target, dtype=dt)
+
+    @classmethod
+    def of(cls, faces, mask, K, T) -> "Outline | None":
+        mask = np.asarray(mask, bool)
+        target = mask_contour(mask)
+        return None if mask.sum() < 4 or len(target) < 3 else cls(faces, mask, target, K, T)
+
+    def contour(self, V):
+        """(edge index, fraction along it) of the contour samples of the mesh at vertices V (contour_samples)."""
+        return contour_samples(V, self.faces, self.edges, self.adj, self.eye, self.K, self.T)
+
+    def project(self, points):
+        return project(points, self.K, self.T)[0]
+
+    def nearest(self, uv):
+        """Per outline point of the mask, the index of the nearest of the projected contour points uv."""
+        return torch.cdist(self.bnd, uv).argmin(1)
+
+    def residuals(self, uv, nn_idx):
+        r1 = _sample(self.edt, uv) / self.size / np.sqrt(len(uv))  # contour -> mask
+        r2 = (self.bnd - uv[nn_idx]).norm(dim=1) / self.size / np.sqrt(len(self.bnd))  # mask outline -> contour
+        return torch.cat([r1, r2])
+
+
 def levenberg_marquardt(theta, setup, residuals, n_prior: int, steps: int, clamp):
     """Minimise sum(residuals(theta, *setup(theta))^2) from theta; returns (theta, silhouette loss before, after).
 
@@ -178,23 +220,16 @@ def refine(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray, box: np
     thickness) stays where the prior holds it instead of drifting. An empty mask returns the
     offsets unchanged.
     """
-    mask = np.asarray(mask, bool)
     info = dict(log_scale=np.zeros(3), translation=np.zeros(3), loss_before=float("nan"), loss_after=float("nan"))
-    target = mask_contour(mask)
-    if mask.sum() < 4 or len(target) < 3:
+    ol = Outline.of(faces, mask, K, T)
+    if ol is None:
         return np.asarray(offsets, np.float32), info
     dt = torch.float64
     box_t = torch.as_tensor(np.asarray(box, np.float64))
     q0 = ffd(torch.as_tensor(np.asarray(vertices, np.float64)), torch.as_tensor(np.asarray(offsets, np.float64)), box_t)
-    f = torch.as_tensor(np.asarray(faces, np.int64))
-    e, adj = (torch.as_tensor(np.array(x, np.int64)) for x in edge_faces(faces))
+    e = ol.edges
     c = box_t.mean(0)
     L = float((box_t[1] - box_t[0]).max())
-    Kt, Tt = torch.as_tensor(np.asarray(K, np.float64)), torch.as_tensor(np.asarray(T, np.float64))
-    eye = -Tt[:3, :3].T @ Tt[:3, 3]
-    size = float(np.sqrt(mask.sum()))  # pixels
-    edt = (torch.as_tensor(outside_distance(mask), dtype=dt) - 0.5).clamp_min(0)  # to the mask pixels' squares
-    bnd = torch.as_tensor(target, dtype=dt)
     n_par = 6 if translate else 3
     prior = torch.tensor([scale_prior] * 3 + [translation_prior] * (n_par - 3), dtype=dt).sqrt()
 
@@ -207,18 +242,14 @@ def refine(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray, box: np
         """Contour samples (as points of the unscaled mesh) and the outline's nearest ones at theta."""
         with torch.no_grad():
             s, t = pose(theta)
-            idx, frac = contour_samples(c + s * (q0 - c) + t, f, e, adj, eye, Kt, Tt)
+            idx, frac = ol.contour(c + s * (q0 - c) + t)
             p0 = q0 if len(idx) == 0 else q0[e[idx, 0]] * (1 - frac)[:, None] + q0[e[idx, 1]] * frac[:, None]
-            uv, _ = project(c + s * (p0 - c) + t, Kt, Tt)
-            nn_idx = torch.cdist(bnd, uv).argmin(1)
+            nn_idx = ol.nearest(ol.project(c + s * (p0 - c) + t))
         return p0, nn_idx
 
     def residuals(theta, p0, nn_idx):
         s, t = pose(theta)
-        uv, _ = project(c + s * (p0 - c) + t, Kt, Tt)
-        r1 = _sample(edt, uv) / size / np.sqrt(len(uv))  # contour -> mask
-        r2 = (bnd - uv[nn_idx]).norm(dim=1) / size / np.sqrt(len(bnd))  # mask outline -> contour
-        return torch.cat([r1, r2, prior * theta])
+        return torch.cat([ol.residuals(ol.project(c + s * (p0 - c) + t), nn_idx), prior * theta])
 
     def clamp(theta):
         theta = theta.clone()
@@ -249,11 +280,10 @@ def refine_lattice(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray,
     """
     from .ffd import weights
 
-    mask = np.asarray(mask, bool)
     off0 = np.asarray(offsets, np.float32)
     info = dict(loss_before=float("nan"), loss_after=float("nan"), moved=0.0)
-    target = mask_contour(mask)
-    if mask.sum() < 4 or len(target) < 3:
+    ol = Outline.of(faces, mask, K, T)
+    if ol is None:
         return off0, info
     dt = torch.float64
     box_t = torch.as_tensor(np.asarray(box, np.float64))
@@ -262,14 +292,7 @@ def refine_lattice(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray,
     q0 = ffd(V, torch.as_tensor(off0, dtype=dt), box_t)
     W = weights(V[None], box_t[None], lat)[0]  # (vertices, control points): q = q0 + W @ delta
     n_ctrl = W.shape[1]
-    f = torch.as_tensor(np.asarray(faces, np.int64))
-    e, adj = (torch.as_tensor(np.array(x, np.int64)) for x in edge_faces(faces))
     L = float((box_t[1] - box_t[0]).max())
-    Kt, Tt = torch.as_tensor(np.asarray(K, np.float64)), torch.as_tensor(np.asarray(T, np.float64))
-    eye = -Tt[:3, :3].T @ Tt[:3, 3]
-    size = float(np.sqrt(mask.sum()))
-    edt = (torch.as_tensor(outside_distance(mask), dtype=dt) - 0.5).clamp_min(0)
-    bnd = torch.as_tensor(target, dtype=dt)
     w_prior = float(np.sqrt(prior))
 
     def setup(theta):
@@ -277,21 +300,18 @@ def refine_lattice(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray,
         outline's nearest ones."""
         with torch.no_grad():
             d = theta.view(n_ctrl, 3) * L
-            idx, frac = contour_samples(q0 + W @ d, f, e, adj, eye, Kt, Tt)
+            idx, frac = ol.contour(q0 + W @ d)
             if len(idx) == 0:
                 qs, ws = q0, W
             else:
-                a, b, fr = e[idx, 0], e[idx, 1], frac[:, None]
+                a, b, fr = ol.edges[idx, 0], ol.edges[idx, 1], frac[:, None]
                 qs, ws = q0[a] * (1 - fr) + q0[b] * fr, W[a] * (1 - fr) + W[b] * fr
-            uv, _ = project(qs + ws @ d, Kt, Tt)
-            nn_idx = torch.cdist(bnd, uv).argmin(1)
+            nn_idx = ol.nearest(ol.project(qs + ws @ d))
         return qs, ws, nn_idx
 
     def residuals(theta, qs, ws, nn_idx):
-        uv, _ = project(qs + ws @ (theta.view(n_ctrl, 3) * L), Kt, Tt)
-        r1 = _sample(edt, uv) / size / np.sqrt(len(uv))  # contour -> mask
-        r2 = (bnd - uv[nn_idx]).norm(dim=1) / size / np.sqrt(len(bnd))  # mask outline -> contour
-        return torch.cat([r1, r2, w_prior * theta])
+        uv = ol.project(qs + ws @ (theta.view(n_ctrl, 3) * L))
+        return torch.cat([ol.residuals(uv, nn_idx), w_prior * theta])
 
     theta, info["loss_before"], info["loss_after"] = levenberg_marquardt(
         torch.zeros(n_ctrl * 3, dtype=dt), setup, residuals, n_ctrl * 3, steps,
