@@ -47,7 +47,7 @@ from .deformnet import template_box
 from .grasp_transfer import close_on_target, ffd_np, move_grasps
 from .oracle import oracle_ffd, oracle_scale
 from .pose import place, pose_error
-from .query import Deformation, deform, lattice_fit, neighbours, pick, query_of, rigid_scale
+from .query import Deformation, deform, lattice_fit, neighbours, pick, query_of, rigid_scale, silhouette_scale
 from .report import write_results
 from .retrieval import TemplateIndex
 from .scoring import by_score, ranked_means, score_pool
@@ -172,12 +172,23 @@ def transfer_figures(ctx: Context, T, caster, row: dict, src: str, S, d: Deforma
 def query_deformations(ctx: Context, q, knn: list[str]) -> dict[str, tuple]:
     """variant -> (template, Deformation) for the configured variants a robot can make: from the Query and
     the library alone (no target here: this is the leak boundary)."""
-    cfg, tpl = ctx.cfg, ctx.templates
+    cfg, tpl, net = ctx.cfg, ctx.templates, ctx.models["deformnet"]
     near, rand = tpl[knn[0]], tpl[pick(knn, "random", q.object_id)]
-    make = {"deformed": lambda: (near, deform(ctx.models["deformnet"], near, q, cfg)),
+    # the silhouette fit of an undeformed template is both DeformNet's start and rigid_scale's first fit: made once
+    first: dict[str, Deformation] = {}
+
+    def fit(S):
+        if S.object_id not in first:
+            first[S.object_id] = silhouette_scale(S, q, cfg)
+        return first[S.object_id]
+
+    def deformed(S):
+        return deform(net, S, q, cfg, fit(S) if getattr(net, "start", False) else None)
+
+    make = {"deformed": lambda: (near, deformed(near)),
             "rigid": lambda: (near, Deformation(near.object_id, template_box(near, cfg.box_pad))),
-            "rigid_scale": lambda: (near, rigid_scale(near, q, cfg)),
-            "deformed_random": lambda: (rand, deform(ctx.models["deformnet"], rand, q, cfg)),
+            "rigid_scale": lambda: (near, rigid_scale(near, q, cfg, fit(near))),
+            "deformed_random": lambda: (rand, deformed(rand)),
             "rigid_random": lambda: (rand, Deformation(rand.object_id, template_box(rand, cfg.box_pad)))}
     # the lattice fits start from their variant's deformation: made once when both are evaluated
     made: dict[str, tuple] = {}

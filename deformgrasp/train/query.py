@@ -102,19 +102,22 @@ class Deformation:
     info: dict = field(default_factory=dict)
 
 
-def start_scale(template, query: Query, cfg) -> np.ndarray:
+def start_scale(template, query: Query, cfg, first: Deformation | None = None) -> np.ndarray:
     """(3,) the log scale DeformNet starts from (cfg.deform_start = silhouette): the silhouette fit of the
-    undeformed template to the query's mask and camera, the rigid_scale variant's own (zeros without a mask)."""
-    return np.asarray(silhouette_scale(template, query, cfg).info.get("log_scale", np.zeros(3)), np.float32)
+    undeformed template to the query's mask and camera, the rigid_scale variant's own (zeros without a mask).
+    first : that fit (silhouette_scale of this template and query) when already made."""
+    first = silhouette_scale(template, query, cfg) if first is None else first
+    return np.asarray(first.info.get("log_scale", np.zeros(3)), np.float32)
 
 
 @torch.no_grad()
-def deform(model, template, query: Query, cfg) -> Deformation:
+def deform(model, template, query: Query, cfg, first: Deformation | None = None) -> Deformation:
     """DeformNet's deformation of `template` toward the query's shape; with cfg.silhouette_refine, refined
-    by a per-axis scale fitted to the query's mask (silhouette.refine; info gets its figures and seconds)."""
+    by a per-axis scale fitted to the query's mask (silhouette.refine; info gets its figures and seconds).
+    first : silhouette_scale(template, query, cfg) when already made (evaluation shares it with rigid_scale)."""
     dev = cfg.torch_device()
     box = template_box(template, cfg.box_pad)
-    start = start_scale(template, query, cfg) if getattr(model, "start", False) else None
+    start = start_scale(template, query, cfg, first) if getattr(model, "start", False) else None
     view = view_features(query.camera, query.silhouette, float((box[1] - box[0]).max()), start)[None].to(dev)
     x = image_tensor(query.image[None]).to(dev)
     vox = torch.as_tensor(template.voxels, dtype=torch.float32)[None, None].to(dev)
@@ -134,12 +137,13 @@ def silhouette_scale(template, query: Query, cfg) -> Deformation:
     return _fit_scale(template, query, cfg, start) if query.mask is not None else start
 
 
-def rigid_scale(template, query: Query, cfg) -> Deformation:
+def rigid_scale(template, query: Query, cfg, first: Deformation | None = None) -> Deformation:
     """The rigid_scale variant: silhouette_scale, then with cfg.silhouette_refine the same second fit that
     `deform` gives DeformNet's output (from where the first stopped, so its prior and clamp are centred
     there), so the baseline gets the deformed variant's test-time budget. With deform_start = silhouette and
-    a zero net the two are then equal (tests/test_train_learning.py); info's seconds are both fits'."""
-    d = silhouette_scale(template, query, cfg)
+    a zero net the two are then equal (tests/test_train_learning.py); info's seconds are both fits'.
+    first : silhouette_scale(template, query, cfg) when already made."""
+    d = silhouette_scale(template, query, cfg) if first is None else first
     if not (cfg.silhouette_refine and query.mask is not None):
         return d
     out = _fit_scale(template, query, cfg, d)
